@@ -1,0 +1,86 @@
+"""What a log holds: topics, cameras and pose sources, as data and as text (`logloc info`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from logloc.io.log import open_log
+
+
+def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
+    """The JSON-ready description `logloc info --json` prints (schema in README.md)."""
+    with open_log(paths) as lg:
+        topics = lg.topics()
+        cams = lg.require_cameras()
+        meta = lg.metadata()
+        return {
+            "files": [str(p) for p in lg.paths],
+            "truncated": lg.truncated,
+            "topics": [
+                {
+                    "topic": t.topic,
+                    "type": t.type,
+                    "encoding": t.encoding,
+                    "count": t.count,
+                    "start_ns": t.start_ns,
+                    "end_ns": t.end_ns,
+                }
+                for t in topics
+            ],
+            "cameras": [
+                {
+                    "name": c.name,
+                    "namespace": c.namespace,
+                    "topic": c.topic,
+                    "type": c.type,
+                    "count": c.count,
+                    "width": c.width,
+                    "height": c.height,
+                    "camera_info": c.camera_info_topic is not None,
+                    "camera_info_topic": c.camera_info_topic,
+                    "labels_topic": c.labels_topic,
+                    "depth_topic": c.depth_topic,
+                }
+                for c in cams
+            ],
+            "pose_sources": [
+                {"topic": s.topic, "type": s.type, "count": s.count} for s in lg.pose_sources()
+            ],
+            "metadata": meta,
+        }
+
+
+def _fmt_time(ns: int | None) -> str:
+    return "-" if ns is None else f"{ns / 1e9:.3f}"
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """Human-readable tables of log_info()'s result."""
+    lines = [f"files: {', '.join(info['files'])}" + ("  (cut off: recovered up to the cut)" if info["truncated"] else "")]
+    rows = [("topic", "type", "encoding", "count", "start [s]", "end [s]")]
+    rows += [(t["topic"], t["type"], t["encoding"], str(t["count"]), _fmt_time(t["start_ns"]), _fmt_time(t["end_ns"])) for t in info["topics"]]
+    lines += ["", "topics:", *_table(rows)]
+    rows = [("camera", "topic", "type", "count", "width", "height", "camera info", "labels")]
+    rows += [
+        (c["name"], c["topic"], c["type"], str(c["count"]), str(c["width"]), str(c["height"]),
+         "yes" if c["camera_info"] else "no", "yes" if c["labels_topic"] else "no")
+        for c in info["cameras"]
+    ]
+    lines += ["", "cameras:", *_table(rows)]
+    if info["pose_sources"]:
+        rows = [("pose source", "type", "count")]
+        rows += [(s["topic"], s["type"], str(s["count"])) for s in info["pose_sources"]]
+        lines += ["", "pose sources:", *_table(rows)]
+    else:
+        lines += ["", "pose sources: none"]
+    for name, rec in info.get("metadata", {}).items():
+        keys = ", ".join(f"{k}={v}" for k, v in rec.items() if len(v) < 60)
+        lines.append(f"metadata {name}: {keys}")
+    return "\n".join(lines)
+
+
+def _table(rows: list[tuple[str, ...]]) -> list[str]:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]

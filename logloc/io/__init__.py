@@ -1,0 +1,1 @@
+"""Log I/O: readers, image decoding, poses, writers."""

@@ -1,0 +1,111 @@
+"""rosbag backend: ROS 1 .bag files and rosbag2 sqlite3 storage, through rosbags."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from logloc.errors import LogReadError
+from logloc.io._msg import canonical_type
+from logloc.io.base import RawMessage, TopicInfo
+
+log = logging.getLogger(__name__)
+
+
+class BagLog:
+    """A ROS 1 bag, a bare rosbag2 .db3 file, or a rosbag2 folder of .db3 files."""
+
+    def __init__(self, path: Path) -> None:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = path
+        # rosbag2 recordings made before Iron carry no message definitions: fall back to
+        # the standard ROS 2 types so sensor_msgs & co still decode.
+        store = Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE
+        try:
+            self._reader: Any = AnyReader([path], default_typestore=get_typestore(store))
+            self._reader.open()
+        except Exception as err:  # rosbags raises several unrelated types for bad files
+            raise LogReadError(f"{path}: not a readable rosbag: {_describe(err)}") from err
+        self.truncated = False
+
+    def topics(self) -> list[TopicInfo]:
+        out: dict[str, TopicInfo] = {}
+        for conn in self._reader.connections:
+            prev = out.get(conn.topic)
+            count = int(conn.msgcount) + (prev.count if prev else 0)
+            out[conn.topic] = TopicInfo(
+                topic=conn.topic,
+                type=conn.msgtype,
+                canonical_type=canonical_type(conn.msgtype),
+                encoding="ros1" if self.path.suffix == ".bag" else "cdr",
+                count=count,
+                start_ns=None,
+                end_ns=None,
+                source=str(self.path),
+            )
+        # rosbags gives no per-topic time range; one pass over the index gives it.
+        ranges: dict[str, list[int]] = {}
+        try:
+            for conn, t, _raw in self._reader.messages():
+                r = ranges.get(conn.topic)
+                if r is None:
+                    ranges[conn.topic] = [t, t]
+                else:
+                    r[0] = min(r[0], t)
+                    r[1] = max(r[1], t)
+        except Exception as err:
+            raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
+        return [
+            TopicInfo(**{**ti.__dict__, "start_ns": ranges.get(ti.topic, [None, None])[0],
+                         "end_ns": ranges.get(ti.topic, [None, None])[1]})
+            for ti in sorted(out.values(), key=lambda x: x.topic)
+        ]
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {}
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[RawMessage]:
+        wanted = set(topics) if topics is not None else None
+        conns = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+        if not conns:
+            return
+        source = str(self.path)
+        try:
+            for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=end_ns):
+                yield RawMessage(
+                    conn.topic, canonical_type(conn.msgtype), t, self._make_decode(conn, raw), source
+                )
+        except LogReadError:
+            raise
+        except Exception as err:
+            raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
+
+    def _make_decode(self, conn: Any, raw: bytes) -> Any:
+        def decode() -> Any:
+            try:
+                return self._reader.deserialize(raw, conn.msgtype)
+            except Exception as err:
+                raise LogReadError(
+                    f"{self.path}: topic {conn.topic}: message does not decode: {_describe(err)}"
+                ) from err
+
+        return decode
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:  # closing a half-opened reader must not mask the real error
+            log.debug("%s: error on close", self.path, exc_info=True)
+
+
+def _describe(err: BaseException) -> str:
+    return str(err) or type(err).__name__

@@ -1,0 +1,621 @@
+"""open_log: one or several log files as a single time-ordered stream of posed camera frames."""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections import defaultdict
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from logloc.errors import LogReadError, PoseError, UsageError
+from logloc.io import _msg
+from logloc.io.base import LogBackend, RawMessage, TopicInfo
+from logloc.io.topics import aux_role, camera_name, camera_namespace
+from logloc.types import CameraInfo, ImageFrame, Pose
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_GAP_NS = 1_000_000_000
+_BAG_MAGIC = b"#ROSBAG V2.0"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+# Labels are matched to their image by header stamp; an image waits at most this long (log
+# time) for its label before it is given out without one.
+_LABEL_WAIT_NS = 2_000_000_000
+LOG_SUFFIXES = (".mcap", ".bag", ".db3")
+
+
+@dataclass(frozen=True)
+class CameraStream:
+    """A camera found in a log: an image topic and what belongs to it."""
+
+    name: str
+    namespace: str
+    topic: str
+    type: str  # canonical type of the image topic
+    count: int
+    camera_info_topic: str | None = None
+    labels_topic: str | None = None
+    depth_topic: str | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+@dataclass(frozen=True)
+class PoseSourceInfo:
+    """A topic that can give camera poses."""
+
+    topic: str
+    type: str
+    count: int
+
+
+@dataclass(frozen=True)
+class PoseSpec:
+    """Where frame poses come from.
+
+    ``topic``: a pose topic (PoseStamped, PoseWithCovarianceStamped, Odometry, PoseInFrame,
+    FrameTransform). ``world_frame``: chain /tf + /tf_static from this frame to each image's
+    frame_id. Neither: pick automatically (a pose topic in the camera's namespace, else the
+    TF tree from its root, else the log's only pose topic). ``max_gap_ns`` bounds the time
+    between the two pose samples an image stamp is interpolated between.
+    """
+
+    topic: str | None = None
+    world_frame: str | None = None
+    max_gap_ns: int = DEFAULT_MAX_GAP_NS
+    enabled: bool = True
+
+
+NO_POSES = PoseSpec(enabled=False)
+
+
+@dataclass
+class CameraStats:
+    messages: int = 0
+    yielded: int = 0
+    subsampled_out: int = 0
+    without_pose: int = 0
+    pose_source: str = ""
+
+
+@dataclass
+class FrameStats:
+    """Counts from one frames() pass, per camera name."""
+
+    cameras: dict[str, CameraStats] = field(default_factory=lambda: defaultdict(CameraStats))
+
+    @property
+    def without_pose(self) -> int:
+        return sum(c.without_pose for c in self.cameras.values())
+
+    @property
+    def yielded(self) -> int:
+        return sum(c.yielded for c in self.cameras.values())
+
+    def summary(self) -> str:
+        parts = []
+        for name, c in sorted(self.cameras.items()):
+            s = f"{name}: {c.yielded} frames"
+            if c.without_pose:
+                s += f", {c.without_pose} without pose"
+            if c.subsampled_out:
+                s += f", {c.subsampled_out} skipped by subsampling"
+            parts.append(s)
+        return "; ".join(parts) if parts else "no frames"
+
+
+def _sniff(path: Path) -> bytes:
+    try:
+        with path.open("rb") as f:
+            return f.read(16)
+    except OSError as err:
+        raise LogReadError(f"{path}: cannot open: {err.strerror}") from err
+
+
+def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
+    from ruamel.yaml import YAML  # rosbags' own YAML library, so always installed
+
+    text = (folder / "metadata.yaml").read_text()
+    try:
+        meta = YAML(typ="safe").load(text)
+    except Exception as err:
+        raise LogReadError(f"{folder}/metadata.yaml: not valid YAML: {err}") from err
+    info = (meta or {}).get("rosbag2_bagfile_information", {})
+    storage = str(info.get("storage_identifier", ""))
+    files = [folder / p for p in info.get("relative_file_paths", [])]
+    return storage, files
+
+
+def _open_backends(path: Path) -> list[LogBackend]:
+    from logloc.io.bag_reader import BagLog
+    from logloc.io.mcap_reader import McapLog
+
+    if not path.exists():
+        raise LogReadError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            storage, files = _rosbag2_storage_files(path)
+            if storage == "mcap" or (not storage and any(path.glob("*.mcap"))):
+                # rosbags reads only ros2-profile MCAP; the mcap library reads every profile.
+                files = files or sorted(path.glob("*.mcap"))
+                return [McapLog(f) for f in files if f.exists()]
+            return [BagLog(path)]
+        inner = sorted(p for p in path.iterdir() if p.suffix in LOG_SUFFIXES)
+        if not inner:
+            raise LogReadError(f"{path}: folder holds no log files ({', '.join(LOG_SUFFIXES)})")
+        return [b for p in inner for b in _open_backends(p)]
+    head = _sniff(path)
+    if not head:
+        raise LogReadError(f"{path}: file is empty")
+    if head.startswith(_MCAP_MAGIC):
+        return [McapLog(path)]
+    if head.startswith(_BAG_MAGIC):
+        if path.suffix != ".bag":
+            raise LogReadError(f"{path}: a ROS 1 bag must have the .bag suffix to be read")
+        return [BagLog(path)]
+    if head.startswith(_SQLITE_MAGIC):
+        if path.suffix != ".db3":
+            raise LogReadError(f"{path}: a rosbag2 sqlite3 file must have the .db3 suffix")
+        return [BagLog(path)]
+    if path.suffix in LOG_SUFFIXES:
+        raise LogReadError(f"{path}: not a valid {path.suffix} log (unrecognised file header)")
+    raise LogReadError(
+        f"{path}: not a log file (expected MCAP, ROS 1 bag or rosbag2 .db3 / folder)"
+    )
+
+
+def open_log(paths: str | Path | Sequence[str | Path]) -> Log:
+    """Open one or several log files (or rosbag2 folders) as one time-ordered log."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    if not paths:
+        raise UsageError("no log files given")
+    return Log([Path(p) for p in paths])
+
+
+class Log:
+    """Several log files read as one: topics merged, messages merged by log time."""
+
+    def __init__(self, paths: Sequence[Path]) -> None:
+        self.paths = list(paths)
+        self._backends: list[LogBackend] = []
+        try:
+            for p in self.paths:
+                self._backends.extend(_open_backends(p))
+        except BaseException:
+            self.close()
+            raise
+        self._topics: list[TopicInfo] | None = None
+        self._cameras: list[CameraStream] | None = None
+        self.stats = FrameStats()
+
+    def __enter__(self) -> Log:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for b in self._backends:
+            b.close()
+        self._backends = []
+
+    @property
+    def name(self) -> str:
+        return ", ".join(str(p) for p in self.paths)
+
+    @property
+    def truncated(self) -> bool:
+        return any(getattr(b, "truncated", False) for b in self._backends)
+
+    # -- listing ---------------------------------------------------------------------------
+
+    def topics(self) -> list[TopicInfo]:
+        """Topics of all files, merged by name (counts summed, time ranges joined)."""
+        if self._topics is None:
+            merged: dict[str, TopicInfo] = {}
+            for b in self._backends:
+                for t in b.topics():
+                    prev = merged.get(t.topic)
+                    if prev is None:
+                        merged[t.topic] = t
+                        continue
+                    starts = [x for x in (prev.start_ns, t.start_ns) if x is not None]
+                    ends = [x for x in (prev.end_ns, t.end_ns) if x is not None]
+                    merged[t.topic] = TopicInfo(
+                        topic=t.topic,
+                        type=prev.type,
+                        canonical_type=prev.canonical_type,
+                        encoding=prev.encoding,
+                        count=prev.count + t.count,
+                        start_ns=min(starts) if starts else None,
+                        end_ns=max(ends) if ends else None,
+                        source=f"{prev.source}, {t.source}",
+                    )
+            self._topics = sorted(merged.values(), key=lambda x: x.topic)
+            if not any(t.count for t in self._topics):
+                raise LogReadError(f"{self.name}: log is empty (no messages)")
+        return self._topics
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """MCAP metadata records by name (later files override earlier ones)."""
+        out: dict[str, dict[str, str]] = {}
+        for b in self._backends:
+            out.update(b.metadata())
+        return out
+
+    def cameras(self, *, probe_size: bool = True) -> list[CameraStream]:
+        """Cameras, found by message type. Width/height come from each camera's first image."""
+        if self._cameras is None:
+            topics = self.topics()
+            image_topics = [t for t in topics if t.canonical_type in _msg.IMAGE_TYPES and t.count]
+            aux: dict[tuple[str, str], str] = {}
+            primary: dict[str, list[TopicInfo]] = defaultdict(list)
+            for t in image_topics:
+                role = aux_role(t.topic)
+                if role is None:
+                    primary[camera_namespace(t.topic)].append(t)
+                elif role[0] != "logloc":
+                    aux[(role[1], role[0])] = t.topic
+            info_by_ns: dict[str, str] = {}
+            for t in topics:
+                if t.canonical_type in _msg.CAMERA_INFO_TYPES and t.count:
+                    info_by_ns.setdefault(camera_namespace(t.topic.rsplit("/", 1)[0] or "/"), t.topic)
+            cams: list[CameraStream] = []
+            names: dict[str, int] = defaultdict(int)
+            for ns in primary:
+                names[camera_name(ns)] += 1
+            for ns, cands in sorted(primary.items()):
+                # One camera per namespace; with raw and compressed transports of the same
+                # stream, take the one with more messages, raw (lossless) on a tie.
+                cands.sort(key=lambda t: (-t.count, t.canonical_type != _msg.IMAGE, t.topic))
+                chosen = cands[0]
+                for other in cands[1:]:
+                    log.info("%s: camera %s: using %s, ignoring %s", self.name, ns, chosen.topic, other.topic)
+                name = camera_name(ns)
+                if names[name] > 1:
+                    name = ns.strip("/").replace("/", "_") or name
+                cams.append(
+                    CameraStream(
+                        name=name,
+                        namespace=ns,
+                        topic=chosen.topic,
+                        type=chosen.canonical_type,
+                        count=chosen.count,
+                        camera_info_topic=info_by_ns.get(ns),
+                        labels_topic=aux.get((ns, "labels")),
+                        depth_topic=aux.get((ns, "depth")),
+                    )
+                )
+            if probe_size:
+                cams = [self._probe(c) for c in cams]
+            self._cameras = cams
+        return self._cameras
+
+    def _probe(self, cam: CameraStream) -> CameraStream:
+        from dataclasses import replace
+
+        from logloc.io.images import image_size
+
+        for raw in self._merged([cam.topic]):
+            w, h = image_size(raw.canonical_type, raw.decoded)
+            return replace(cam, width=int(w), height=int(h))
+        return cam
+
+    def pose_sources(self) -> list[PoseSourceInfo]:
+        """Pose topics and the TF tree, as sources of camera poses."""
+        out = []
+        for t in self.topics():
+            if t.count and (t.canonical_type in _msg.POSE_TYPES or t.canonical_type in _msg.TF_TYPES):
+                out.append(PoseSourceInfo(t.topic, t.canonical_type, t.count))
+        return out
+
+    def require_cameras(self) -> list[CameraStream]:
+        cams = self.cameras()
+        if not cams:
+            raise LogReadError(f"{self.name}: no image topics (sensor_msgs/Image, CompressedImage, foxglove.RawImage/CompressedImage)")
+        return cams
+
+    def select_cameras(self, wanted: Iterable[str] | None) -> list[CameraStream]:
+        """Cameras by name, namespace or topic; all when ``wanted`` is None or empty."""
+        cams = self.require_cameras()
+        wanted = [w for w in (wanted or []) if w]
+        if not wanted:
+            return cams
+        out = []
+        for w in wanted:
+            match = [c for c in cams if w in (c.name, c.namespace, c.topic)]
+            if not match:
+                choices = ", ".join(c.name for c in cams)
+                raise UsageError(f"{self.name}: no camera '{w}'; cameras: {choices}")
+            out.extend(m for m in match if m not in out)
+        return out
+
+    # -- messages --------------------------------------------------------------------------
+
+    def _merged(
+        self, topics: Iterable[str] | None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        topic_list = list(topics) if topics is not None else None
+        streams = [b.messages(topic_list, start_ns, end_ns) for b in self._backends]
+        if len(streams) == 1:
+            return streams[0]
+        return heapq.merge(*streams, key=lambda m: m.log_time_ns)
+
+    def messages(
+        self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        """Raw messages of all files merged by log time; payloads decode on first access."""
+        return self._merged(topics, start_ns, end_ns)
+
+    def frames(
+        self,
+        cameras: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        every_n: int = 1,
+        min_interval_ns: int = 0,
+        min_distance_m: float = 0.0,
+        poses: PoseSpec = PoseSpec(),
+        require_pose: bool = False,
+        with_labels: bool = False,
+        decode: bool = True,
+    ) -> Iterator[ImageFrame]:
+        """Decoded frames of the chosen cameras in log-time order.
+
+        Memory stays bounded: poses and camera info (small) are read in a first pass, images
+        stream one at a time. Frames without a pose are counted in ``self.stats`` and still
+        given out (with ``world_from_camera=None``) unless ``require_pose`` is set.
+        ``decode=False`` gives frames with an empty image (for pose-only passes).
+        """
+        if every_n < 1:
+            raise UsageError(f"every_n must be >= 1, got {every_n}")
+        cams = self.select_cameras(cameras)
+        self.stats = FrameStats()
+        by_topic = {c.topic: c for c in cams}
+        infos = self._camera_infos(cams)
+        resolver = _PoseResolver(self, cams, poses) if poses.enabled else None
+        if resolver is not None:
+            for c in cams:
+                self.stats.cameras[c.name].pose_source = resolver.describe(c)
+        label_topics = {c.labels_topic: c for c in cams if with_labels and c.labels_topic}
+        state: dict[str, tuple[int, int, np.ndarray | None]] = {}  # name -> (seen, last stamp, last pos)
+
+        def accept(cam: CameraStream, raw: RawMessage) -> ImageFrame | None:
+            st = self.stats.cameras[cam.name]
+            st.messages += 1
+            msg = raw.decoded
+            stamp = _msg.header_stamp_ns(msg)
+            if not stamp:
+                stamp = raw.log_time_ns
+            seen, last_stamp, last_pos = state.get(cam.name, (0, -(2**62), None))
+            state[cam.name] = (seen + 1, last_stamp, last_pos)
+            if seen % every_n or (min_interval_ns and stamp - last_stamp < min_interval_ns):
+                st.subsampled_out += 1
+                return None
+            fid = _msg.frame_id(msg)
+            pose = resolver.pose(cam, fid, stamp) if resolver is not None else None
+            if pose is None:
+                st.without_pose += 1
+                if require_pose:
+                    return None
+            if min_distance_m and pose is not None and last_pos is not None:
+                if float(np.linalg.norm(pose.t_xyz - last_pos)) < min_distance_m:
+                    st.subsampled_out += 1
+                    return None
+            state[cam.name] = (seen + 1, stamp, pose.t_xyz if pose is not None else last_pos)
+            if decode:
+                from logloc.io.images import decode_image
+
+                try:
+                    image = decode_image(raw.canonical_type, msg)
+                except LogReadError as err:
+                    raise type(err)(f"{raw.source}: topic {raw.topic}: {err}") from err
+            else:
+                image = np.zeros((0, 0, 3), np.uint8)
+            st.yielded += 1
+            return ImageFrame(
+                camera=cam.name,
+                namespace=cam.namespace,
+                topic=cam.topic,
+                stamp_ns=int(stamp),
+                log_time_ns=raw.log_time_ns,
+                frame_id=fid,
+                image=image,
+                source=raw.source,
+                camera_info=infos.get(cam.name),
+                world_from_camera=pose,
+            )
+
+        topics = list(by_topic) + list(label_topics)
+        if not label_topics:
+            for raw in self._merged(topics, start_ns, end_ns):
+                frame = accept(by_topic[raw.topic], raw)
+                if frame is not None:
+                    yield frame
+            self._log_stats()
+            return
+
+        from logloc.io.images import decode_labels
+
+        # Pair each image with the label image of the same camera and header stamp.
+        waiting: dict[tuple[str, int], ImageFrame] = {}
+        labels: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
+        for raw in self._merged(topics, start_ns, end_ns):
+            now = raw.log_time_ns
+            if raw.topic in label_topics:
+                cam = label_topics[raw.topic]
+                msg = raw.decoded
+                stamp = _msg.header_stamp_ns(msg) or raw.log_time_ns
+                key = (cam.name, stamp)
+                frame = waiting.pop(key, None)
+                if frame is not None:
+                    yield _with_labels(frame, decode_labels(raw.canonical_type, msg))
+                else:
+                    labels[key] = (now, decode_labels(raw.canonical_type, msg))
+            else:
+                frame = accept(by_topic[raw.topic], raw)
+                if frame is not None:
+                    key = (frame.camera, frame.stamp_ns)
+                    if key in labels:
+                        yield _with_labels(frame, labels.pop(key)[1])
+                    else:
+                        waiting[key] = frame
+            for key in [k for k, f in waiting.items() if now - f.log_time_ns > _LABEL_WAIT_NS]:
+                yield waiting.pop(key)
+            for key in [k for k, (t, _) in labels.items() if now - t > _LABEL_WAIT_NS]:
+                del labels[key]
+        yield from sorted(waiting.values(), key=lambda f: f.log_time_ns)
+        self._log_stats()
+
+    def _log_stats(self) -> None:
+        if self.stats.without_pose:
+            log.warning("%s: %d frames without a pose (%s)", self.name, self.stats.without_pose, self.stats.summary())
+
+    def _camera_infos(self, cams: Sequence[CameraStream]) -> dict[str, CameraInfo]:
+        """The first camera info message of each camera (they rarely change within a log)."""
+        want = {c.camera_info_topic: c for c in cams if c.camera_info_topic}
+        out: dict[str, CameraInfo] = {}
+        if not want:
+            return out
+        for raw in self._merged(list(want)):
+            cam = want[raw.topic]
+            if cam.name not in out:
+                out[cam.name] = camera_info_from_message(raw.canonical_type, raw.decoded)
+            if len(out) == len(want):
+                break
+        return out
+
+
+def _with_labels(frame: ImageFrame, labels: np.ndarray) -> ImageFrame:
+    from dataclasses import replace
+
+    return replace(frame, labels=labels)
+
+
+def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
+    """CameraInfo from sensor_msgs/CameraInfo (ROS 1 'K' or ROS 2 'k') or foxglove.CameraCalibration."""
+    def field(*names: str) -> Any:
+        for n in names:
+            v = _msg.get(msg, n)
+            if v is not None:
+                return v
+        return None
+
+    k = field("k", "K")
+    d = field("d", "D")
+    return CameraInfo(
+        width=int(field("width") or 0),
+        height=int(field("height") or 0),
+        k=tuple(float(x) for x in (k if k is not None else [])),
+        d=tuple(float(x) for x in (d if d is not None else [])),
+        distortion_model=str(field("distortion_model") or ""),
+        frame_id=_msg.frame_id(msg),
+    )
+
+
+class _PoseResolver:
+    """Gives each image its world_from_camera pose from the source the PoseSpec picks."""
+
+    def __init__(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> None:
+        from logloc.io.poses import PoseSample, PoseTrack, TfBuffer, pose_samples
+
+        self.spec = spec
+        self.log_name = log_.name
+        self._warned: set[str] = set()
+        sources = {s.topic: s for s in log_.pose_sources()}
+        pose_topics = [t for t, s in sources.items() if s.type in _msg.POSE_TYPES]
+        tf_topics = [t for t, s in sources.items() if s.type in _msg.TF_TYPES]
+        if spec.topic is not None and spec.topic not in sources:
+            choices = ", ".join(sorted(sources)) or "none"
+            raise PoseError(f"{log_.name}: no pose topic '{spec.topic}'; pose sources: {choices}")
+
+        # Per camera: which pose topic (if any) to use.
+        self.topic_for: dict[str, str | None] = {}
+        for c in cams:
+            chosen: str | None = None
+            if spec.topic is not None:
+                chosen = spec.topic
+            elif spec.world_frame is None:
+                local = [t for t in pose_topics if t.startswith(c.namespace.rstrip("/") + "/")]
+                if local:
+                    chosen = sorted(local)[0]
+                elif not tf_topics and len(pose_topics) == 1:
+                    chosen = pose_topics[0]
+            self.topic_for[c.name] = chosen
+        wanted_pose_topics = {t for t in self.topic_for.values() if t}
+        # With a world frame or no pose topic, TF is needed; with a pose topic whose body
+        # frame is not the camera frame, TF links the two.
+        read = sorted(wanted_pose_topics | set(tf_topics))
+        self.tracks: dict[str, PoseTrack] = {t: PoseTrack() for t in wanted_pose_topics}
+        self.body_frame: dict[str, str] = {}
+        self.world_frame_of_topic: dict[str, str] = {}
+        self.tf = TfBuffer()
+        edges: dict[tuple[str, str], list[tuple[bool, PoseSample]]] = defaultdict(list)
+        for raw in log_._merged(read):
+            static = raw.topic.endswith("tf_static")
+            is_tf = raw.topic in tf_topics and raw.topic not in wanted_pose_topics
+            for sample in pose_samples(raw.canonical_type, raw.decoded):
+                if is_tf:
+                    edges[(sample.parent_frame, sample.child_frame)].append((static, sample))
+                else:
+                    self.tracks[raw.topic].add(sample.stamp_ns, sample.parent_from_child)
+                    if sample.child_frame:
+                        self.body_frame.setdefault(raw.topic, sample.child_frame)
+                    if sample.parent_frame:
+                        self.world_frame_of_topic.setdefault(raw.topic, sample.parent_frame)
+        for samples in edges.values():
+            # Foxglove logs have no /tf_static: an edge sent once is taken as static.
+            single = len(samples) == 1
+            for static, sample in samples:
+                self.tf.add(sample, static=static or single)
+        if spec.world_frame is not None and not self.tf.has_frame(spec.world_frame):
+            raise PoseError(f"{log_.name}: world frame '{spec.world_frame}' is not in the TF tree")
+
+    def describe(self, cam: CameraStream) -> str:
+        t = self.topic_for.get(cam.name)
+        if t:
+            return f"pose topic {t}"
+        if self.spec.world_frame:
+            return f"tf from {self.spec.world_frame}"
+        if self.tf.frames():
+            return "tf from the root of the image frame's tree"
+        return "none"
+
+    def pose(self, cam: CameraStream, frame_id: str, stamp_ns: int) -> Pose | None:
+        gap = self.spec.max_gap_ns
+        topic = self.topic_for.get(cam.name)
+        fid = frame_id.lstrip("/")
+        if topic is not None:
+            world_from_body = self.tracks[topic].interpolate(stamp_ns, gap)
+            if world_from_body is None:
+                return None
+            body = self.body_frame.get(topic, "").lstrip("/")
+            if not body or not fid or body == fid:
+                return world_from_body
+            body_from_camera = self.tf.lookup(body, fid, stamp_ns, gap)
+            if body_from_camera is None:
+                if topic not in self._warned:
+                    self._warned.add(topic)
+                    log.warning(
+                        "%s: no transform from %s (pose of %s) to image frame %s; "
+                        "using the body pose as the camera pose",
+                        self.log_name, body, topic, fid,
+                    )
+                return world_from_body
+            return world_from_body @ body_from_camera
+        if not fid:
+            return None
+        world = self.spec.world_frame
+        if world is None:
+            if not self.tf.has_frame(fid):
+                return None
+            world = self.tf.root_of(fid)
+        return self.tf.lookup(world.lstrip("/"), fid, stamp_ns, gap)
