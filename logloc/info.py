@@ -59,7 +59,7 @@ def _fmt_time(ns: int | None) -> str:
 def format_info(info: dict[str, Any]) -> str:
     """Human-readable tables of log_info()'s result."""
     lines = [f"files: {', '.join(info['files'])}" + ("  (cut off: recovered up to the cut)" if info["truncated"] else "")]
-    rows = [("topic", "type", "encoding", "count", "start [s]", "end [s]")]
+    rows: list[tuple[str, ...]] = [("topic", "type", "encoding", "count", "start [s]", "end [s]")]
     rows += [(t["topic"], t["type"], t["encoding"], str(t["count"]), _fmt_time(t["start_ns"]), _fmt_time(t["end_ns"])) for t in info["topics"]]
     lines += ["", "topics:", *_table(rows)]
     rows = [("camera", "topic", "type", "count", "width", "height", "camera info", "labels")]
@@ -81,6 +81,6 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _table(rows: list[tuple[str, ...]]) -> list[str]:
+def _table(rows: Sequence[Sequence[str]]) -> list[str]:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]

@@ -310,7 +310,7 @@ class Log:
 
     def pose_sources(self) -> list[PoseSourceInfo]:
         """Pose topics and the TF tree, as sources of camera poses."""
-        out = []
+        out: list[PoseSourceInfo] = []
         for t in self.topics():
             if t.count and (t.canonical_type in _msg.POSE_TYPES or t.canonical_type in _msg.TF_TYPES):
                 out.append(PoseSourceInfo(t.topic, t.canonical_type, t.count))
@@ -328,7 +328,7 @@ class Log:
         wanted = [w for w in (wanted or []) if w]
         if not wanted:
             return cams
-        out = []
+        out: list[CameraStream] = []
         for w in wanted:
             match = [c for c in cams if w in (c.name, c.namespace, c.topic)]
             if not match:
@@ -406,10 +406,14 @@ class Log:
                 st.without_pose += 1
                 if require_pose:
                     return None
-            if min_distance_m and pose is not None and last_pos is not None:
-                if float(np.linalg.norm(pose.t_xyz - last_pos)) < min_distance_m:
-                    st.subsampled_out += 1
-                    return None
+            if (
+                min_distance_m
+                and pose is not None
+                and last_pos is not None
+                and float(np.linalg.norm(pose.t_xyz - last_pos)) < min_distance_m
+            ):
+                st.subsampled_out += 1
+                return None
             state[cam.name] = (seen + 1, stamp, pose.t_xyz if pose is not None else last_pos)
             if decode:
                 from logloc.io.images import decode_image
@@ -617,5 +621,7 @@ class _PoseResolver:
         if world is None:
             if not self.tf.has_frame(fid):
                 return None
-            world = self.tf.root_of(fid)
+            world = fid
+            while (parent := self.tf.parent(world)) is not None:
+                world = parent
         return self.tf.lookup(world.lstrip("/"), fid, stamp_ns, gap)

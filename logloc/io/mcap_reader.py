@@ -74,6 +74,7 @@ class McapLog:
         self._metadata: dict[str, dict[str, str]] | None = None
         self._recovered: int | None = None
         try:
+            self._stream.seek(0)
             self._summary = SeekingReader(self._stream, validate_crcs=True).get_summary()
         except _DAMAGE as err:
             # No valid footer: a recording cut off (power loss, crash). Read what is there.
@@ -111,7 +112,7 @@ class McapLog:
         stats = self._scan_records()
         out = []
         for cid, channel in sorted(self._channels.items()):
-            count, start, end = stats.get(cid, [0, None, None])
+            count, start, end = stats.get(cid, (0, None, None))
             schema = self._schemas.get(channel.schema_id)
             tname = _type_name(channel, schema)
             out.append(
@@ -120,7 +121,7 @@ class McapLog:
                     type=tname,
                     canonical_type=canonical_type(tname),
                     encoding=channel.message_encoding,
-                    count=count,
+                    count=int(count or 0),
                     start_ns=start,
                     end_ns=end,
                     source=str(self.path),
@@ -175,8 +176,8 @@ class McapLog:
             try:
                 for _schema, channel, message in reader.iter_messages(
                     topics=sorted(topic_set) if topic_set is not None else None,
-                    start_time=start_ns,
-                    end_time=end_ns,
+                    starting_at=start_ns,
+                    ending_before=end_ns,
                     log_time_order=log_time_order,
                 ):
                     yield channel, message
@@ -206,7 +207,9 @@ class McapLog:
     ) -> Iterator[tuple[Channel, Message]]:
         reader = NonSeekingReader(stream, validate_crcs=True)
         count = 0
-        it = reader.iter_messages(topics=sorted(topic_set) if topic_set is not None else None)
+        it = reader.iter_messages(
+            topics=sorted(topic_set) if topic_set is not None else None, log_time_order=False
+        )
         while True:
             try:
                 schema, channel, message = next(it)

@@ -1,0 +1,137 @@
+"""Reading logloc's own MCAP output back: */logloc/<leaf> channels, metadata, attachments."""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import McapReader, make_reader
+from mcap_ros2.decoder import DecoderFactory
+from numpy.typing import NDArray
+
+from logloc.errors import LogReadError
+from logloc.io._msg import get
+from logloc.io.topics import LOGLOC_SEGMENT
+
+log = logging.getLogger(__name__)
+
+# What the mcap reader and its decompressors raise on a corrupt or truncated file.
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, struct.error, EOFError, ValueError, KeyError, RuntimeError,
+)
+try:
+    from zstandard import ZstdError
+
+    _READ_ERRORS = (*_READ_ERRORS, ZstdError)
+except ImportError:  # pragma: no cover - zstandard is optional for mcap
+    pass
+
+
+def _open(path: Path) -> IO[bytes]:
+    try:
+        return open(path, "rb")
+    except OSError as err:
+        raise LogReadError(f"{path}: cannot open: {err.strerror or err}") from err
+
+
+def _fail(path: Path, err: BaseException) -> LogReadError:
+    return LogReadError(f"{path}: not a readable MCAP file: {type(err).__name__}: {err}")
+
+
+def _namespace(topic: str, leaf: str) -> str | None:
+    suffix = f"/{LOGLOC_SEGMENT}/{leaf}"
+    if not topic.endswith(suffix):
+        return None
+    return topic[: -len(suffix)] or "/"
+
+
+def read_logloc_channels(
+    path: str | os.PathLike[str], leaf: str
+) -> Iterator[tuple[str, int, Any]]:
+    """Yield (namespace, log_time_ns, decoded message) for every ``*/logloc/<leaf>`` topic.
+
+    Messages of all matching namespaces come merged in log-time order, decoded by
+    mcap_ros2 from the schemas embedded in the file.
+
+    Raises:
+        LogReadError: if the file is missing, not MCAP, corrupt or truncated.
+    """
+    path = Path(path)
+    factory = DecoderFactory()
+    decoders: dict[int, Callable[[bytes], Any]] = {}
+    with _open(path) as stream:
+        try:
+            reader: McapReader = make_reader(stream)
+            summary = reader.get_summary()
+            topics: list[str] | None = None
+            if summary is not None:
+                topics = [
+                    c.topic for c in summary.channels.values() if _namespace(c.topic, leaf)
+                ]
+                if not topics:
+                    return
+            for schema, channel, message in reader.iter_messages(topics=topics):
+                namespace = _namespace(channel.topic, leaf)
+                if namespace is None:
+                    continue
+                decoder = decoders.get(channel.id)
+                if decoder is None:
+                    found = factory.decoder_for(channel.message_encoding, schema)
+                    if found is None:
+                        raise LogReadError(
+                            f"{path}: channel {channel.topic} is not ros2msg/cdr "
+                            f"(message encoding {channel.message_encoding!r})"
+                        )
+                    decoder = decoders[channel.id] = found
+                yield namespace, int(message.log_time), decoder(message.data)
+        except LogReadError:
+            raise
+        except _READ_ERRORS as err:
+            raise _fail(path, err) from err
+
+
+def read_metadata(path: str | os.PathLike[str], name: str) -> dict[str, str] | None:
+    """The metadata record called ``name`` (the last one if repeated), or None.
+
+    Raises:
+        LogReadError: if the file is missing, not MCAP, corrupt or truncated.
+    """
+    path = Path(path)
+    found: dict[str, str] | None = None
+    with _open(path) as stream:
+        try:
+            for record in make_reader(stream).iter_metadata():
+                if record.name == name:
+                    found = dict(record.metadata)
+        except _READ_ERRORS as err:
+            raise _fail(path, err) from err
+    return found
+
+
+def read_attachment(path: str | os.PathLike[str], name: str) -> bytes | None:
+    """The data of the attachment called ``name`` (the last one if repeated), or None.
+
+    Raises:
+        LogReadError: if the file is missing, not MCAP, corrupt or truncated.
+    """
+    path = Path(path)
+    found: bytes | None = None
+    with _open(path) as stream:
+        try:
+            for record in make_reader(stream).iter_attachments():
+                if record.name == name:
+                    found = bytes(record.data)
+        except _READ_ERRORS as err:
+            raise _fail(path, err) from err
+    return found
+
+
+def descriptor_vector(msg: Any) -> NDArray[np.float32]:
+    """The float32 vector of a decoded GlobalDescriptor (any decoding library)."""
+    return np.asarray(get(msg, "data"), dtype=np.float32).reshape(-1)

@@ -1,0 +1,447 @@
+"""MCAP output: McapOut writes logloc's ROS 2 (CDR, embedded ros2msg) channels to a new file."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.resources
+import logging
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import numpy as np
+from mcap.records import Schema
+from mcap.writer import CompressionType
+from mcap_ros2.writer import Writer as Ros2Writer
+from numpy.typing import ArrayLike, NDArray
+
+from logloc import __version__
+from logloc.errors import DescriptorError, UsageError
+from logloc.io.atomic import atomic_path
+from logloc.io.topics import logloc_topic
+from logloc.types import Pose
+
+log = logging.getLogger(__name__)
+
+PROFILE = "ros2"
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+
+GLOBAL_DESCRIPTOR = "logloc_msgs/msg/GlobalDescriptor"
+LOCALIZATION = "logloc_msgs/msg/Localization"
+IMAGE = "sensor_msgs/msg/Image"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+
+DESCRIPTOR_LEAF = "descriptor"
+LOCALIZATION_LEAF = "localization"
+SEMANTIC_LEAF = "semantic"
+MAP_POSE_LEAF = "map_pose"
+POSE_LEAF = "pose"
+
+# How ROS 2 (rosbag2's MCAP storage) and mcap_ros2 join a definition with its dependencies.
+MSGDEF_SEPARATOR = "=" * 80 + "\n"
+
+# Definitions of the standard ROS 2 types logloc's messages use, field lines only, so the
+# files decode with no ROS install. They match the wire layout of the ROS 2 interfaces.
+_STANDARD_MSGDEFS: dict[str, str] = {
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+    "sensor_msgs/Image": (
+        "std_msgs/Header header\n"
+        "uint32 height\n"
+        "uint32 width\n"
+        "string encoding\n"
+        "uint8 is_bigendian\n"
+        "uint32 step\n"
+        "uint8[] data\n"
+    ),
+}
+_LOGLOC_PACKAGE = "logloc_msgs"
+_PRIMITIVES = frozenset(
+    {
+        "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+        "int32", "uint32", "int64", "uint64", "string", "wstring",
+    }
+)
+_ARRAY_OR_BOUND = re.compile(r"(\[[^\]]*\]|<=\d+)")
+
+_INT32_MAX = 2**31 - 1
+_NS = 1_000_000_000
+
+
+def _short_name(datatype: str) -> str:
+    """'pkg/msg/Type' -> 'pkg/Type'."""
+    parts = datatype.split("/")
+    return f"{parts[0]}/{parts[-1]}"
+
+
+def msg_file_text(datatype: str) -> str:
+    """The text of a logloc_msgs .msg file shipped inside the package.
+
+    Raises:
+        UsageError: if ``datatype`` is not a logloc_msgs type that logloc ships.
+    """
+    pkg, _, name = _short_name(datatype).partition("/")
+    if pkg != _LOGLOC_PACKAGE:
+        raise UsageError(f"{datatype!r} is not a {_LOGLOC_PACKAGE} message type")
+    res = importlib.resources.files("logloc.schemas").joinpath(_LOGLOC_PACKAGE, "msg", f"{name}.msg")
+    try:
+        return res.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UsageError(f"no message definition {name}.msg in logloc/schemas") from None
+
+
+def _own_text(short: str) -> str:
+    if short in _STANDARD_MSGDEFS:
+        return _STANDARD_MSGDEFS[short]
+    return msg_file_text(short)
+
+
+def _field_types(short: str, text: str) -> list[str]:
+    """The complex types a definition's fields refer to, as 'pkg/Type', in order."""
+    pkg = short.split("/")[0]
+    out: list[str] = []
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        typ = _ARRAY_OR_BOUND.sub("", line.split()[0])
+        if typ in _PRIMITIVES:
+            continue
+        if "/" not in typ:
+            typ = f"{pkg}/{typ}"
+        out.append(_short_name(typ))
+    return out
+
+
+def full_msgdef(datatype: str) -> str:
+    """The definition of ``datatype`` with its dependencies appended, as ROS 2 embeds it.
+
+    The type's own text comes first, then each type it depends on (depth-first, each once)
+    after a line of 80 '=' and a 'MSG: pkg/Type' line.
+    """
+    short = _short_name(datatype)
+    order: list[str] = []
+
+    def visit(name: str) -> None:
+        for dep in _field_types(name, _own_text(name)):
+            if dep != short and dep not in order:
+                order.append(dep)
+                visit(dep)
+
+    visit(short)
+    text = _own_text(short)
+    for dep in order:
+        text = text.rstrip("\n") + "\n" + MSGDEF_SEPARATOR + f"MSG: {dep}\n" + _own_text(dep)
+    return text
+
+
+def _compression() -> CompressionType:
+    # mcap compresses through optional modules; fall back rather than fail to write.
+    with contextlib.suppress(ImportError):
+        import zstandard  # noqa: F401
+
+        return CompressionType.ZSTD
+    with contextlib.suppress(ImportError):
+        import lz4.frame  # noqa: F401
+
+        return CompressionType.LZ4
+    log.warning("neither zstandard nor lz4 is installed: writing uncompressed MCAP chunks")
+    return CompressionType.NONE
+
+
+def _time(stamp_ns: int, what: str) -> dict[str, int]:
+    stamp_ns = int(stamp_ns)
+    sec, nanosec = divmod(stamp_ns, _NS)
+    if not 0 <= sec <= _INT32_MAX:
+        raise UsageError(f"{what}: stamp {stamp_ns} ns does not fit builtin_interfaces/Time")
+    return {"sec": sec, "nanosec": nanosec}
+
+
+def _header(stamp_ns: int, frame_id: str, what: str) -> dict[str, Any]:
+    return {"stamp": _time(stamp_ns, what), "frame_id": str(frame_id)}
+
+
+def ratio_confidence(distances: ArrayLike) -> float:
+    """Localization.confidence from ascending distances: 1 - d[0] / d[1], clipped to 0..1.
+
+    0 when there are fewer than two distances or d[1] is 0 (no evidence the best stands out).
+    """
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    if d.size < 2 or not d[1] > 0 or not np.isfinite(d[0]):
+        return 0.0
+    return float(np.clip(1.0 - d[0] / d[1], 0.0, 1.0))
+
+
+class McapOut:
+    """Writes one new MCAP file of logloc channels; the file appears only when complete.
+
+    Use as a context manager. On leaving it normally the file is finished and renamed onto
+    ``path``; on an exception nothing is left at ``path`` (nor any temporary file).
+    Channels and schemas are registered the first time a topic is written.
+
+    Args:
+        path: The output file. Its folder is created if missing.
+        metadata_name: When given, a metadata record of this name is written holding
+            logloc's provenance (``writer``, ``logloc_version``).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, metadata_name: str | None = None) -> None:
+        self.path = Path(path)
+        self._metadata_name = metadata_name
+        self._stack: contextlib.ExitStack | None = None
+        self._writer: Ros2Writer | None = None
+        self._schemas: dict[str, Schema] = {}
+        self._topic_types: dict[str, str] = {}
+        self.message_count = 0
+
+    def __enter__(self) -> McapOut:
+        if self._stack is not None:
+            raise UsageError(f"{self.path}: McapOut is already open")
+        stack = contextlib.ExitStack()
+        try:
+            tmp = stack.enter_context(atomic_path(self.path))
+            stream: IO[bytes] = stack.enter_context(open(tmp, "wb"))
+            self._writer = Ros2Writer(stream, compression=_compression())
+        except BaseException:
+            stack.close()
+            raise
+        self._stack = stack
+        if self._metadata_name is not None:
+            self.add_metadata(
+                self._metadata_name, {"writer": "logloc", "logloc_version": __version__}
+            )
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        stack, writer = self._stack, self._writer
+        self._stack = self._writer = None
+        if stack is None:
+            return
+        if exc is None:
+            try:
+                assert writer is not None
+                writer.finish()
+            except BaseException as err:
+                # Let atomic_path see the failure so it removes the half-written file.
+                stack.__exit__(type(err), err, err.__traceback__)
+                raise
+            stack.close()
+            log.info("wrote %s (%d messages)", self.path, self.message_count)
+        else:
+            stack.__exit__(exc_type, exc, tb)
+
+    def _require_writer(self) -> Ros2Writer:
+        if self._writer is None:
+            raise UsageError(f"{self.path}: McapOut is not open; use it in a 'with' block")
+        return self._writer
+
+    def _write(self, topic: str, datatype: str, message: dict[str, Any], log_time_ns: int) -> None:
+        writer = self._require_writer()
+        known = self._topic_types.get(topic)
+        if known is not None and known != datatype:
+            raise UsageError(
+                f"{self.path}: topic {topic} already holds {known}, cannot write {datatype}"
+            )
+        schema = self._schemas.get(datatype)
+        if schema is None:
+            schema = writer.register_msgdef(datatype, full_msgdef(datatype))
+            self._schemas[datatype] = schema
+        self._topic_types[topic] = datatype
+        log_time_ns = int(log_time_ns)
+        writer.write_message(
+            topic, schema, message, log_time=log_time_ns, publish_time=log_time_ns
+        )
+        self.message_count += 1
+
+    def write_descriptor(
+        self,
+        namespace: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        source_topic: str,
+        method: str,
+        metric: str,
+        vector: NDArray[np.float32],
+    ) -> None:
+        """Write a GlobalDescriptor to ``<namespace>/logloc/descriptor``.
+
+        Raises:
+            DescriptorError: if the vector is not 1-D or not finite.
+        """
+        topic = logloc_topic(namespace, DESCRIPTOR_LEAF)
+        vec = np.asarray(vector, dtype=np.float32)
+        if vec.ndim != 1:
+            raise DescriptorError(f"{topic}: descriptor must be 1-D, got shape {vec.shape}")
+        if not np.all(np.isfinite(vec)):
+            raise DescriptorError(f"{topic}: descriptor at stamp {stamp_ns} has NaN or inf")
+        msg = {
+            "header": _header(stamp_ns, frame_id, topic),
+            "source_topic": source_topic,
+            "method": method,
+            "metric": metric,
+            "dim": int(vec.size),
+            "data": vec.tolist(),
+        }
+        self._write(topic, GLOBAL_DESCRIPTOR, msg, log_time_ns)
+
+    def write_pose(
+        self,
+        topic: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        world_from_camera: Pose,
+    ) -> None:
+        """Write a PoseStamped whose header.frame_id is the world frame the pose maps into."""
+        q_w, q_x, q_y, q_z = (float(v) for v in world_from_camera.q_wxyz)
+        t_x, t_y, t_z = (float(v) for v in world_from_camera.t_xyz)
+        msg = {
+            "header": _header(stamp_ns, frame_id, topic),
+            "pose": {
+                "position": {"x": t_x, "y": t_y, "z": t_z},
+                "orientation": {"x": q_x, "y": q_y, "z": q_z, "w": q_w},
+            },
+        }
+        self._write(topic, POSE_STAMPED, msg, log_time_ns)
+
+    def write_localization(
+        self,
+        namespace: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        source_topic: str,
+        map_camera: str,
+        matched_stamps_ns: Sequence[int],
+        distances: ArrayLike,
+        matched_positions: ArrayLike,
+        confidence: float,
+        method: str,
+    ) -> None:
+        """Write a Localization to ``<namespace>/logloc/localization``.
+
+        ``matched_positions`` is (k, 3), one world camera centre per matched stamp.
+        See :func:`ratio_confidence` for the documented meaning of ``confidence``.
+
+        Raises:
+            UsageError: if the k of stamps, distances and positions differ, or confidence
+                is outside 0..1.
+        """
+        topic = logloc_topic(namespace, LOCALIZATION_LEAF)
+        dist = np.asarray(distances, dtype=np.float32).reshape(-1)
+        pos = np.asarray(matched_positions, dtype=np.float64)
+        if pos.size == 0:
+            pos = pos.reshape(0, 3)
+        k = len(matched_stamps_ns)
+        if dist.size != k or pos.shape != (k, 3):
+            raise UsageError(
+                f"{topic}: {k} matched stamps need {k} distances and ({k}, 3) positions, "
+                f"got {dist.size} distances and positions of shape {pos.shape}"
+            )
+        if not 0.0 <= float(confidence) <= 1.0:
+            raise UsageError(f"{topic}: confidence {confidence} is outside 0..1")
+        msg = {
+            "header": _header(stamp_ns, frame_id, topic),
+            "source_topic": source_topic,
+            "map_camera": map_camera,
+            "matched_stamps": [_time(s, topic) for s in matched_stamps_ns],
+            "distances": dist.tolist(),
+            "matched_positions": [{"x": p[0], "y": p[1], "z": p[2]} for p in pos.tolist()],
+            "confidence": float(confidence),
+            "method": method,
+        }
+        self._write(topic, LOCALIZATION, msg, log_time_ns)
+
+    def _write_image(
+        self,
+        topic: str,
+        encoding: str,
+        channels: int,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        image: NDArray[np.uint8],
+    ) -> None:
+        arr = np.asarray(image)
+        want = "(H, W)" if channels == 1 else f"(H, W, {channels})"
+        shape_ok = arr.ndim == 2 if channels == 1 else (arr.ndim == 3 and arr.shape[2] == channels)
+        if arr.dtype != np.uint8 or not shape_ok:
+            raise UsageError(
+                f"{topic}: {encoding} image must be a {want} uint8 array, "
+                f"got {arr.dtype} {arr.shape}"
+            )
+        height, width = int(arr.shape[0]), int(arr.shape[1])
+        msg = {
+            "header": _header(stamp_ns, frame_id, topic),
+            "height": height,
+            "width": width,
+            "encoding": encoding,
+            "is_bigendian": 0,
+            "step": width * channels,
+            "data": np.ascontiguousarray(arr).tobytes(),
+        }
+        self._write(topic, IMAGE, msg, log_time_ns)
+
+    def write_mono8(
+        self,
+        topic: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        image: NDArray[np.uint8],
+    ) -> None:
+        """Write an (H, W) uint8 image (e.g. semantic class ids) as a mono8 sensor_msgs/Image."""
+        self._write_image(topic, "mono8", 1, log_time_ns, stamp_ns, frame_id, image)
+
+    def write_rgb8(
+        self,
+        topic: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        image: NDArray[np.uint8],
+    ) -> None:
+        """Write an (H, W, 3) uint8 RGB image as an rgb8 sensor_msgs/Image."""
+        self._write_image(topic, "rgb8", 3, log_time_ns, stamp_ns, frame_id, image)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record (string keys and values)."""
+        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise UsageError(f"{self.path}: metadata {name!r} has non-string entries {bad}")
+        self._require_writer().add_metadata(name, dict(data))
+
+    def add_attachment(
+        self,
+        name: str,
+        data: bytes,
+        media_type: str = "application/octet-stream",
+        log_time_ns: int = 0,
+    ) -> None:
+        """Write an attachment (a named blob, e.g. a map's index or a config file)."""
+        self._require_writer().add_attachment(
+            create_time=0,
+            log_time=int(log_time_ns),
+            name=name,
+            media_type=media_type,
+            data=bytes(data),
+        )

@@ -1,0 +1,251 @@
+"""The benchmark pose file: write and read 'vl' (visuallocalization.net) and 'tum' lines.
+
+vl:  ``<camera>/<stamp_us>.jpg qw qx qy qz tx ty tz``, (q, t) camera_from_world (t = -R·C).
+tum: ``stamp_s tx ty tz qx qy qz qw``, world_from_camera, one camera per file.
+
+TUM lines have no camera column, so entries of more than one camera are written one file
+per camera, ``<stem>.<camera><suffix>`` beside the given path (no combined file), and
+:func:`read_poses` on the given path reads those files back.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+
+import numpy as np
+
+from logloc.errors import LoglocError, UsageError
+from logloc.io.atomic import atomic_path
+from logloc.types import Pose
+
+log = logging.getLogger(__name__)
+
+FORMATS = ("vl", "tum")
+_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+__all__ = ["FORMATS", "PoseFileEntry", "PoseFileError", "read_poses", "tum_paths", "write_poses"]
+
+
+class PoseFileError(LoglocError):
+    """A pose file is missing or has a line that is not a pose."""
+
+
+@dataclass(frozen=True)
+class PoseFileEntry:
+    """One image's pose: the camera's name, the image header stamp, world_from_camera."""
+
+    camera: str
+    stamp_ns: int
+    world_from_camera: Pose
+
+    @property
+    def stamp_us(self) -> int:
+        return self.stamp_ns // 1000
+
+    @property
+    def name(self) -> str:
+        """'<camera>/<stamp_us>.jpg' (integer microseconds, floored), as the benchmark names it."""
+        return f"{self.camera}/{self.stamp_us}.jpg" if self.camera else f"{self.stamp_us}.jpg"
+
+
+def _num(v: float) -> str:
+    # repr is the shortest string that parses back to the same double: exact round trips.
+    return repr(float(v))
+
+
+def _stamp_s(stamp_ns: int) -> str:
+    """Seconds with 9 decimals, from integer arithmetic so no digit is lost to floats."""
+    sign = "-" if stamp_ns < 0 else ""
+    s, ns = divmod(abs(stamp_ns), 1_000_000_000)
+    return f"{sign}{s}.{ns:09d}"
+
+
+def _camera_file_part(camera: str) -> str:
+    return camera.replace("/", "_") or "camera"
+
+
+def tum_paths(path: str | os.PathLike[str], cameras: Iterable[str]) -> dict[str, Path]:
+    """The file each camera's TUM lines go to: ``path`` for one camera, else one per camera."""
+    path = Path(path)
+    names = sorted(set(cameras))
+    if len(names) <= 1:
+        return dict.fromkeys(names, path)
+    return {c: path.with_name(f"{path.stem}.{_camera_file_part(c)}{path.suffix}") for c in names}
+
+
+def _check_camera(camera: str) -> None:
+    if any(ch.isspace() for ch in camera):
+        raise PoseFileError(f"camera name {camera!r} has whitespace; a pose file line cannot hold it")
+
+
+def _vl_line(e: PoseFileEntry) -> str:
+    camera_from_world = e.world_from_camera.inverse()
+    values = [*camera_from_world.q_wxyz, *camera_from_world.t_xyz]
+    return " ".join([e.name, *(_num(v) for v in values)])
+
+
+def _tum_line(e: PoseFileEntry) -> str:
+    q = e.world_from_camera.q_wxyz
+    values = [*e.world_from_camera.t_xyz, q[1], q[2], q[3], q[0]]
+    return " ".join([_stamp_s(e.stamp_ns), *(_num(v) for v in values)])
+
+
+def _write_lines(path: Path, lines: list[str]) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+
+
+def write_poses(
+    path: str | os.PathLike[str], entries: Iterable[PoseFileEntry], fmt: str = "vl"
+) -> list[Path]:
+    """Write a pose file (atomically) and return the paths written.
+
+    ``fmt="vl"`` writes one file, lines sorted by (camera, stamp). ``fmt="tum"`` writes
+    ``path`` when all entries share one camera, else one file per camera named
+    ``<stem>.<camera><suffix>`` ('/' in a camera name becomes '_') and no file at ``path``.
+    Numbers are written at full double precision.
+
+    Raises:
+        UsageError: unknown ``fmt``.
+        PoseFileError: a camera name holds whitespace.
+    """
+    if fmt not in FORMATS:
+        raise UsageError(f"unknown pose format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    path = Path(path)
+    items = sorted(entries, key=lambda e: (e.camera, e.stamp_ns))
+    for camera in {e.camera for e in items}:
+        _check_camera(camera)
+    if fmt == "vl":
+        names = [e.name for e in items]
+        if len(set(names)) != len(names):
+            log.warning("%s: %d images share a name with another (same camera and microsecond)",
+                        path, len(names) - len(set(names)))
+        _write_lines(path, [_vl_line(e) for e in items])
+        return [path]
+    targets = tum_paths(path, (e.camera for e in items))
+    if not targets:
+        _write_lines(path, [])
+        return [path]
+    written = []
+    for camera, target in targets.items():
+        _write_lines(target, [_tum_line(e) for e in items if e.camera == camera])
+        written.append(target)
+    return written
+
+
+def _floats(path: Path, lineno: int, tokens: list[str]) -> list[float]:
+    try:
+        values = [float(t) for t in tokens]
+    except ValueError as err:
+        raise PoseFileError(f"{path}:{lineno}: not a number in {' '.join(tokens)!r}") from err
+    if not all(math.isfinite(v) for v in values):
+        raise PoseFileError(f"{path}:{lineno}: non-finite number in {' '.join(tokens)!r}")
+    return values
+
+
+def _pose(path: Path, lineno: int, q_wxyz: list[float], t_xyz: list[float]) -> Pose:
+    try:
+        return Pose(np.array(q_wxyz), np.array(t_xyz))
+    except ValueError as err:
+        raise PoseFileError(f"{path}:{lineno}: bad quaternion {q_wxyz}: {err}") from err
+
+
+def _parse_vl(path: Path, lineno: int, tokens: list[str]) -> PoseFileEntry:
+    if len(tokens) != 8:
+        raise PoseFileError(
+            f"{path}:{lineno}: expected '<camera>/<stamp_us>.jpg qw qx qy qz tx ty tz' "
+            f"(8 fields), got {len(tokens)}"
+        )
+    name = tokens[0]
+    camera, _, base = name.rpartition("/")
+    stem = base.rsplit(".", 1)[0]
+    try:
+        stamp_us = int(stem)
+    except ValueError as err:
+        raise PoseFileError(
+            f"{path}:{lineno}: image name {name!r} has no integer microsecond stem"
+        ) from err
+    v = _floats(path, lineno, tokens[1:])
+    camera_from_world = _pose(path, lineno, v[0:4], v[4:7])
+    return PoseFileEntry(camera, stamp_us * 1000, camera_from_world.inverse())
+
+
+def _parse_tum(path: Path, lineno: int, tokens: list[str], camera: str) -> PoseFileEntry:
+    if len(tokens) != 8:
+        raise PoseFileError(
+            f"{path}:{lineno}: expected 'stamp_s tx ty tz qx qy qz qw' (8 fields), "
+            f"got {len(tokens)}"
+        )
+    try:
+        stamp = Decimal(tokens[0])
+        stamp_ns = int((stamp * 1_000_000_000).to_integral_value())
+    except (InvalidOperation, ValueError) as err:
+        raise PoseFileError(f"{path}:{lineno}: bad time stamp {tokens[0]!r}") from err
+    v = _floats(path, lineno, tokens[1:])
+    world_from_camera = _pose(path, lineno, [v[6], v[3], v[4], v[5]], v[0:3])
+    return PoseFileEntry(camera, stamp_ns, world_from_camera)
+
+
+def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise PoseFileError(f"{path}: pose file not found") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise PoseFileError(f"{path}: cannot read pose file: {err}") from err
+    out = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            out.append((lineno, s.split()))
+    return out
+
+
+def _camera_from_file_name(path: Path) -> str:
+    """'poses.cam0.txt' -> 'cam0' (the per-camera TUM naming); 'poses.txt' -> ''."""
+    stem = path.stem
+    return stem.rsplit(".", 1)[1] if "." in stem else ""
+
+
+def read_poses(
+    path: str | os.PathLike[str], fmt: str | None = None, camera: str | None = None
+) -> list[PoseFileEntry]:
+    """Read a pose file, in file order.
+
+    ``fmt`` None detects it from the first data line (a first field ending in .jpg, .jpeg or
+    .png is vl, anything else tum). Blank lines and '#' comments are skipped. vl names may
+    hold extra path parts: the camera is everything before the last '/', the stamp the stem.
+    TUM has no camera column: ``camera`` names it, else it is taken from a
+    ``<stem>.<camera><suffix>`` file name, else "". When ``path`` does not exist but
+    per-camera TUM files written for it do, those are read (cameras in name order).
+
+    Raises:
+        UsageError: unknown ``fmt``.
+        PoseFileError: the file is missing or unreadable, or a line is malformed (the
+            message names the file and line number).
+    """
+    if fmt is not None and fmt not in FORMATS:
+        raise UsageError(f"unknown pose format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    path = Path(path)
+    if not path.exists() and fmt in (None, "tum"):
+        siblings = sorted(path.parent.glob(f"{path.stem}.*{path.suffix}"))
+        if siblings:
+            out: list[PoseFileEntry] = []
+            for sib in siblings:
+                out.extend(read_poses(sib, "tum", camera))
+            return out
+    lines = _data_lines(path)
+    if not lines:
+        return []
+    if fmt is None:
+        fmt = "vl" if lines[0][1][0].lower().endswith(_IMAGE_SUFFIXES) else "tum"
+    if fmt == "vl":
+        return [_parse_vl(path, n, tokens) for n, tokens in lines]
+    tum_camera = _camera_from_file_name(path) if camera is None else camera
+    return [_parse_tum(path, n, tokens, tum_camera) for n, tokens in lines]

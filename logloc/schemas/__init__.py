@@ -1,0 +1,1 @@
+"""Message definitions (ros2msg) that logloc embeds in the MCAP files it writes."""
