@@ -23,7 +23,7 @@ class Pose:
     t_xyz: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        q = quat_normalize(self.q_wxyz)
+        q = quat_normalize(np.asarray(self.q_wxyz, dtype=np.float64).reshape(4))
         t = np.asarray(self.t_xyz, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(t)):
             raise ValueError(f"translation is not finite: {t}")

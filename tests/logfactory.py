@@ -192,7 +192,7 @@ def _fox_time(ns: int) -> dict[str, int]:
 
 def _write_foxglove(path: Path, spec: LogSpec) -> None:
     import foxglove
-    from foxglove.schemas import (
+    from foxglove.messages import (
         CameraCalibration,
         CompressedImage,
         FrameTransform,

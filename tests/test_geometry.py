@@ -172,7 +172,6 @@ def test_pose_allclose_treats_q_and_minus_q_alike() -> None:
     assert not Pose.identity().allclose(Pose(qz(1e-3), np.zeros(3)))
 
 
-@pytest.mark.xfail(strict=True, reason="Pose does not check that q_wxyz has 4 values (bug)")
 def test_pose_rejects_a_three_value_quaternion() -> None:
     with pytest.raises(ValueError):
         Pose(np.array([1.0, 0.0, 0.0]), np.zeros(3))

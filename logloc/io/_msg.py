@@ -7,6 +7,7 @@ helpers, so it never cares which library decoded a message.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Mapping
 from typing import Any
 
@@ -74,8 +75,8 @@ def stamp_to_ns(stamp: Any) -> int:
     """
     if stamp is None:
         return 0
-    if isinstance(stamp, int):
-        return stamp
+    if isinstance(stamp, numbers.Integral):
+        return int(stamp)
     for s_name, n_name in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos"), ("sec", "nsec")):
         s = get(stamp, s_name)
         n = get(stamp, n_name)

@@ -402,7 +402,7 @@ class Log:
                 return None
             fid = _msg.frame_id(msg)
             pose = resolver.pose(cam, fid, stamp) if resolver is not None else None
-            if pose is None:
+            if pose is None and resolver is not None:
                 st.without_pose += 1
                 if require_pose:
                     return None

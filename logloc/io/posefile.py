@@ -56,7 +56,7 @@ class PoseFileEntry:
 
 def _num(v: float) -> str:
     # repr is the shortest string that parses back to the same double: exact round trips.
-    return repr(float(v))
+    return repr(float(v) + 0.0)  # + 0.0 turns -0.0 into 0.0
 
 
 def _stamp_s(stamp_ns: int) -> str:

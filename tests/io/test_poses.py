@@ -236,6 +236,9 @@ def test_tf_lookup_many_matches_lookup() -> None:
         assert (got is None) == (one is None)
         assert got is None or one is None or got.allclose(one)
     assert [p is None for p in many] == [True, False, False, False, False, True]
+    valid, q, t = tf.lookup_arrays("world", "camera", stamps, None)
+    assert list(valid) == [p is not None for p in many]
+    assert Pose(q[3], t[3]).allclose(many[3])  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- messages

@@ -1,0 +1,168 @@
+"""The map database: per camera, map-image stamps, world_from_camera poses and descriptors.
+
+On disk a map is an MCAP log (see README "Map log"): per camera a descriptor channel and a
+map_pose channel, a metadata record ``logloc.map`` and the descriptor method's fitted state
+as the attachment ``logloc/method.npz``. Loading parses the channels with a fast CDR reader.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc.descriptors import DescriptorMethod, load_method
+from logloc.errors import LoglocError, MapError
+from logloc.geometry import quat_to_matrix
+from logloc.io._cdr import parse_global_descriptor, parse_pose_stamped
+from logloc.io.topics import LOGLOC_SEGMENT
+from logloc.types import Pose
+
+log = logging.getLogger(__name__)
+
+MAP_METADATA = "logloc.map"
+METHOD_ATTACHMENT = "logloc/method.npz"
+MAP_FORMAT_VERSION = "1"
+
+
+@dataclass
+class MapCamera:
+    """All map images of one camera, row i of every array is image i (sorted by stamp)."""
+
+    name: str
+    namespace: str
+    stamps_ns: NDArray[np.int64]
+    positions: NDArray[np.float64]  # (N, 3) camera centres, world frame
+    quats_wxyz: NDArray[np.float64]  # (N, 4) world_from_camera rotations
+    descriptors: NDArray[np.float32]  # (N, D)
+    world_frame: str = "world"
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+    def world_from_camera(self, i: int) -> Pose:
+        return Pose(self.quats_wxyz[i], self.positions[i])
+
+    def rotations(self) -> NDArray[np.float64]:
+        return quat_to_matrix(self.quats_wxyz)
+
+
+@dataclass
+class MapDB:
+    """A loaded map: the method that made it, and its cameras."""
+
+    path: Path
+    method: DescriptorMethod
+    method_id: str
+    metric: str
+    dim: int
+    cameras: dict[str, MapCamera]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return sum(len(c) for c in self.cameras.values())
+
+    def camera(self, name: str) -> MapCamera:
+        cam = self.cameras.get(name)
+        if cam is None:
+            choices = ", ".join(sorted(self.cameras)) or "none"
+            raise MapError(f"{self.path}: query camera '{name}' is missing from the map (map cameras: {choices})")
+        return cam
+
+
+def _namespace_of(topic: str, leaf: str) -> str | None:
+    suffix = f"/{LOGLOC_SEGMENT}/{leaf}"
+    if not topic.endswith(suffix):
+        return None
+    return topic[: -len(suffix)] or "/"
+
+
+def load_map(path: str | Path) -> MapDB:
+    """Read a map log written by build_map.
+
+    Raises:
+        MapError: the file is not a logloc map, or its channels disagree.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    if not path.is_file():
+        raise MapError(f"{path}: no such map file")
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            meta_rec: dict[str, str] | None = None
+            state: bytes | None = None
+            for m in reader.iter_metadata():
+                if m.name == MAP_METADATA:
+                    meta_rec = dict(m.metadata)
+            if meta_rec is None:
+                raise MapError(f"{path}: not a logloc map (no '{MAP_METADATA}' metadata record)")
+            for a in reader.iter_attachments():
+                if a.name == METHOD_ATTACHMENT:
+                    state = bytes(a.data)
+            desc: dict[str, dict[int, NDArray[np.float32]]] = {}
+            poses: dict[str, dict[int, tuple[tuple[float, ...], tuple[float, ...], str]]] = {}
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                ns = _namespace_of(channel.topic, "descriptor")
+                if ns is not None:
+                    rec = parse_global_descriptor(message.data)
+                    desc.setdefault(ns, {})[rec.stamp_ns] = rec.vector
+                    continue
+                ns = _namespace_of(channel.topic, "map_pose")
+                if ns is not None:
+                    p = parse_pose_stamped(message.data)
+                    poses.setdefault(ns, {})[p.stamp_ns] = (p.t_xyz, p.q_xyzw, p.frame_id)
+    except LoglocError:
+        raise
+    except (McapError, ValueError, OSError, EOFError) as err:
+        raise MapError(f"{path}: cannot read map: {err}") from err
+    if state is None:
+        raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)")
+    method = load_method(state)
+    cam_meta = {c["namespace"]: c for c in json.loads(meta_rec.get("cameras", "[]"))}
+    cameras: dict[str, MapCamera] = {}
+    for ns, by_stamp in sorted(desc.items()):
+        pose_by_stamp = poses.get(ns, {})
+        stamps = sorted(s for s in by_stamp if s in pose_by_stamp)
+        if len(stamps) != len(by_stamp):
+            log.warning("%s: %s: %d descriptors without a map pose ignored", path, ns, len(by_stamp) - len(stamps))
+        if not stamps:
+            continue
+        name = cam_meta.get(ns, {}).get("name") or ns.strip("/").split("/")[-1]
+        t = np.array([pose_by_stamp[s][0] for s in stamps], dtype=np.float64)
+        q_xyzw = np.array([pose_by_stamp[s][1] for s in stamps], dtype=np.float64)
+        cameras[name] = MapCamera(
+            name=name,
+            namespace=ns,
+            stamps_ns=np.array(stamps, dtype=np.int64),
+            positions=t,
+            quats_wxyz=q_xyzw[:, [3, 0, 1, 2]],
+            descriptors=np.stack([by_stamp[s] for s in stamps]).astype(np.float32, copy=False),
+            world_frame=pose_by_stamp[stamps[0]][2] or "world",
+        )
+    if not cameras:
+        raise MapError(f"{path}: map holds no posed images")
+    dims = {c.descriptors.shape[1] for c in cameras.values()}
+    if dims != {method.dim}:
+        raise MapError(f"{path}: descriptor dimension {sorted(dims)} does not match method {method.method_id} ({method.dim})")
+    meta: dict[str, Any] = dict(meta_rec)
+    for key in ("cameras", "sources"):
+        if key in meta:
+            meta[key] = json.loads(meta[key])
+    return MapDB(
+        path=path,
+        method=method,
+        method_id=meta_rec.get("method_id", method.method_id),
+        metric=meta_rec.get("metric", method.metric),
+        dim=method.dim,
+        cameras=cameras,
+        meta=meta,
+    )

@@ -1,0 +1,404 @@
+"""The public API: describe(), build_map(), localize(), evaluate(). The CLI calls these."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc import __version__
+from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, save_state
+from logloc.errors import LogReadError, MapError, UsageError
+from logloc.io.log import NO_POSES, Log, PoseSpec, open_log
+from logloc.io.mcap_out import McapOut, ratio_confidence
+from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
+from logloc.io.topics import logloc_topic
+from logloc.localize.search import NNIndex
+from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
+from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
+from logloc.types import ImageFrame, Pose
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[int, int | None], None]
+SYNTH_METADATA = "logloc.synth"
+DEFAULT_BATCH = 16
+DEFAULT_FIT_IMAGES = 200
+
+
+def _noop(done: int, total: int | None = None) -> None:
+    return None
+
+
+def _batched(frames: Iterable[ImageFrame], method: DescriptorMethod, batch_size: int) -> Iterator[tuple[ImageFrame, NDArray[np.float32]]]:
+    """(frame, descriptor) pairs, computing descriptors a batch at a time."""
+    batch: list[ImageFrame] = []
+    for f in frames:
+        batch.append(f)
+        if len(batch) >= batch_size:
+            yield from zip(batch, method.describe([b.image for b in batch]), strict=True)
+            batch = []
+    if batch:
+        yield from zip(batch, method.describe([b.image for b in batch]), strict=True)
+
+
+def _fit(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None, n_images: int, poses: PoseSpec) -> int:
+    """Fit the method on about ``n_images`` frames spread evenly over the log."""
+    total = sum(c.count for c in lg.select_cameras(cameras))
+    every = max(1, total // max(1, n_images))
+    images = [f.image for f in lg.frames(cameras, every_n=every, poses=poses)]
+    if not images:
+        raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on")
+    log.info("fitting %s on %d images", method.name, len(images))
+    method.fit(images)
+    return len(images)
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for p in files:
+        with p.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> None:
+    """Refuse an output that would overwrite an input: inputs are never modified."""
+    ins = {Path(p).resolve() for p in inputs}
+    for o in outputs:
+        if o is not None and Path(o).resolve() in ins:
+            raise UsageError(f"{o}: output would overwrite an input log; choose another name")
+
+
+def _total(lg: Log, cameras: Sequence[str] | None, every_n: int = 1) -> int:
+    return sum((c.count + every_n - 1) // every_n for c in lg.select_cameras(cameras))
+
+
+@dataclass
+class BuildMapSummary:
+    path: Path
+    method_id: str
+    frames: dict[str, int]
+    without_pose: int
+
+
+def build_map(
+    logs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    method: str | DescriptorMethod = DEFAULT_METHOD,
+    method_options: dict[str, Any] | None = None,
+    pose_topic: str | None = None,
+    world_frame: str | None = None,
+    cameras: Sequence[str] | None = None,
+    every_n: int = 1,
+    min_distance_m: float = 0.0,
+    fit_images: int = DEFAULT_FIT_IMAGES,
+    batch_size: int = DEFAULT_BATCH,
+    progress: ProgressFn = _noop,
+) -> BuildMapSummary:
+    """Make a map log from logs whose images have poses (several logs = several traversals).
+
+    Raises:
+        LogReadError: a log cannot be read or has no images.
+        MapError: no image has a pose.
+    """
+    if pose_topic and world_frame:
+        raise UsageError("give --pose-topic or --world-frame, not both")
+    out = Path(out)
+    _check_outputs(logs, out)
+    spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
+    m = method if isinstance(method, DescriptorMethod) else create_method(method, **(method_options or {}))
+    with open_log(logs) as lg:
+        cams = lg.select_cameras(cameras)
+        if m.needs_fit and not m.fitted:
+            _fit(m, lg, cameras, fit_images, spec)
+        counts: dict[str, int] = defaultdict(int)
+        total = _total(lg, cameras, every_n)
+        done = 0
+        with McapOut(out) as mo:
+            frames = lg.frames(cameras, every_n=every_n, min_distance_m=min_distance_m, poses=spec, require_pose=True)
+            world_frames: dict[str, str] = {}
+            for frame, vec in _batched(frames, m, batch_size):
+                assert frame.world_from_camera is not None
+                wf = world_frame or "world"
+                world_frames.setdefault(frame.camera, wf)
+                mo.write_descriptor(
+                    frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
+                    frame_id=frame.frame_id, source_topic=frame.topic, method=m.method_id,
+                    metric=m.metric, vector=vec,
+                )
+                mo.write_pose(
+                    logloc_topic(frame.namespace, "map_pose"), log_time_ns=frame.log_time_ns,
+                    stamp_ns=frame.stamp_ns, frame_id=wf, world_from_camera=frame.world_from_camera,
+                )
+                counts[frame.camera] += 1
+                done += 1
+                progress(done, total)
+            stats = lg.stats
+            if not counts:
+                raise MapError(
+                    f"{lg.name}: no image has a pose, so there is nothing to map "
+                    f"({stats.summary()}; pose sources: {', '.join(s.topic for s in lg.pose_sources()) or 'none'})"
+                )
+            sources = [{"path": str(p), "sha256": _file_sha256(Path(p))} for p in lg.paths]
+            mo.add_metadata(
+                MAP_METADATA,
+                {
+                    "format_version": MAP_FORMAT_VERSION,
+                    "logloc_version": __version__,
+                    "method": m.name,
+                    "method_id": m.method_id,
+                    "metric": m.metric,
+                    "dim": str(m.dim),
+                    "cameras": json.dumps(
+                        [{"name": c.name, "namespace": c.namespace, "topic": c.topic, "frames": counts.get(c.name, 0),
+                          "without_pose": stats.cameras[c.name].without_pose} for c in cams]
+                    ),
+                    "sources": json.dumps(sources),
+                    "frames": str(sum(counts.values())),
+                    "without_pose": str(stats.without_pose),
+                },
+            )
+            mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
+    log.info("map %s: %s", out, ", ".join(f"{k}: {v} images" for k, v in sorted(counts.items())))
+    return BuildMapSummary(out, m.method_id, dict(counts), stats.without_pose)
+
+
+@dataclass
+class DescribeSummary:
+    path: Path
+    method_id: str
+    frames: int
+
+
+def describe(
+    logs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    method: str | DescriptorMethod = DEFAULT_METHOD,
+    method_options: dict[str, Any] | None = None,
+    map_path: str | Path | None = None,
+    cameras: Sequence[str] | None = None,
+    every_n: int = 1,
+    fit_images: int = DEFAULT_FIT_IMAGES,
+    batch_size: int = DEFAULT_BATCH,
+    progress: ProgressFn = _noop,
+) -> DescribeSummary:
+    """Write a descriptor channel per camera into a new MCAP file.
+
+    A method that needs a fit takes its state from ``map_path`` (so descriptors compare with
+    that map's) or else is fitted on the logs themselves.
+    """
+    _check_outputs([*logs, *([map_path] if map_path else [])], out)
+    if map_path is not None:
+        mp = load_map(map_path)
+        if not isinstance(method, DescriptorMethod) and method not in (DEFAULT_METHOD, mp.method.name):
+            raise MapError(f"{map_path}: map was built with '{mp.method.name}', not '{method}'")
+        m = mp.method
+    else:
+        m = method if isinstance(method, DescriptorMethod) else create_method(method, **(method_options or {}))
+    n = 0
+    with open_log(logs) as lg:
+        if m.needs_fit and not m.fitted:
+            _fit(m, lg, cameras, fit_images, NO_POSES)
+        total = _total(lg, cameras, every_n)
+        with McapOut(out) as mo:
+            for frame, vec in _batched(lg.frames(cameras, every_n=every_n, poses=NO_POSES), m, batch_size):
+                mo.write_descriptor(
+                    frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
+                    frame_id=frame.frame_id, source_topic=frame.topic, method=m.method_id,
+                    metric=m.metric, vector=vec,
+                )
+                n += 1
+                progress(n, total)
+            mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
+    return DescribeSummary(Path(out), m.method_id, n)
+
+
+@dataclass
+class LocalizeSummary:
+    out: Path
+    poses: list[Path]
+    queries: dict[str, int] = field(default_factory=dict)
+
+
+def localize(
+    queries: Sequence[str | Path],
+    map_path: str | Path,
+    out: str | Path,
+    poses_path: str | Path,
+    *,
+    pose_format: str = "vl",
+    top_k: int = 5,
+    method: str | None = None,
+    cameras: Sequence[str] | None = None,
+    batch_size: int = DEFAULT_BATCH,
+    progress: ProgressFn = _noop,
+) -> LocalizeSummary:
+    """Give every query image the pose of its nearest map image; write pose channels,
+    localization channels and the pose file.
+
+    Raises:
+        MapError: the map is unreadable, made with another method, or lacks a query camera.
+        LogReadError: a query log is unreadable or has no images.
+    """
+    if top_k < 1:
+        raise UsageError(f"--top-k must be >= 1, got {top_k}")
+    if pose_format not in ("vl", "tum"):
+        raise UsageError(f"unknown pose format '{pose_format}'; choose one of: vl, tum")
+    _check_outputs([*queries, map_path], out, poses_path)
+    mp = load_map(map_path)
+    if method is not None and method != mp.method.name and method != mp.method_id:
+        raise MapError(
+            f"{map_path}: map was built with descriptor method '{mp.method_id}'; "
+            f"it cannot be queried with '{method}'"
+        )
+    m = mp.method
+    indexes: dict[str, NNIndex] = {}
+    entries: list[PoseFileEntry] = []
+    counts: dict[str, int] = defaultdict(int)
+    with open_log(queries) as lg:
+        cams = lg.select_cameras(cameras)
+        for c in cams:
+            cam = mp.camera(c.name)  # MapError names the missing camera before any work
+            indexes[c.name] = NNIndex(cam.descriptors, mp.metric)
+        total = _total(lg, cameras)
+        with McapOut(out) as mo:
+            pending: list[ImageFrame] = []
+
+            def flush() -> None:
+                vecs = m.describe([f.image for f in pending])
+                by_cam: dict[str, list[int]] = defaultdict(list)
+                for i, f in enumerate(pending):
+                    by_cam[f.camera].append(i)
+                results: dict[int, tuple[NDArray[np.float32], NDArray[np.int64]]] = {}
+                for name, rows in by_cam.items():
+                    d, idx = indexes[name].search(vecs[rows], top_k)
+                    for j, r in enumerate(rows):
+                        results[r] = (d[j], idx[j])
+                for i, f in enumerate(pending):
+                    d, idx = results[i]
+                    cam = mp.cameras[f.camera]
+                    best = int(idx[0])
+                    world_from_camera = cam.world_from_camera(best)
+                    mo.write_pose(
+                        logloc_topic(f.namespace, "pose"), log_time_ns=f.log_time_ns,
+                        stamp_ns=f.stamp_ns, frame_id=cam.world_frame, world_from_camera=world_from_camera,
+                    )
+                    mo.write_localization(
+                        f.namespace, log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns, frame_id=f.frame_id,
+                        source_topic=f.topic, map_camera=cam.name,
+                        matched_stamps_ns=[int(cam.stamps_ns[j]) for j in idx],
+                        distances=d.astype(np.float32), matched_positions=cam.positions[idx],
+                        confidence=ratio_confidence(d), method=mp.method_id,
+                    )
+                    entries.append(PoseFileEntry(f.camera, f.stamp_ns, world_from_camera))
+                    counts[f.camera] += 1
+                progress(len(entries), total)
+                pending.clear()
+
+            for frame in lg.frames(cameras, poses=NO_POSES):
+                pending.append(frame)
+                if len(pending) >= batch_size:
+                    flush()
+            if pending:
+                flush()
+            if not entries:
+                raise LogReadError(f"{lg.name}: query log has no images to localize")
+            written = write_poses(poses_path, entries, fmt=pose_format)
+    return LocalizeSummary(Path(out), list(written), dict(counts))
+
+
+def log_condition(lg: Log) -> str:
+    """The condition a log was recorded under: its synth metadata, else the file name."""
+    meta = lg.metadata().get(SYNTH_METADATA, {})
+    if meta.get("condition"):
+        return str(meta["condition"])
+    return Path(lg.paths[0]).stem
+
+
+def _read_localized(paths: Sequence[str | Path]) -> dict[str, NDArray[np.float64]]:
+    """Top-k matched map positions per pose-file name, from localized logs."""
+    from logloc.io import _msg
+    from logloc.io.mcap_logloc import read_logloc_channels
+    from logloc.io.topics import camera_name
+
+    out: dict[str, NDArray[np.float64]] = {}
+    for p in paths:
+        for ns, _t, msg in read_logloc_channels(p, "localization"):
+            stamp = _msg.header_stamp_ns(msg) or 0
+            pts = _msg.get(msg, "matched_positions") or []
+            arr = np.array([[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64).reshape(-1, 3)
+            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = arr
+    return out
+
+
+def evaluate(
+    poses_path: str | Path,
+    gt_logs: Sequence[str | Path],
+    *,
+    gt_topic: str | None = None,
+    gt_world_frame: str | None = None,
+    localized: Sequence[str | Path] = (),
+    by: Sequence[str] = ("condition",),
+) -> Any:
+    """Score a pose file against the ground-truth poses of the query logs.
+
+    Every posed image of the query logs is a query; one missing from the pose file counts
+    as a failure. Returns the polars table of logloc.evaluation.evaluate.
+    """
+    from logloc.evaluation import QueryResult
+    from logloc.evaluation import evaluate as score
+
+    est = {e.name: e.world_from_camera for e in read_poses(poses_path)}
+    retrieved = _read_localized(localized) if localized else {}
+    results: list[QueryResult] = []
+    seen: set[str] = set()
+    for gt_path in gt_logs:
+        with open_log([gt_path]) as lg:
+            condition = log_condition(lg)
+            synth_meta = lg.metadata().get(SYNTH_METADATA)
+            region_of = _region_fn(synth_meta) if "region" in by else None
+            spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
+            for f in lg.frames(poses=spec, require_pose=True, decode=False):
+                name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
+                if name in seen:
+                    continue
+                seen.add(name)
+                assert f.world_from_camera is not None
+                results.append(
+                    QueryResult(
+                        name=name, condition=condition, gt_world_from_camera=f.world_from_camera,
+                        est_world_from_camera=est.get(name), retrieved_positions=retrieved.get(name),
+                        region=region_of(f.world_from_camera.t_xyz) if region_of else None,
+                    )
+                )
+    if not results:
+        raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
+    unmatched = len(set(est) - seen)
+    if unmatched:
+        log.warning("%s: %d poses match no ground-truth image", poses_path, unmatched)
+    return score(results, by=tuple(by))
+
+
+def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], str | None]:
+    if not meta:
+        return lambda xyz: None
+    from logloc.synth import region_at
+
+    return lambda xyz: region_at(meta, xyz)
+
+
+def pose_of(entries: Iterable[PoseFileEntry]) -> dict[str, Pose]:
+    return {e.name: e.world_from_camera for e in entries}
