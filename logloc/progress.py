@@ -51,5 +51,9 @@ class Progress:
     def __enter__(self) -> Progress:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        elif self.tty and self._last:
+            self.stream.write("\n")  # end the redrawn line before the error line
+            self.stream.flush()

@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, SeekingReader
@@ -90,11 +91,46 @@ class McapLog:
 
     # -- listing ---------------------------------------------------------------------------
 
+    def _scan_index(self) -> dict[int, list[int]] | None:
+        """Counts and log-time ranges per channel from the message index records, which sit
+        uncompressed after each chunk: exact, and no chunk is decompressed. None when the
+        file has no message indexes (then the records are scanned)."""
+        summary = self._summary
+        if summary is None or not summary.chunk_indexes:
+            return None
+        stats: dict[int, list[int]] = {}
+        with self.path.open("rb") as f:
+            for ci in summary.chunk_indexes:
+                if not ci.message_index_offsets:
+                    return None
+                for cid, offset in ci.message_index_offsets.items():
+                    f.seek(offset)
+                    head = f.read(1 + 8 + 2 + 4)
+                    if len(head) < 15 or head[0] != 0x07:  # MessageIndex opcode
+                        raise LogReadError(f"{self.path}: message index at offset {offset} is damaged")
+                    (nbytes,) = struct.unpack_from("<I", head, 11)
+                    arr = np.frombuffer(f.read(nbytes), dtype="<u8")
+                    if arr.size == 0:
+                        continue
+                    times = arr[0::2]
+                    lo, hi = int(times.min()), int(times.max())
+                    entry = stats.get(cid)
+                    if entry is None:
+                        stats[cid] = [int(times.size), lo, hi]
+                    else:
+                        entry[0] += int(times.size)
+                        entry[1] = min(entry[1], lo)
+                        entry[2] = max(entry[2], hi)
+        return stats
+
     def _scan_records(self) -> dict[int, list[int]]:
-        """One pass over the message records (no payload decoding) for counts and ranges."""
+        """Counts and ranges per channel: from the index when there is one, else one pass
+        over the message records (no payload decoding)."""
+        if self._scan is None and not self.truncated:
+            self._scan = self._scan_index()
         if self._scan is None:
             stats: dict[int, list[int]] = {}
-            for channel, message in self._iter_records(None, None, None, log_time_order=False):
+            for channel, message in self._iter_records(None, None, None):
                 entry = stats.get(channel.id)
                 t = message.log_time
                 if entry is None:
@@ -166,8 +202,6 @@ class McapLog:
         topics: Iterable[str] | None,
         start_ns: int | None,
         end_ns: int | None,
-        *,
-        log_time_order: bool = True,
     ) -> Iterator[tuple[Channel, Message]]:
         topic_set = set(topics) if topics is not None else None
         if not self.truncated and self._summary is not None and self._summary.chunk_indexes:
@@ -178,7 +212,9 @@ class McapLog:
                     topics=sorted(topic_set) if topic_set is not None else None,
                     starting_at=start_ns,
                     ending_before=end_ns,
-                    log_time_order=log_time_order,
+                    # log_time_order=False makes mcap read every chunk before the first
+                    # message (its FIFO queue puts messages behind all chunk indexes).
+                    log_time_order=True,
                 ):
                     yield channel, message
             except _DAMAGE as err:

@@ -244,8 +244,11 @@ def test_crc_failure_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     data[mid : mid + 8] = bytes(b ^ 0xFF for b in data[mid : mid + 8])
     bad = tmp_path / "crc.mcap"
     bad.write_bytes(bytes(data))
-    line = _cli_error(capsys, "info", str(bad))
-    assert line.startswith("logloc: error: ") and "crc.mcap" in line
+    with open_log(bad) as lg, pytest.raises(LogReadError, match=r"crc\.mcap: corrupt data: a chunk fails its CRC"):
+        list(lg.frames())
+    line = _cli_error(capsys, "describe", str(bad), "-o", str(tmp_path / "d.mcap"), "--method", "thumbnail")
+    assert line.startswith("logloc: error: ") and "crc.mcap" in line and "CRC" in line
+    assert not (tmp_path / "d.mcap").exists()
 
 
 def test_cut_off_recording_is_recovered(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
