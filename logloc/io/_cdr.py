@@ -101,3 +101,119 @@ def parse_pose_stamped(buf: bytes | memoryview) -> PoseRecord:
     x, y, z = c.f64s(3)
     qx, qy, qz, qw = c.f64s(4)
     return PoseRecord(stamp, frame, (x, y, z), (qx, qy, qz, qw))
+
+
+# -- encoding ---------------------------------------------------------------------------------
+# logloc writes a handful of fixed message layouts; encoding them here with numpy is ~50x
+# faster than a generic per-field encoder for float arrays (a 16K descriptor is one memcpy).
+
+
+class CdrWriter:
+    """Little-endian CDR (CDR_LE encapsulation) for the layouts logloc writes."""
+
+    __slots__ = ("buf",)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00")
+
+    def align(self, n: int) -> None:
+        off = (len(self.buf) - _ENCAPSULATION) % n
+        if off:
+            self.buf += b"\x00" * (n - off)
+
+    def u8(self, v: int) -> None:
+        self.buf.append(v & 0xFF)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.buf += struct.pack("<I", v)
+
+    def i32(self, v: int) -> None:
+        self.align(4)
+        self.buf += struct.pack("<i", v)
+
+    def f32(self, v: float) -> None:
+        self.align(4)
+        self.buf += struct.pack("<f", v)
+
+    def f64s(self, *vs: float) -> None:
+        self.align(8)
+        self.buf += struct.pack(f"<{len(vs)}d", *vs)
+
+    def string(self, s: str) -> None:
+        b = s.encode("utf-8")
+        self.u32(len(b) + 1)
+        self.buf += b + b"\x00"
+
+    def f32_seq(self, arr: NDArray[np.float32]) -> None:
+        a = np.ascontiguousarray(arr, dtype="<f4")
+        self.u32(int(a.size))
+        self.buf += a.tobytes()
+
+    def u8_seq(self, data: bytes) -> None:
+        self.u32(len(data))
+        self.buf += data
+
+    def time(self, stamp_ns: int) -> None:
+        self.i32(stamp_ns // 1_000_000_000)
+        self.u32(stamp_ns % 1_000_000_000)
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        self.time(stamp_ns)
+        self.string(frame_id)
+
+    def bytes(self) -> bytes:
+        return bytes(self.buf)
+
+
+def encode_global_descriptor(
+    stamp_ns: int, frame_id: str, source_topic: str, method: str, metric: str, vector: NDArray[np.float32]
+) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.string(source_topic)
+    w.string(method)
+    w.string(metric)
+    w.u32(int(vector.size))
+    w.f32_seq(vector)
+    return w.bytes()
+
+
+def encode_pose_stamped(stamp_ns: int, frame_id: str, t_xyz: tuple[float, ...], q_xyzw: tuple[float, ...]) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.f64s(*t_xyz)
+    w.f64s(*q_xyzw)
+    return w.bytes()
+
+
+def encode_localization(
+    stamp_ns: int, frame_id: str, source_topic: str, map_camera: str, matched_stamps_ns: list[int],
+    distances: NDArray[np.float32], positions: NDArray[np.float64], confidence: float, method: str,
+) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.string(source_topic)
+    w.string(map_camera)
+    w.u32(len(matched_stamps_ns))
+    for s in matched_stamps_ns:
+        w.time(int(s))
+    w.f32_seq(distances)
+    w.u32(int(positions.shape[0]))
+    for p in positions:
+        w.f64s(float(p[0]), float(p[1]), float(p[2]))
+    w.f32(float(confidence))
+    w.string(method)
+    return w.bytes()
+
+
+def encode_image(stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int, data: bytes) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.u32(height)
+    w.u32(width)
+    w.string(encoding)
+    w.u8(0)
+    w.u32(step)
+    w.u8_seq(data)
+    return w.bytes()

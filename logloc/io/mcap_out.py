@@ -10,16 +10,16 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
-from mcap.records import Schema
 from mcap.writer import CompressionType
-from mcap_ros2.writer import Writer as Ros2Writer
+from mcap.writer import Writer as McapWriter
 from numpy.typing import ArrayLike, NDArray
 
 from logloc import __version__
 from logloc.errors import DescriptorError, UsageError
+from logloc.io import _cdr
 from logloc.io.atomic import atomic_path
 from logloc.io.topics import logloc_topic
 from logloc.types import Pose
@@ -165,8 +165,9 @@ def _time(stamp_ns: int, what: str) -> dict[str, int]:
     return {"sec": sec, "nanosec": nanosec}
 
 
-def _header(stamp_ns: int, frame_id: str, what: str) -> dict[str, Any]:
-    return {"stamp": _time(stamp_ns, what), "frame_id": str(frame_id)}
+def _checked_stamp(stamp_ns: int, what: str) -> int:
+    _time(stamp_ns, what)
+    return int(stamp_ns)
 
 
 def ratio_confidence(distances: ArrayLike) -> float:
@@ -197,8 +198,9 @@ class McapOut:
         self.path = Path(path)
         self._metadata_name = metadata_name
         self._stack: contextlib.ExitStack | None = None
-        self._writer: Ros2Writer | None = None
-        self._schemas: dict[str, Schema] = {}
+        self._writer: McapWriter | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
         self._topic_types: dict[str, str] = {}
         self.message_count = 0
 
@@ -209,7 +211,8 @@ class McapOut:
         try:
             tmp = stack.enter_context(atomic_path(self.path))
             stream: IO[bytes] = stack.enter_context(open(tmp, "wb"))
-            self._writer = Ros2Writer(stream, compression=_compression())
+            self._writer = McapWriter(stream, compression=_compression())
+            self._writer.start(profile=PROFILE, library=f"logloc {__version__}")
         except BaseException:
             stack.close()
             raise
@@ -243,27 +246,33 @@ class McapOut:
         else:
             stack.__exit__(exc_type, exc, tb)
 
-    def _require_writer(self) -> Ros2Writer:
+    def _require_writer(self) -> McapWriter:
         if self._writer is None:
             raise UsageError(f"{self.path}: McapOut is not open; use it in a 'with' block")
         return self._writer
 
-    def _write(self, topic: str, datatype: str, message: dict[str, Any], log_time_ns: int) -> None:
+    def _write(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
         writer = self._require_writer()
         known = self._topic_types.get(topic)
         if known is not None and known != datatype:
             raise UsageError(
                 f"{self.path}: topic {topic} already holds {known}, cannot write {datatype}"
             )
-        schema = self._schemas.get(datatype)
-        if schema is None:
-            schema = writer.register_msgdef(datatype, full_msgdef(datatype))
-            self._schemas[datatype] = schema
+        schema_id = self._schemas.get(datatype)
+        if schema_id is None:
+            schema_id = writer.register_schema(
+                name=datatype, encoding=SCHEMA_ENCODING, data=full_msgdef(datatype).encode()
+            )
+            self._schemas[datatype] = schema_id
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = writer.register_channel(
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id
+            )
+            self._channels[topic] = channel_id
         self._topic_types[topic] = datatype
         log_time_ns = int(log_time_ns)
-        writer.write_message(
-            topic, schema, message, log_time=log_time_ns, publish_time=log_time_ns
-        )
+        writer.add_message(channel_id, log_time=log_time_ns, data=data, publish_time=log_time_ns)
         self.message_count += 1
 
     def write_descriptor(
@@ -289,15 +298,10 @@ class McapOut:
             raise DescriptorError(f"{topic}: descriptor must be 1-D, got shape {vec.shape}")
         if not np.all(np.isfinite(vec)):
             raise DescriptorError(f"{topic}: descriptor at stamp {stamp_ns} has NaN or inf")
-        msg = {
-            "header": _header(stamp_ns, frame_id, topic),
-            "source_topic": source_topic,
-            "method": method,
-            "metric": metric,
-            "dim": int(vec.size),
-            "data": vec.tolist(),
-        }
-        self._write(topic, GLOBAL_DESCRIPTOR, msg, log_time_ns)
+        data = _cdr.encode_global_descriptor(
+            _checked_stamp(stamp_ns, topic), str(frame_id), source_topic, method, metric, vec
+        )
+        self._write(topic, GLOBAL_DESCRIPTOR, data, log_time_ns)
 
     def write_pose(
         self,
@@ -311,14 +315,10 @@ class McapOut:
         """Write a PoseStamped whose header.frame_id is the world frame the pose maps into."""
         q_w, q_x, q_y, q_z = (float(v) for v in world_from_camera.q_wxyz)
         t_x, t_y, t_z = (float(v) for v in world_from_camera.t_xyz)
-        msg = {
-            "header": _header(stamp_ns, frame_id, topic),
-            "pose": {
-                "position": {"x": t_x, "y": t_y, "z": t_z},
-                "orientation": {"x": q_x, "y": q_y, "z": q_z, "w": q_w},
-            },
-        }
-        self._write(topic, POSE_STAMPED, msg, log_time_ns)
+        data = _cdr.encode_pose_stamped(
+            _checked_stamp(stamp_ns, topic), str(frame_id), (t_x, t_y, t_z), (q_x, q_y, q_z, q_w)
+        )
+        self._write(topic, POSE_STAMPED, data, log_time_ns)
 
     def write_localization(
         self,
@@ -357,17 +357,12 @@ class McapOut:
             )
         if not 0.0 <= float(confidence) <= 1.0:
             raise UsageError(f"{topic}: confidence {confidence} is outside 0..1")
-        msg = {
-            "header": _header(stamp_ns, frame_id, topic),
-            "source_topic": source_topic,
-            "map_camera": map_camera,
-            "matched_stamps": [_time(s, topic) for s in matched_stamps_ns],
-            "distances": dist.tolist(),
-            "matched_positions": [{"x": p[0], "y": p[1], "z": p[2]} for p in pos.tolist()],
-            "confidence": float(confidence),
-            "method": method,
-        }
-        self._write(topic, LOCALIZATION, msg, log_time_ns)
+        data = _cdr.encode_localization(
+            _checked_stamp(stamp_ns, topic), str(frame_id), source_topic, map_camera,
+            [_checked_stamp(s, topic) for s in matched_stamps_ns], dist, pos, float(confidence),
+            method,
+        )
+        self._write(topic, LOCALIZATION, data, log_time_ns)
 
     def _write_image(
         self,
@@ -388,16 +383,11 @@ class McapOut:
                 f"got {arr.dtype} {arr.shape}"
             )
         height, width = int(arr.shape[0]), int(arr.shape[1])
-        msg = {
-            "header": _header(stamp_ns, frame_id, topic),
-            "height": height,
-            "width": width,
-            "encoding": encoding,
-            "is_bigendian": 0,
-            "step": width * channels,
-            "data": np.ascontiguousarray(arr).tobytes(),
-        }
-        self._write(topic, IMAGE, msg, log_time_ns)
+        data = _cdr.encode_image(
+            _checked_stamp(stamp_ns, topic), str(frame_id), height, width, encoding,
+            width * channels, np.ascontiguousarray(arr).tobytes(),
+        )
+        self._write(topic, IMAGE, data, log_time_ns)
 
     def write_mono8(
         self,
