@@ -38,28 +38,42 @@ def _noop(done: int, total: int | None = None) -> None:
     return None
 
 
+def uses_labels(method: DescriptorMethod) -> bool:
+    """Whether a method wants each image's semantic labels (``needs_labels``)."""
+    return bool(getattr(method, "needs_labels", False))
+
+
+def describe_frames(method: DescriptorMethod, frames: Sequence[ImageFrame]) -> NDArray[np.float32]:
+    """Descriptors of a batch of frames. A method with ``needs_labels`` also gets each
+    frame's label image (None where the log has none: the method then predicts them)."""
+    images = [f.image for f in frames]
+    if uses_labels(method):
+        return method.describe(images, labels=[f.labels for f in frames])  # type: ignore[call-arg]
+    return method.describe(images)
+
+
 def _batched(frames: Iterable[ImageFrame], method: DescriptorMethod, batch_size: int) -> Iterator[tuple[ImageFrame, NDArray[np.float32]]]:
     """(frame, descriptor) pairs, computing descriptors a batch at a time."""
     batch: list[ImageFrame] = []
     for f in frames:
         batch.append(f)
         if len(batch) >= batch_size:
-            yield from zip(batch, method.describe([b.image for b in batch]), strict=True)
+            yield from zip(batch, describe_frames(method, batch), strict=True)
             batch = []
     if batch:
-        yield from zip(batch, method.describe([b.image for b in batch]), strict=True)
+        yield from zip(batch, describe_frames(method, batch), strict=True)
 
 
 def _fit(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None, n_images: int, poses: PoseSpec) -> int:
     """Fit the method on about ``n_images`` frames spread evenly over the log."""
     total = sum(c.count for c in lg.select_cameras(cameras))
     every = max(1, total // max(1, n_images))
-    images = [f.image for f in lg.frames(cameras, every_n=every, poses=poses)]
-    if not images:
+    frames = list(lg.frames(cameras, every_n=every, poses=poses, with_labels=uses_labels(method)))
+    if not frames:
         raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on")
-    log.info("fitting %s on %d images", method.name, len(images))
-    method.fit(images)
-    return len(images)
+    log.info("fitting %s on %d images", method.name, len(frames))
+    method.fit([f.image for f in frames])
+    return len(frames)
 
 
 def _file_sha256(path: Path) -> str:
@@ -127,7 +141,10 @@ def build_map(
         total = _total(lg, cameras, every_n)
         done = 0
         with McapOut(out) as mo:
-            frames = lg.frames(cameras, every_n=every_n, min_distance_m=min_distance_m, poses=spec, require_pose=True)
+            frames = lg.frames(
+                cameras, every_n=every_n, min_distance_m=min_distance_m, poses=spec,
+                require_pose=True, with_labels=uses_labels(m),
+            )
             world_frames: dict[str, str] = {}
             for frame, vec in _batched(frames, m, batch_size):
                 assert frame.world_from_camera is not None
@@ -214,7 +231,8 @@ def describe(
             _fit(m, lg, cameras, fit_images, NO_POSES)
         total = _total(lg, cameras, every_n)
         with McapOut(out) as mo:
-            for frame, vec in _batched(lg.frames(cameras, every_n=every_n, poses=NO_POSES), m, batch_size):
+            frames = lg.frames(cameras, every_n=every_n, poses=NO_POSES, with_labels=uses_labels(m))
+            for frame, vec in _batched(frames, m, batch_size):
                 mo.write_descriptor(
                     frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
                     frame_id=frame.frame_id, source_topic=frame.topic, method=m.method_id,
@@ -278,7 +296,7 @@ def localize(
             pending: list[ImageFrame] = []
 
             def flush() -> None:
-                vecs = m.describe([f.image for f in pending])
+                vecs = describe_frames(m, pending)
                 by_cam: dict[str, list[int]] = defaultdict(list)
                 for i, f in enumerate(pending):
                     by_cam[f.camera].append(i)
@@ -308,7 +326,7 @@ def localize(
                 progress(len(entries), total)
                 pending.clear()
 
-            for frame in lg.frames(cameras, poses=NO_POSES):
+            for frame in lg.frames(cameras, poses=NO_POSES, with_labels=uses_labels(m)):
                 pending.append(frame)
                 if len(pending) >= batch_size:
                     flush()
