@@ -158,7 +158,15 @@ def _open_backends(path: Path) -> list[LogBackend]:
     if head.startswith(_BAG_MAGIC):
         if path.suffix != ".bag":
             raise LogReadError(f"{path}: a ROS 1 bag must have the .bag suffix to be read")
-        return [BagLog(path)]
+        try:
+            return [BagLog(path)]
+        except LogReadError as err:
+            if "index" not in str(err).lower() and "header" not in str(err).lower():
+                raise
+            # No readable index: a recording cut off before rosbag wrote it.
+            from logloc.io.bag1_recover import RecoveredBag
+
+            return [RecoveredBag(path)]
     if head.startswith(_SQLITE_MAGIC):
         if path.suffix != ".db3":
             raise LogReadError(f"{path}: a rosbag2 sqlite3 file must have the .db3 suffix")

@@ -363,3 +363,20 @@ def test_corridor_images_read_back_identical(tmp_path: Path, shared_data: Path) 
 
 def test_read_errors_are_logloc_errors() -> None:
     assert issubclass(ImageDecodeError, LogReadError)
+
+
+def test_cut_off_ros1_bag_is_recovered(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    spec = simple_spec(30)
+    path = write_log(tmp_path, "ros1-bag", spec)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # lost power: no index, last chunk cut
+    with caplog.at_level(logging.WARNING, logger="logloc"), open_log(cut) as lg:
+        assert lg.truncated
+        frames = list(lg.frames())
+    assert 5 < len(frames) < 30
+    for got, want in zip(frames, spec.frames, strict=False):
+        assert got.stamp_ns == want.stamp_ns
+        assert got.world_from_camera is not None and want.world_from_camera is not None
+        assert got.world_from_camera.allclose(want.world_from_camera)
+    assert any("cut off" in r.getMessage() and "recovered" in r.getMessage() for r in caplog.records)
