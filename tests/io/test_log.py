@@ -380,3 +380,14 @@ def test_cut_off_ros1_bag_is_recovered(tmp_path: Path, caplog: pytest.LogCapture
         assert got.world_from_camera is not None and want.world_from_camera is not None
         assert got.world_from_camera.allclose(want.world_from_camera)
     assert any("cut off" in r.getMessage() and "recovered" in r.getMessage() for r in caplog.records)
+
+
+def test_bare_rosbag2_storage_files(tmp_path: Path) -> None:
+    spec = simple_spec(4, **LOSSLESS)
+    for fmt, suffix in (("rosbag2-db3", ".db3"), ("rosbag2-mcap", ".mcap")):
+        folder = write_log(tmp_path / fmt, fmt, spec)
+        (bare,) = sorted(folder.glob(f"*{suffix}"))
+        with open_log(bare) as lg:
+            frames = list(lg.frames())
+        assert [f.stamp_ns for f in frames] == [f.stamp_ns for f in spec.frames]
+        np.testing.assert_array_equal(frames[2].image, spec.frames[2].image)
