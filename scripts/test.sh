@@ -7,10 +7,10 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 . .venv/bin/activate
-if ! python -c "import logloc, pytest" 2>/dev/null; then
-  python -m pip install -q --upgrade pip
-  python -m pip install -q -c constraints.txt -e '.[dev]'
-fi
+# Always (re)install: a no-op when nothing changed, and it catches dependencies added since
+# the venv was made.
+python -m pip install -q -c constraints.txt -e '.[dev]'
+
 python -m pytest -q "$@"
 rc=$?
 if [ "$rc" -eq 5 ]; then

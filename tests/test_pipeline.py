@@ -139,7 +139,7 @@ def test_several_traversals_make_one_map(tmp_path: Path) -> None:
 
     m = load_map(tmp_path / "map.mcap")
     assert len(m.cameras["cam0"]) == 12
-    assert [src["path"] for src in m.meta["sources"]] == [str(pa), str(pb)]
+    assert [src["path"] for src in m.meta["sources"]] == [str(pa.resolve()), str(pb.resolve())]
     assert all(len(src["sha256"]) == 64 for src in m.meta["sources"])
     np.testing.assert_allclose(m.cameras["cam0"].positions[:, 0], np.arange(12.0))
 

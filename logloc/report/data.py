@@ -1,0 +1,314 @@
+"""What a report shows, gathered from pose files, query logs, localized logs and the map."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from numpy.typing import NDArray
+
+from logloc.errors import LoglocError, LogReadError, UsageError
+from logloc.evaluation import QueryResult, evaluate, query_errors
+from logloc.io import _msg
+from logloc.io.log import PoseSpec, open_log
+from logloc.io.mcap_logloc import read_logloc_channels
+from logloc.io.posefile import read_poses
+from logloc.io.topics import camera_name
+from logloc.mapdb.mapdb import MapCamera, MapDB
+from logloc.pipeline import log_condition
+from logloc.types import Pose
+
+log = logging.getLogger(__name__)
+
+ImageKey = tuple[str, int]
+"""(camera name, header stamp in ns) of one image."""
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Every posed image of the query logs: a query, with its condition and source log."""
+
+    name: str  # '<camera>/<stamp_us>.jpg', as the pose file names it
+    camera: str
+    stamp_ns: int
+    condition: str
+    log_path: Path
+    world_from_camera: Pose
+
+
+@dataclass(frozen=True)
+class QueryRecord:
+    """One query of one run: its errors and the map images involved.
+
+    ``matched`` is the map image the localizer took the pose from (from the localized log,
+    else the map image nearest the estimate); ``correct`` the map image nearest the ground
+    truth. Errors are None when the query has no estimate.
+    """
+
+    gt: GroundTruth
+    est_world_from_camera: Pose | None
+    pos_err_m: float | None
+    rot_err_deg: float | None
+    matched: ImageKey | None
+    correct: ImageKey | None
+
+    @property
+    def sort_error(self) -> float:
+        return math.inf if self.pos_err_m is None else self.pos_err_m
+
+
+@dataclass
+class RunData:
+    """One pose file scored against the ground truth."""
+
+    label: str
+    poses_path: Path
+    localized: list[Path]
+    table: pl.DataFrame
+    records: list[QueryRecord]
+    results: list[QueryResult] = field(repr=False, default_factory=list)
+
+
+def read_ground_truth(
+    gt_logs: Sequence[str | Path], *, gt_topic: str | None = None, gt_world_frame: str | None = None
+) -> list[GroundTruth]:
+    """The posed images of the query logs, first log first; an image seen twice counts once.
+
+    Raises:
+        LogReadError: a log cannot be read, or no image of any log has a pose.
+    """
+    out: list[GroundTruth] = []
+    seen: set[str] = set()
+    spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
+    for path in gt_logs:
+        with open_log([path]) as lg:
+            condition = log_condition(lg)
+            for f in lg.frames(poses=spec, require_pose=True, decode=False):
+                name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
+                if name in seen or f.world_from_camera is None:
+                    continue
+                seen.add(name)
+                out.append(GroundTruth(name, f.camera, f.stamp_ns, condition, Path(path), f.world_from_camera))
+    if not out:
+        raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
+    return out
+
+
+@dataclass(frozen=True)
+class _Localization:
+    map_camera: str
+    matched_stamps_ns: tuple[int, ...]
+    matched_positions: NDArray[np.float64]
+
+
+def read_localizations(paths: Iterable[str | Path]) -> dict[str, _Localization]:
+    """The ``*/logloc/localization`` messages of localized logs, by pose-file name."""
+    out: dict[str, _Localization] = {}
+    for p in paths:
+        found = 0
+        for ns, _t, msg in read_logloc_channels(p, "localization"):
+            stamp = _msg.header_stamp_ns(msg) or 0
+            pts = _msg.get(msg, "matched_positions") or []
+            positions = np.array(
+                [[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64
+            ).reshape(-1, 3)
+            stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
+            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = _Localization(
+                str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions
+            )
+            found += 1
+        if not found:
+            raise LogReadError(f"{p}: no */logloc/localization channel (is it a localized log?)")
+    return out
+
+
+def _map_camera_for(mp: MapDB, camera: str) -> MapCamera:
+    cam = mp.cameras.get(camera)
+    return cam if cam is not None else next(iter(mp.cameras.values()))
+
+
+def nearest_map_image(mp: MapDB, camera: str, world_from_camera: Pose) -> ImageKey:
+    """The map image (of the same camera when the map has it) whose centre is nearest.
+
+    Among images within 1 m of the nearest one, the one looking the most alike wins, so
+    a map that passes a place twice in opposite directions gives the right view.
+    """
+    cam = _map_camera_for(mp, camera)
+    d = np.linalg.norm(cam.positions - world_from_camera.t_xyz, axis=1)
+    near = np.flatnonzero(d <= d.min() + 1.0)
+    r_query = world_from_camera.rotation
+    r_map = cam.rotations()[near]
+    # trace(R_map · R_queryᵀ): larger means a smaller angle between the two views.
+    alike = np.einsum("nij,ij->n", r_map, r_query)
+    best = int(near[int(np.argmax(alike))])
+    return cam.name, int(cam.stamps_ns[best])
+
+
+def score_run(
+    label: str,
+    poses_path: str | Path,
+    truth: Sequence[GroundTruth],
+    mp: MapDB,
+    localized: Sequence[str | Path] = (),
+) -> RunData:
+    """Score one pose file: the per-condition table and one record per query.
+
+    Raises:
+        PoseFileError: the pose file is missing or malformed.
+        LogReadError: a localized log cannot be read.
+    """
+    est = {e.name: e.world_from_camera for e in read_poses(poses_path)}
+    locs = read_localizations(localized) if localized else {}
+    results = [
+        QueryResult(
+            name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
+            est_world_from_camera=est.get(g.name),
+            retrieved_positions=locs[g.name].matched_positions if g.name in locs else None,
+        )
+        for g in truth
+    ]
+    unmatched = len(set(est) - {g.name for g in truth})
+    if unmatched:
+        log.warning("%s: %d poses match no ground-truth image", poses_path, unmatched)
+    table = evaluate(results)
+    errors = query_errors(results)
+    records: list[QueryRecord] = []
+    for g, r, row in zip(truth, results, errors.iter_rows(named=True), strict=True):
+        matched: ImageKey | None = None
+        loc = locs.get(g.name)
+        if loc is not None and loc.matched_stamps_ns:
+            matched = (loc.map_camera, loc.matched_stamps_ns[0])
+        elif r.est_world_from_camera is not None:
+            # The localizer gives a query the pose of its best map image, so that image
+            # sits exactly at the estimate.
+            matched = nearest_map_image(mp, g.camera, r.est_world_from_camera)
+        records.append(
+            QueryRecord(
+                gt=g, est_world_from_camera=r.est_world_from_camera,
+                pos_err_m=row["pos_err_m"], rot_err_deg=row["rot_err_deg"],
+                matched=matched, correct=nearest_map_image(mp, g.camera, g.world_from_camera),
+            )
+        )
+    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results)
+
+
+def worst_failures(
+    run: RunData, n: int, max_pos_m: float, max_rot_deg: float
+) -> list[QueryRecord]:
+    """Up to ``n`` queries outside (max_pos_m, max_rot_deg), largest error first.
+
+    Queries without an estimate come first: they are the worst failures of all.
+    """
+    failed = [
+        r for r in run.records
+        if r.pos_err_m is None or r.rot_err_deg is None
+        or r.pos_err_m > max_pos_m or r.rot_err_deg > max_rot_deg
+    ]
+    failed.sort(key=lambda r: (-r.sort_error, r.gt.name))
+    return failed[:n]
+
+
+def map_source_logs(mp: MapDB) -> list[Path]:
+    """The logs the map was built from, as its ``sources`` metadata records them.
+
+    A recorded path is tried as written (absolute, or relative to the working folder),
+    then relative to the map's folder, then as a file name in the map's folder; sources
+    not found are left out with a warning.
+    """
+    out: list[Path] = []
+    for src in mp.meta.get("sources") or []:
+        text = str(src.get("path") or "") if isinstance(src, dict) else str(src)
+        if not text:
+            continue
+        recorded = Path(text)
+        candidates = [recorded, mp.path.parent / recorded, mp.path.parent / recorded.name]
+        found = next((c for c in candidates if c.exists()), None)
+        if found is None:
+            log.warning("%s: map source log %s not found; give --map-log to show map images", mp.path, recorded)
+        else:
+            out.append(found)
+    return out
+
+
+def read_images(
+    logs: Sequence[str | Path], wanted: Iterable[ImageKey], *, max_side: int = 320
+) -> dict[ImageKey, NDArray[np.uint8]]:
+    """The images with the given (camera, header stamp) keys, downscaled to ``max_side``.
+
+    Only the wanted messages are decoded as images. Keys not found are absent from the
+    result; a log that cannot be read is skipped with a warning (the report shows the
+    image as unavailable rather than failing).
+    """
+    import cv2
+
+    from logloc.io.images import decode_image
+
+    todo = set(wanted)
+    out: dict[ImageKey, NDArray[np.uint8]] = {}
+    if not todo or not logs:
+        return out
+    cameras = {c for c, _ in todo}
+    for path in logs:
+        if not todo:
+            break
+        try:
+            with open_log([path]) as lg:
+                cams = [c for c in lg.cameras(probe_size=False) if c.name in cameras]
+                chosen = {c.topic: c.name for c in lg.select_cameras([c.name for c in cams])} if cams else {}
+                if not chosen:
+                    continue
+                for raw in lg.messages(list(chosen)):
+                    msg = raw.decoded
+                    key = (chosen[raw.topic], _msg.header_stamp_ns(msg) or raw.log_time_ns)
+                    if key not in todo:
+                        continue
+                    image = decode_image(raw.canonical_type, msg)
+                    h, w = image.shape[:2]
+                    scale = max_side / max(h, w)
+                    if scale < 1.0:
+                        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+                        image = np.asarray(cv2.resize(image, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+                    out[key] = np.ascontiguousarray(image)
+                    todo.discard(key)
+                    if not todo:
+                        break
+        except LoglocError as err:
+            log.warning("cannot read images from %s: %s", path, err)
+    if todo:
+        log.warning("%d images not found in %s", len(todo), ", ".join(map(str, logs)))
+    return out
+
+
+def run_labels(poses: Sequence[str | Path], labels: Sequence[str] | None) -> list[str]:
+    """A label per run: the given ones, else the pose file stems (made unique)."""
+    if labels:
+        if len(labels) != len(poses):
+            raise UsageError(f"give one --label per pose file: {len(labels)} labels for {len(poses)} pose files")
+        return list(labels)
+    stems = [Path(p).stem for p in poses]
+    if len(set(stems)) == len(stems):
+        return stems
+    named = [f"{Path(p).parent.name}/{Path(p).stem}" for p in poses]
+    if len(set(named)) == len(named):
+        return named
+    return [f"{i + 1}: {s}" for i, s in enumerate(stems)]
+
+
+def localized_per_run(n_runs: int, localized: Sequence[str | Path]) -> list[list[Path]]:
+    """Assign --localized logs to runs: all to a single run, else one per run in order."""
+    paths = [Path(p) for p in localized]
+    if n_runs == 1:
+        return [paths]
+    if not paths:
+        return [[] for _ in range(n_runs)]
+    if len(paths) != n_runs:
+        raise UsageError(
+            f"with {n_runs} pose files give one --localized per pose file, in the same order "
+            f"(got {len(paths)})"
+        )
+    return [[p] for p in paths]

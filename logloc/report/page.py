@@ -1,0 +1,336 @@
+"""The evaluation report: a self-contained HTML page and its PNGs, written to a folder at once."""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import html
+import json
+import logging
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from logloc import __version__
+from logloc.errors import UsageError
+from logloc.evaluation import threshold_column, thresholds_of, to_json
+from logloc.evaluation.metrics import ALL
+from logloc.mapdb import load_map
+from logloc.mapdb.mapdb import MapDB
+from logloc.report.data import (
+    ImageKey,
+    QueryRecord,
+    RunData,
+    localized_per_run,
+    map_source_logs,
+    read_ground_truth,
+    read_images,
+    run_labels,
+    score_run,
+    worst_failures,
+)
+from logloc.report.figures import FigureFile, save_curves, save_failures, save_trajectory
+
+log = logging.getLogger(__name__)
+
+INDEX_NAME = "index.html"
+JSON_NAME = "report.json"
+MARKER_NAME = ".logloc-report"
+DEFAULT_WORST = 6
+
+
+@dataclass
+class RunFigures:
+    label: str
+    curves: FigureFile
+    trajectory: FigureFile
+    failures: FigureFile
+    shown: int  # failures in the strip
+    failed: int  # queries outside the loosest threshold
+
+
+@dataclass
+class ReportSummary:
+    """What write_report wrote: the page, its figures and the runs it compares."""
+
+    path: Path  # the HTML page
+    folder: Path
+    figures: list[FigureFile] = field(default_factory=list)
+    runs: list[str] = field(default_factory=list)
+
+
+def _check_out_dir(out_dir: Path, inputs: Sequence[Path]) -> None:
+    """Refuse a folder that holds anything but an earlier report: replacing it deletes it."""
+    resolved = out_dir.resolve()
+    for p in inputs:
+        rp = p.resolve()
+        if rp == resolved or resolved in rp.parents:
+            raise UsageError(f"{out_dir}: report folder would hold or replace the input {p}; choose another")
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise UsageError(f"{out_dir}: exists and is not a folder; choose a folder for the report")
+    if any(out_dir.iterdir()) and not (out_dir / MARKER_NAME).is_file():
+        raise UsageError(
+            f"{out_dir}: folder is not empty and is not a logloc report; choose a new or empty folder"
+        )
+
+
+@contextlib.contextmanager
+def _atomic_dir(target: Path) -> Iterator[Path]:
+    """A temporary folder beside ``target`` that replaces it when the block succeeds."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)
+    try:
+        yield tmp
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
+            os.replace(target, old / "report")
+            try:
+                os.replace(tmp, target)
+            except BaseException:
+                os.replace(old / "report", target)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_report(
+    poses: Sequence[str | Path],
+    gt_logs: Sequence[str | Path],
+    map_path: str | Path,
+    out_dir: str | Path,
+    *,
+    localized: Sequence[str | Path] = (),
+    map_logs: Sequence[str | Path] | None = None,
+    labels: Sequence[str] | None = None,
+    gt_topic: str | None = None,
+    gt_world_frame: str | None = None,
+    worst: int = DEFAULT_WORST,
+    title: str | None = None,
+) -> ReportSummary:
+    """Score one or several pose files and write an HTML report with its figures to ``out_dir``.
+
+    Each pose file is a run (a method, a setting, a sequence); the page shows per run the
+    per-condition table, cumulative error curves, the trajectory from above coloured by
+    error and a strip of its ``worst`` failures. With several runs, ``localized`` holds one
+    localized log per run in the same order (or none); with one run, any number.
+
+    Map images for the failure strip come from ``map_logs`` when given, else from the
+    logs recorded in the map's ``sources`` metadata (see ``map_source_logs``); an image
+    that cannot be found is drawn as "not available" with a warning.
+
+    The folder is written under a temporary name and renamed when complete; an existing
+    folder is replaced only when it is empty or an earlier logloc report.
+
+    Raises:
+        UsageError: bad arguments or output folder.
+        MapError, LogReadError, PoseFileError: unreadable inputs.
+    """
+    if not poses:
+        raise UsageError("report needs at least one pose file")
+    if not gt_logs:
+        raise UsageError("report needs at least one --gt query log with ground-truth poses")
+    if worst < 0:
+        raise UsageError(f"--worst must be >= 0, got {worst}")
+    out = Path(out_dir)
+    inputs = [Path(p) for p in [*poses, *gt_logs, map_path, *localized, *(map_logs or [])]]
+    _check_out_dir(out, inputs)
+    run_names = run_labels(poses, labels)
+    per_run_localized = localized_per_run(len(poses), localized)
+
+    mp = load_map(map_path)
+    truth = read_ground_truth(gt_logs, gt_topic=gt_topic, gt_world_frame=gt_world_frame)
+    runs = [
+        score_run(name, p, truth, mp, loc)
+        for name, p, loc in zip(run_names, poses, per_run_localized, strict=True)
+    ]
+    failures: list[list[QueryRecord]] = []
+    failed_counts: list[int] = []
+    for run in runs:
+        failed = worst_failures(run, len(run.records), *max(thresholds_of(run.table)))
+        failures.append(failed[:worst])
+        failed_counts.append(len(failed))
+    query_keys: set[ImageKey] = {(r.gt.camera, r.gt.stamp_ns) for fs in failures for r in fs}
+    map_keys: set[ImageKey] = {k for fs in failures for r in fs for k in (r.matched, r.correct) if k}
+    sources = [Path(p) for p in map_logs] if map_logs else map_source_logs(mp)
+    images = read_images(gt_logs, query_keys)
+    if map_keys:
+        if sources:
+            images.update(read_images(sources, map_keys))
+        else:
+            log.warning("%s: no map source log found; map images are not shown (give --map-log)", mp.path)
+
+    with _atomic_dir(out) as tmp:
+        figs: list[RunFigures] = []
+        for i, (run, fs, n_failed) in enumerate(zip(runs, failures, failed_counts, strict=True), start=1):
+            empty = "no failures" if not n_failed else "failures not shown (--worst 0)"
+            figs.append(
+                RunFigures(
+                    label=run.label,
+                    curves=save_curves(tmp / f"run{i}_curves.png", run),
+                    trajectory=save_trajectory(tmp / f"run{i}_trajectory.png", run, mp),
+                    failures=save_failures(tmp / f"run{i}_failures.png", run, fs, images, empty_text=empty),
+                    shown=len(fs),
+                    failed=n_failed,
+                )
+            )
+        page = render_page(runs, figs, mp, gt_logs, title=title, map_sources=sources)
+        (tmp / INDEX_NAME).write_text(page, encoding="utf-8")
+        (tmp / JSON_NAME).write_text(json.dumps(_report_json(runs, mp), indent=2) + "\n", encoding="utf-8")
+        (tmp / MARKER_NAME).write_text(f"logloc {__version__} report\n", encoding="utf-8")
+    all_figs = [f for rf in figs for f in (rf.curves, rf.trajectory, rf.failures)]
+    log.info("report %s: %d runs, %d figures", out, len(runs), len(all_figs))
+    return ReportSummary(out / INDEX_NAME, out, all_figs, run_names)
+
+
+def _report_json(runs: Sequence[RunData], mp: MapDB) -> dict[str, Any]:
+    return {
+        "logloc_version": __version__,
+        "map": {"path": str(mp.path), "method_id": mp.method_id, "images": mp.size},
+        "runs": [
+            {"label": r.label, "poses": str(r.poses_path), "localized": [str(p) for p in r.localized],
+             "evaluation": to_json(r.table)}
+            for r in runs
+        ],
+    }
+
+
+def _e(v: object) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100.0 * v:.1f}"
+
+
+def _num(v: float | None, digits: int) -> str:
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
+
+
+def table_html(table: pl.DataFrame) -> str:
+    """The per-condition table: the three thresholds (benchmark style), recall@N, medians."""
+    data = to_json(table)
+    thresholds = [(float(m), float(d)) for m, d in data["thresholds"]]
+    rows = data["groups"]
+    recall_cols = [c for c in table.columns if c.startswith("recall@")]
+    has_recall = any(r.get(c) is not None for r in rows for c in recall_cols)
+    head = ["condition", "queries", "localized", *(f"{m:g} m, {d:g}° %" for m, d in thresholds)]
+    if has_recall:
+        head += [c.replace("recall@", "R@") + " %" for c in recall_cols]
+    head += ["median m", "median °"]
+    parts = ['<table class="eval">', "<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead>", "<tbody>"]
+    for r in rows:
+        cls = ' class="all"' if r.get("condition") == ALL else ""
+        cells = [_e(r.get("condition")), str(r["queries"]), str(r["localized"])]
+        cells += [_pct(r[threshold_column(m, d)]) for m, d in thresholds]
+        if has_recall:
+            cells += [_pct(r.get(c)) for c in recall_cols]
+        cells += [_num(r.get("median_pos_err_m"), 2), _num(r.get("median_rot_err_deg"), 1)]
+        parts.append(f"<tr{cls}>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    parts.append("</tbody></table>")
+    return "\n".join(parts)
+
+
+def _img(f: FigureFile) -> str:
+    return (
+        f'<img class="figure" src="{_e(f.name)}" width="{f.width}" height="{f.height}" '
+        f'alt="{_e(f.alt)}">'
+    )
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; max-width: 1800px; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; }
+h2 { font-size: 1.2em; border-bottom: 1px solid #ccc; margin-top: 1.6em; }
+h3 { font-size: 1.05em; margin: 0.4em 0; }
+.meta { color: #555; font-size: 0.9em; }
+.meta code, .run code { font-size: 0.95em; }
+.runs { display: grid; gap: 1.2em; grid-template-columns: repeat(var(--runs), minmax(0, 1fr)); }
+img.figure { max-width: 100%; height: auto; border: 1px solid #ddd; }
+table.eval { border-collapse: collapse; font-size: 0.9em; margin: 0.5em 0 1em 0; }
+table.eval th, table.eval td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
+table.eval th { white-space: nowrap; background: #fafafa; }
+table.eval th:first-child, table.eval td:first-child { text-align: left; }
+table.eval tr.all td { font-weight: bold; background: #f4f4f4; }
+.notes { color: #555; font-size: 0.85em; margin-top: 2em; }
+"""
+
+
+def render_page(
+    runs: Sequence[RunData],
+    figs: Sequence[RunFigures],
+    mp: MapDB,
+    gt_logs: Sequence[str | Path],
+    *,
+    title: str | None = None,
+    map_sources: Sequence[Path] = (),
+) -> str:
+    """The HTML page; figures are referenced by file name, so the folder is self-contained."""
+    title = title or ("logloc evaluation: " + ", ".join(r.label for r in runs))
+    n = len(runs)
+    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    conditions = sorted({rec.gt.condition for rec in runs[0].records})
+    logs = ", ".join(f"<code>{_e(p)}</code>" for p in gt_logs)
+    sources = ", ".join(f"<code>{_e(p)}</code>" for p in map_sources) or "not found"
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{_e(title)}</title>",
+        f"<style>{_CSS}</style>",
+        f'</head><body style="--runs: {n}">',
+        f"<h1>{_e(title)}</h1>",
+        '<p class="meta">',
+        f"map <code>{_e(mp.path)}</code> ({_e(mp.method_id)}, {mp.size} images; images from {sources})<br>",
+        f"queries: {logs} — conditions {_e(', '.join(conditions))}, {len(runs[0].records)} images<br>",
+        f"written by logloc {_e(__version__)} on {when}",
+        "</p>",
+        "<h2>Results per condition</h2>",
+        '<div class="runs">',
+    ]
+    for run, f in zip(runs, figs, strict=True):
+        loc = ", ".join(f"<code>{_e(p)}</code>" for p in run.localized) or "none (no recall@N)"
+        out += [
+            '<section class="run">',
+            f"<h3>{_e(run.label)}</h3>",
+            f'<p class="meta">poses <code>{_e(run.poses_path)}</code>; localized log {loc}</p>',
+            table_html(run.table),
+            _img(f.curves),
+            "</section>",
+        ]
+    out += ["</div>", "<h2>Where on the route</h2>", '<div class="runs">']
+    out += [f"<section>{_img(f.trajectory)}</section>" for f in figs]
+    out += ["</div>", "<h2>Worst failures</h2>", '<div class="runs">']
+    for f in figs:
+        caption = (
+            f"the {f.shown} worst of {f.failed} queries outside the loosest threshold"
+            if f.failed else "every query is within the loosest threshold"
+        )
+        out.append(f'<section><p class="meta">{_e(f.label)}: {_e(caption)}</p>{_img(f.failures)}</section>')
+    out += [
+        "</div>",
+        '<p class="notes">Shares are of all query images with a ground-truth pose; one missing '
+        "from the pose file counts as a failure. Position error is between camera centres, "
+        "rotation error the angle of R_est·R_gtᵀ. Curves are position-only; the dots on the "
+        "threshold lines are the (metres, degrees) shares of the table. Recall@N counts a "
+        "query when one of its N best map matches lies within 25 m. The matched map image is "
+        "the best match recorded in the localized log (else the map image at the estimate); "
+        "the correct one is the map image nearest the ground truth.</p>",
+        "</body></html>",
+    ]
+    return "\n".join(out) + "\n"
