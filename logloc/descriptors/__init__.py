@@ -1,0 +1,48 @@
+"""Training-free global image descriptors (thumbnail, DenseVLAD) behind one registry."""
+
+from __future__ import annotations
+
+from .base import (
+    METRIC_L1,
+    METRIC_L2,
+    METRICS,
+    DescriptorMethod,
+    check_image,
+    pairwise_distances,
+)
+from .densevlad import DenseVLAD
+from .registry import (
+    available_methods,
+    create_method,
+    load_method,
+    method_from_state,
+    register,
+    save_state,
+)
+from .thumbnail import Thumbnail
+
+# The method the pipeline uses when none is named; chosen by corridor recall@1.
+DEFAULT_METHOD = "densevlad"
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "METRICS",
+    "METRIC_L1",
+    "METRIC_L2",
+    "DenseVLAD",
+    "DescriptorMethod",
+    "Thumbnail",
+    "available_methods",
+    "check_image",
+    "create_method",
+    "load_method",
+    "method_from_state",
+    "pairwise_distances",
+    "register",
+    "save_state",
+]
+
+# The hybrid method registers itself on import (torch is imported only when it runs).
+from .hybrid import HybridDescriptor  # noqa: E402
+
+__all__ += ["HybridDescriptor"]
