@@ -165,3 +165,20 @@ def test_corridor_recall_default_method(tmp_path: Path, shared_data: Path) -> No
     matched = np.array([round(e.world_from_camera.t_xyz[0] / 10.0) for e in entries])
     recall = float(np.mean(np.abs(matched - np.arange(111)) <= 2))
     assert recall >= 0.27, recall
+
+
+def test_densevlad_beats_thumbnail_across_conditions(tmp_path: Path) -> None:
+    from logloc.synth import SynthConfig, generate
+
+    paths = generate(
+        tmp_path / "logs",
+        SynthConfig(frames=40, width=160, height=120, route_length_m=120, query_conditions=("sunny", "no_foliage")),
+    )
+    share: dict[str, float] = {}
+    for m in ("thumbnail", "densevlad"):
+        build_map([paths[0]], tmp_path / f"map_{m}.mcap", method=m)
+        localize(paths[1:], tmp_path / f"map_{m}.mcap", tmp_path / f"loc_{m}.mcap", tmp_path / f"poses_{m}.txt")
+        table = evaluate(tmp_path / f"poses_{m}.txt", paths[1:])
+        assert set(table["condition"]) == {"sunny", "no_foliage", "all"}  # conditions from the logs
+        share[m] = float(table.filter(table["condition"] == "all")["5m_10deg"][0])
+    assert share["densevlad"] > share["thumbnail"], share
