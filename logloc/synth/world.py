@@ -548,7 +548,8 @@ def _park_side(mb: MeshBuilder, placer: _Placer, route: Route, reg: Region, side
     k = lambda s: min(int(s / _ROUTE_DS), len(route.s_m) - 1)  # noqa: E731
     # A pavilion or kiosk somewhere on one side.
     if side > 0 or rng.random() < 0.5:
-        sc = rng.uniform(reg.s_start_m + 15, reg.s_end_m - 15)
+        # short routes give short regions: keep the range non-empty
+        sc = rng.uniform(reg.s_start_m + 15, max(reg.s_start_m + 15, reg.s_end_m - 15))
         got = _place_rect(placer, route, sc, side, road_half[k(sc)] + rng.uniform(6.0, 12.0),
                           rng.uniform(5.0, 8.0), rng.uniform(5.0, 7.0))
         if got is not None:
@@ -556,7 +557,7 @@ def _park_side(mb: MeshBuilder, placer: _Placer, route: Route, reg: Region, side
             _gable_house(mb, c, yaw, 6.0, 5.0, 3.2, 1.6, _jit(rng, (0.70, 0.55, 0.40)),
                          _jit(rng, (0.30, 0.22, 0.18)), WindowStyle(density=0.5, floor_h=3.2))
     # A fence along part of the park edge.
-    f0 = rng.uniform(reg.s_start_m, reg.s_end_m - 40.0)
+    f0 = rng.uniform(reg.s_start_m, max(reg.s_start_m, reg.s_end_m - 40.0))
     f1 = f0 + rng.uniform(15.0, 40.0)
     for fs in np.arange(f0, f1, 4.0):
         p, t, _ = route.frame(fs + 2.0, side * (road_half[k(fs)] + 1.2))
