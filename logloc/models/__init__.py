@@ -1,0 +1,32 @@
+"""Torch models (no I/O): trunks, NetVLAD pooling, fusion, the hybrid head and losses."""
+
+from .backbones import BACKBONES, Backbone, LightTrunk, VGG16Trunk, create_backbone
+from .fusion import DEFAULT_FUSION, FUSION_CONCAT, FUSION_SUM, FUSIONS, fuse
+from .head import HybridHead
+from .hybrid import RGB_MEAN, RGB_STD, HybridConfig, HybridNet, load_external_weights
+from .losses import LOSSES, margin_triplet_loss, ratio_triplet_loss, triplet_loss
+from .pooling import NetVLAD
+
+__all__ = [
+    "BACKBONES",
+    "DEFAULT_FUSION",
+    "FUSIONS",
+    "FUSION_CONCAT",
+    "FUSION_SUM",
+    "LOSSES",
+    "RGB_MEAN",
+    "RGB_STD",
+    "Backbone",
+    "HybridConfig",
+    "HybridHead",
+    "HybridNet",
+    "LightTrunk",
+    "NetVLAD",
+    "VGG16Trunk",
+    "create_backbone",
+    "fuse",
+    "load_external_weights",
+    "margin_triplet_loss",
+    "ratio_triplet_loss",
+    "triplet_loss",
+]

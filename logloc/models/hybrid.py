@@ -1,0 +1,163 @@
+"""The hybrid network: RGB and semantic trunks, NetVLAD each, weighted fusion, 1024-D head."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .backbones import Backbone, create_backbone
+from .fusion import DEFAULT_FUSION, check_fusion, fuse, fused_channels
+from .head import HybridHead
+from .pooling import NetVLAD
+
+logger = logging.getLogger(__name__)
+
+# ImageNet statistics: the VGG16 weights users bring were trained with them.
+RGB_MEAN = (0.485, 0.456, 0.406)
+RGB_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """Everything that shapes the network (JSON-serialisable; stored in checkpoints).
+
+    ``width`` x ``height`` is the input size images are resized to; ``num_classes`` the
+    label ids the semantic branch accepts (one-hot, then a learned 1x1 embedding to 3
+    channels so the semantic trunk is a standard RGB trunk that takes VGG16 weights).
+    """
+
+    backbone: str = "light"
+    num_clusters: int = 64
+    width: int = 96
+    height: int = 72
+    num_classes: int = 12
+    fusion: str = DEFAULT_FUSION
+    lambda1: float = 0.5
+    out_dim: int = 1024
+    trunk_width: int = 16  # first-layer channels of the light trunk (VGG16 ignores it)
+
+    def __post_init__(self) -> None:
+        check_fusion(self.fusion, self.lambda1)
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"input size {self.width}x{self.height} is too small (min 16x16)")
+        if self.num_classes < 1 or self.num_clusters < 1 or self.out_dim < 1:
+            raise ValueError("num_classes, num_clusters and out_dim must be positive")
+        if self.backbone not in ("light", "vgg16"):
+            raise ValueError(f"unknown backbone '{self.backbone}'; choose one of: light, vgg16")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> HybridConfig:
+        """Build from a dict, ignoring keys this version does not know.
+
+        Raises:
+            ValueError: a value out of range.
+        """
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+
+class HybridNet(nn.Module):
+    """``model(rgb, labels) -> (B, out_dim)`` L2-normalised descriptors.
+
+    ``rgb`` is (B, 3, H, W) float, already normalised with RGB_MEAN / RGB_STD; ``labels`` is
+    (B, H', W') int64 class ids (None, or ignored, when lambda2 = 0). Under the weighted sum
+    a branch whose weight is 0 is not computed.
+    """
+
+    def __init__(self, config: HybridConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.rgb_trunk: Backbone = create_backbone(config.backbone, config.trunk_width)
+        self.sem_trunk: Backbone = create_backbone(config.backbone, config.trunk_width)
+        self.sem_embed = nn.Conv2d(config.num_classes, 3, kernel_size=1)
+        channels = self.rgb_trunk.out_channels
+        self.rgb_pool = NetVLAD(config.num_clusters, channels)
+        self.sem_pool = NetVLAD(config.num_clusters, channels)
+        self.head = HybridHead(self.rgb_pool.out_dim, fused_channels(config.fusion), config.out_dim)
+
+    @property
+    def branch_dim(self) -> int:
+        return self.rgb_pool.out_dim
+
+    def semantic_input(self, labels: Tensor) -> Tensor:
+        """(B, H, W) class ids -> (B, 3, H, W) embedded semantic image."""
+        onehot = F.one_hot(labels.long(), self.config.num_classes).permute(0, 3, 1, 2).float()
+        out: Tensor = self.sem_embed(onehot)
+        return out
+
+    def branches(self, rgb: Tensor | None, labels: Tensor | None) -> tuple[Tensor, Tensor]:
+        """The two 16K NetVLAD vectors; a branch not needed is zeros."""
+        lam = self.config.lambda1
+        sparse = self.config.fusion == "sum"
+        batch = (rgb if rgb is not None else labels)
+        assert batch is not None
+        zeros = torch.zeros(batch.shape[0], self.branch_dim, device=batch.device)
+        if rgb is not None and not (sparse and lam == 0.0):
+            v_rgb = self.rgb_pool(self.rgb_trunk(rgb))
+        else:
+            v_rgb = zeros
+        if labels is not None and not (sparse and lam == 1.0):
+            v_sem = self.sem_pool(self.sem_trunk(self.semantic_input(labels)))
+        else:
+            v_sem = zeros
+        return v_rgb, v_sem
+
+    def forward(self, rgb: Tensor | None, labels: Tensor | None) -> Tensor:
+        v_rgb, v_sem = self.branches(rgb, labels)
+        fused = fuse(v_rgb, v_sem, self.config.lambda1, self.config.fusion)
+        out: Tensor = self.head(fused)
+        return out
+
+
+def load_external_weights(model: HybridNet, state: Mapping[str, Tensor]) -> list[str]:
+    """Load a torchvision VGG16 state dict or a pytorch-NetVLAD checkpoint into both branches.
+
+    torchvision keys ``features.N.*`` fill both trunks (classifier keys are ignored);
+    pytorch-NetVLAD keys ``encoder.N.*`` fill both trunks and ``pool.centroids`` /
+    ``pool.conv.*`` both NetVLAD layers. A full HybridNet state dict loads as is. Returns
+    the model keys that were filled.
+
+    Raises:
+        ValueError: nothing in ``state`` fits, or a tensor's shape differs from the model's.
+    """
+    if "state_dict" in state and isinstance(state["state_dict"], Mapping):
+        state = state["state_dict"]
+    own = model.state_dict()
+    mapped: dict[str, Tensor] = {}
+    if any(k in own for k in state):
+        mapped = {k: v for k, v in state.items() if k in own}
+    else:
+        for key, value in state.items():
+            for prefix in ("features.", "encoder.", "module.encoder.", "module.features."):
+                if key.startswith(prefix):
+                    rest = "features." + key[len(prefix):]
+                    mapped[f"rgb_trunk.{rest}"] = value
+                    mapped[f"sem_trunk.{rest}"] = value
+            for prefix in ("pool.", "module.pool."):
+                if key.startswith(prefix):
+                    rest = key[len(prefix):]
+                    mapped[f"rgb_pool.{rest}"] = value
+                    mapped[f"sem_pool.{rest}"] = value
+    mapped = {k: v for k, v in mapped.items() if k in own}
+    if not mapped:
+        raise ValueError(
+            "no tensor in the weights fits this model (expected torchvision 'features.N.*', "
+            "pytorch-NetVLAD 'encoder.N.*' / 'pool.*', or a logloc hybrid state dict)"
+        )
+    for key, value in mapped.items():
+        if tuple(value.shape) != tuple(own[key].shape):
+            raise ValueError(
+                f"weight {key} has shape {tuple(value.shape)}, the model expects {tuple(own[key].shape)}"
+            )
+    model.load_state_dict(mapped, strict=False)
+    logger.info("loaded %d of %d tensors from external weights", len(mapped), len(own))
+    return sorted(mapped)

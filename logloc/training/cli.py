@@ -1,0 +1,92 @@
+"""The `logloc train` subcommand (argument parsing and terminal output only)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+PRESET_NAMES = ("paper", "cpu")
+SEMANTIC_CHOICES = ("auto", "labels", "segmenter", "none")
+
+
+def add_train_command(sub: Any) -> None:
+    """Add `train` to the `logloc` subparsers ``sub`` (imports nothing heavy)."""
+    p = sub.add_parser("train", help="train the hybrid descriptor on posed logs (triplet loss)")
+    p.add_argument("logs", nargs="+", help="traversals of one route (positives across them)")
+    p.add_argument("-o", "--output", required=True, help="model checkpoint to write (.pt)")
+    p.add_argument("--route", nargs="+", action="append", default=[], metavar="LOG",
+                   help="traversals of a further route (repeatable; never paired with others)")
+    p.add_argument("--preset", default="cpu", choices=PRESET_NAMES, help="default cpu")
+    p.add_argument("--semantic-source", default="auto", choices=SEMANTIC_CHOICES,
+                   help="labels: the log's label channel; segmenter: the segmentation model; "
+                        "auto: labels, else the segmenter, else none; none: no semantic input")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--tuples-per-epoch", type=int, default=None, help="0: one per anchor")
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--batch", type=int, default=None, help="tuples per step")
+    p.add_argument("--negatives", type=int, default=None, help="negatives per tuple")
+    p.add_argument("--lambda1", type=float, default=None, help="RGB weight (lambda2 = 1 - lambda1)")
+    p.add_argument("--fusion", default=None, choices=["sum", "concat"])
+    p.add_argument("--loss", default=None, choices=["ratio", "margin"])
+    p.add_argument("--size", default=None, help="input WIDTHxHEIGHT")
+    p.add_argument("--every-n", type=int, default=None, help="use every N-th frame")
+    p.add_argument("--val-fraction", type=float, default=None, help="last share of each traversal held out")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--init-weights", default=None,
+                   help="start from a torchvision VGG16 / pytorch-NetVLAD / logloc checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue from OUTPUT.last")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.set_defaults(func=run_train)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    from logloc.errors import UsageError
+
+    over: dict[str, Any] = {}
+    for attr, key in (("epochs", "epochs"), ("tuples_per_epoch", "tuples_per_epoch"), ("lr", "lr"),
+                      ("batch", "batch_tuples"), ("negatives", "num_negatives"), ("loss", "loss"),
+                      ("every_n", "every_n"), ("val_fraction", "val_fraction"), ("seed", "seed")):
+        if getattr(args, attr) is not None:
+            over[key] = getattr(args, attr)
+    model: dict[str, Any] = {}
+    if args.lambda1 is not None:
+        model["lambda1"] = args.lambda1
+    if args.fusion is not None:
+        model["fusion"] = args.fusion
+    if args.size:
+        try:
+            w, h = (int(v) for v in args.size.lower().split("x"))
+        except ValueError:
+            raise UsageError(f"--size {args.size!r}: expected WIDTHxHEIGHT, e.g. 96x72") from None
+        model["width"], model["height"] = w, h
+    if model:
+        over["model"] = model
+    return over
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from logloc.progress import Progress
+    from logloc.training.config import preset
+    from logloc.training.loop import EpochStats, train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = preset(args.preset, **_overrides(args))
+    routes = [list(args.logs), *[list(r) for r in args.route]]
+
+    def on_epoch(s: EpochStats) -> None:
+        if not args.quiet:
+            sys.stderr.write(f"epoch {s.epoch}/{config.epochs}: loss {s.loss:.4f}, val recall@1 "
+                             f"{s.val_recall_at_1:.3f} ({s.val_queries} queries), {s.seconds:.0f} s\n")
+
+    with Progress("train steps", enabled=not args.quiet) as progress:
+        result = train(routes, args.output, config, semantic_source=args.semantic_source,
+                       init_weights=args.init_weights, resume=args.resume, device=args.device,
+                       progress=progress, on_epoch=on_epoch)
+    print(f"{result.path}: hybrid@{result.checkpoint.hash} ({result.frames} frames, "
+          f"{result.anchors} anchors, epoch {result.checkpoint.epoch})")
+    return 0

@@ -1,0 +1,92 @@
+"""Training configuration and the named presets ("paper", "cpu")."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from logloc.errors import UsageError
+from logloc.models.hybrid import HybridConfig
+from logloc.models.losses import LOSSES
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How `logloc train` mines tuples and optimises (JSON-serialisable, kept in checkpoints).
+
+    Tuples: an anchor from one traversal, its positive from another traversal of the same
+    route within ``pos_radius_m`` and ``max_heading_deg``, and ``num_negatives`` negatives
+    farther than ``neg_radius_m`` (or on another route), the hardest under the cached
+    embeddings among ``neg_pool`` random candidates. The cache is recomputed every
+    ``refresh_every`` optimizer steps and at each epoch start. The last ``val_fraction`` of
+    each traversal's frames are held out for the per-epoch validation recall.
+    """
+
+    model: HybridConfig = field(default_factory=HybridConfig)
+    lr: float = 5e-4
+    batch_tuples: int = 4
+    num_negatives: int = 5
+    epochs: int = 4
+    tuples_per_epoch: int = 160  # 0: one tuple per usable anchor
+    pos_radius_m: float = 5.0
+    max_heading_deg: float = 30.0
+    neg_radius_m: float = 25.0
+    neg_pool: int = 200
+    refresh_every: int = 50
+    loss: str = "ratio"
+    margin: float = 0.1
+    distance: str = "l2"  # of the loss; descriptors are unit L2 vectors either way
+    val_fraction: float = 0.1
+    every_n: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.loss not in LOSSES:
+            raise UsageError(f"unknown loss '{self.loss}'; choose one of: {', '.join(LOSSES)}")
+        if self.batch_tuples < 1 or self.num_negatives < 1 or self.epochs < 0:
+            raise UsageError("batch_tuples and num_negatives must be >= 1, epochs >= 0")
+        if self.distance not in ("l1", "l2"):
+            raise UsageError(f"unknown distance '{self.distance}'; choose l1 or l2")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise UsageError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.neg_radius_m <= self.pos_radius_m:
+            raise UsageError("neg_radius_m must be larger than pos_radius_m")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in known and k != "model"}
+        return cls(model=HybridConfig.from_dict(data.get("model", {})), **values)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # The paper's setting: VGG16 trunks, 640x480, Adam 2e-4, 8 tuples of <= 15 negatives.
+    "paper": TrainConfig(
+        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480),
+        lr=2e-4, batch_tuples=8, num_negatives=15, epochs=30, tuples_per_epoch=0,
+        neg_pool=1000, refresh_every=250,
+    ),
+    # Light trunks (64 clusters x 256 channels = the same 16K), 96x72: minutes on 2 cores.
+    "cpu": TrainConfig(),
+}
+
+
+def preset(name: str, **overrides: Any) -> TrainConfig:
+    """The preset ``name`` with fields replaced; model fields go in ``model=dict(...)``.
+
+    Raises:
+        UsageError: unknown preset or field.
+    """
+    base = PRESETS.get(name)
+    if base is None:
+        raise UsageError(f"unknown training preset '{name}'; choose one of: {', '.join(PRESETS)}")
+    model_over = dict(overrides.pop("model", {}) or {})
+    try:
+        model = replace(base.model, **model_over) if model_over else base.model
+        return replace(base, model=model, **overrides)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"bad training option: {err}") from err

@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""Ablation over lambda1 (RGB weight; lambda2 = 1 - lambda1) on synthetic seasons logs.
+
+For each lambda1 in 0.0, 0.1, ..., 1.0 a `cpu`-preset hybrid model is trained on the
+synthetic world of seed 1 (never evaluated on), then a map is built from the reference
+traversal of the seed-0 world and its query traversals are localized against it. Prints
+the paper's Table-7 layout: share of queries within (0.25 m, 2 deg) / (0.5 m, 5 deg) /
+(5 m, 10 deg) per condition and region, then one summary row per lambda1 (with
+recall@1 within 25 m). lambda1 = 1 is RGB-only, lambda1 = 0 semantic-only.
+
+    python scripts/ablation_lambda.py [--epochs 1] [--tuples 64] [--frames 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", default="/tmp/logloc-ablation")
+    ap.add_argument("--frames", type=int, default=60, help="frames per traversal (both worlds)")
+    ap.add_argument("--epochs", type=int, default=1)
+    ap.add_argument("--tuples", type=int, default=64, help="tuples per epoch")
+    ap.add_argument("--lambdas", default=",".join(f"{i / 10:.1f}" for i in range(11)))
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from logloc.descriptors.hybrid import HybridDescriptor
+    from logloc.evaluation.metrics import DEFAULT_THRESHOLDS, recall_column, threshold_column
+    from logloc.pipeline import build_map, evaluate, localize
+    from logloc.synth import SynthConfig, generate
+    from logloc.training.config import preset
+    from logloc.training.data import read_traversal
+    from logloc.training.loop import train
+
+    work = Path(args.work)
+
+    def world(seed: int) -> list[Path]:
+        folder = work / f"synth_seed{seed}_f{args.frames}"
+        found = sorted(folder.glob("*.mcap"))
+        if found:
+            return found
+        return list(generate(folder, SynthConfig(frames=args.frames, width=160, height=120, seed=seed)))
+
+    train_logs, eval_logs = world(1), world(0)
+    ref = next(p for p in eval_logs if p.name.startswith("map_"))
+    queries = [p for p in eval_logs if p != ref]
+    base = preset("cpu", epochs=args.epochs, tuples_per_epoch=args.tuples)
+    travs = [[read_traversal(p, base.model.width, base.model.height, semantic_source="labels")
+              for p in train_logs]]
+    cols = [threshold_column(*t) for t in DEFAULT_THRESHOLDS]
+    summary: list[tuple[float, list[float], float, float]] = []
+    print(f"train: {len(train_logs)} traversals of world seed 1; eval: map {ref.name}, "
+          f"{len(queries)} query traversals of world seed 0; {args.epochs} epoch(s) x "
+          f"{args.tuples} tuples per lambda1")
+    print(f"{'lambda1':>7}  {'condition':<28} {'region':<9} {'queries':>7}  "
+          "(0.25m,2°) / (0.5m,5°) / (5m,10°)  recall@1")
+    for lam in (float(v) for v in args.lambdas.split(",")):
+        t0 = time.perf_counter()
+        cfg = preset("cpu", epochs=args.epochs, tuples_per_epoch=args.tuples,
+                     model={"lambda1": lam})
+        model_path = work / f"hybrid_l{lam:.1f}.pt"
+        train([], model_path, cfg, traversals=travs)
+        method = HybridDescriptor(weights=str(model_path), semantic_source="labels")
+        out = work / f"l{lam:.1f}"
+        out.mkdir(parents=True, exist_ok=True)
+        build_map([ref], out / "map.mcap", method=method)
+        localize(queries, out / "map.mcap", out / "loc.mcap", out / "poses.txt")
+        table = evaluate(out / "poses.txt", queries, localized=[out / "loc.mcap"],
+                         by=("condition", "region"))
+        for row in table.iter_rows(named=True):
+            shares = " / ".join(f"{100 * row[c]:5.1f}" for c in cols)
+            print(f"{lam:7.1f}  {row['condition']:<28} {row['region'] or '-':<9} {row['queries']:7d}  "
+                  f"{shares:>30}  {100 * (row[recall_column(1)] or 0):7.1f}")
+            if row["condition"] == "all":
+                summary.append((lam, [row[c] for c in cols], row[recall_column(1)] or 0.0,
+                                time.perf_counter() - t0))
+        sys.stdout.flush()
+    print("\nsummary (all conditions and regions)")
+    print(f"{'lambda1':>7}  (0.25m,2°) / (0.5m,5°) / (5m,10°)  recall@1  seconds")
+    for lam, shares, r1, secs in summary:
+        print(f"{lam:7.1f}  {' / '.join(f'{100 * s:5.1f}' for s in shares):>30}  {100 * r1:7.1f}  {secs:7.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

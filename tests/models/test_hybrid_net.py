@@ -1,0 +1,68 @@
+"""Fusion, head and the hybrid network end to end (shapes, lambda, branch skipping)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from logloc.models.fusion import fuse
+from logloc.models.head import HybridHead
+from logloc.models.hybrid import HybridConfig, HybridNet
+
+
+def test_fusion_sum_and_concat() -> None:
+    rgb, sem = torch.ones(2, 4), torch.full((2, 4), 3.0)
+    assert torch.allclose(fuse(rgb, sem, 0.25, "sum"), torch.full((2, 4), 0.25 + 0.75 * 3))
+    cat = fuse(rgb, sem, 0.25, "concat")
+    assert cat.shape == (2, 8)
+    assert torch.allclose(cat[:, :4], torch.full((2, 4), 0.25))
+    assert torch.allclose(cat[:, 4:], torch.full((2, 4), 2.25))
+    with pytest.raises(ValueError, match="lambda1"):
+        fuse(rgb, sem, 1.5)
+    with pytest.raises(ValueError, match="unknown fusion"):
+        fuse(rgb, sem, 0.5, "max")
+
+
+def test_head_maps_16k_to_unit_1024() -> None:
+    head = HybridHead(16384, channels=2)
+    out = head(torch.randn(3, 2 * 16384))
+    assert out.shape == (3, 1024)
+    assert torch.allclose(out.norm(dim=1), torch.ones(3), atol=1e-5)
+    with pytest.raises(ValueError, match="square"):
+        HybridHead(1000)
+
+
+def _inputs(seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    return torch.randn(2, 3, 24, 32, generator=gen), torch.randint(0, 12, (2, 24, 32), generator=gen)
+
+
+@pytest.mark.parametrize("fusion", ["sum", "concat"])
+def test_network_output(fusion: str) -> None:
+    net = HybridNet(HybridConfig(width=32, height=24, fusion=fusion, trunk_width=4)).eval()
+    rgb, labels = _inputs(0)
+    out = net(rgb, labels)
+    assert out.shape == (2, 1024)
+    assert torch.allclose(out.norm(dim=1), torch.ones(2), atol=1e-5)
+    assert net.branch_dim == 16384
+
+
+def test_lambda_one_ignores_semantics_and_zero_ignores_rgb() -> None:
+    rgb_a, lab_a = _inputs(0)
+    rgb_b, lab_b = _inputs(1)
+    rgb_only = HybridNet(HybridConfig(width=32, height=24, lambda1=1.0, trunk_width=4)).eval()
+    with torch.no_grad():
+        assert torch.allclose(rgb_only(rgb_a, lab_a), rgb_only(rgb_a, lab_b))
+        assert torch.allclose(rgb_only(rgb_a, None), rgb_only(rgb_a, lab_a))
+        assert not torch.allclose(rgb_only(rgb_a, lab_a), rgb_only(rgb_b, lab_a))
+    sem_only = HybridNet(HybridConfig(width=32, height=24, lambda1=0.0, trunk_width=4)).eval()
+    with torch.no_grad():
+        assert torch.allclose(sem_only(rgb_a, lab_a), sem_only(rgb_b, lab_a))
+        assert not torch.allclose(sem_only(rgb_a, lab_a), sem_only(rgb_a, lab_b))
+
+
+def test_config_round_trip_and_checks() -> None:
+    cfg = HybridConfig(lambda1=0.3, fusion="concat")
+    assert HybridConfig.from_dict({**cfg.to_dict(), "future_key": 1}) == cfg
+    with pytest.raises(ValueError, match="backbone"):
+        HybridConfig(backbone="resnet")

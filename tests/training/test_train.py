@@ -1,0 +1,94 @@
+"""The training loop on tiny in-memory traversals and on synthetic logs: checkpoints, resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from logloc.models.hybrid import HybridConfig
+from logloc.training.checkpoint import load_checkpoint, resume_path
+from logloc.training.config import TrainConfig, preset
+from logloc.training.data import Traversal, read_traversal
+from logloc.training.loop import train
+
+TINY = HybridConfig(width=32, height=24, trunk_width=4)
+
+
+def _place_image(place: int, rng: np.random.Generator) -> np.ndarray:
+    base = np.random.default_rng(place).integers(0, 255, (24, 32, 3))
+    return np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+
+
+def tiny_route(n: int = 24) -> list[Traversal]:
+    out = []
+    for t in range(2):
+        rng = np.random.default_rng(100 + t)
+        centres = np.stack([10.0 * np.arange(n), np.zeros(n), np.zeros(n)], axis=1)
+        out.append(Traversal(f"t{t}", np.stack([_place_image(i, rng) for i in range(n)]),
+                             np.zeros((n, 24, 32), np.uint8), centres,
+                             np.tile([1.0, 0.0, 0.0], (n, 1)), np.zeros(n, dtype=bool)))
+    return out
+
+
+def _config(epochs: int) -> TrainConfig:
+    return TrainConfig(model=TINY, epochs=epochs, tuples_per_epoch=4, batch_tuples=2,
+                       num_negatives=2, neg_pool=20, val_fraction=0.25)
+
+
+def test_train_writes_checkpoints_and_resumes(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    out = tmp_path / "m.pt"
+    steps: list[int] = []
+    result = train([], out, _config(1), traversals=[tiny_route()],
+                   progress=lambda done, total: steps.append(done))
+    assert steps == [1, 2]
+    ckpt = load_checkpoint(out)
+    assert ckpt.hash == result.checkpoint.hash and ckpt.epoch == 1
+    assert len(ckpt.history) == 1 and ckpt.history[0]["val_queries"] == 6
+    assert 0.0 <= ckpt.history[0]["val_recall_at_1"] <= 1.0
+    assert resume_path(out).exists()
+    resumed = train([], out, _config(2), traversals=[tiny_route()], resume=True)
+    assert [h["epoch"] for h in resumed.history] == [1, 2]
+    assert resumed.history[0] == result.history[0]
+    assert load_checkpoint(out).epoch == 2
+    with pytest.raises(Exception, match="another training config"):
+        train([], out, TrainConfig(model=TINY, epochs=3, lr=1.0, tuples_per_epoch=4),
+              traversals=[tiny_route()], resume=True)
+
+
+def test_presets() -> None:
+    paper = preset("paper")
+    assert (paper.model.backbone, paper.model.width, paper.model.height) == ("vgg16", 640, 480)
+    assert (paper.lr, paper.batch_tuples, paper.num_negatives, paper.epochs) == (2e-4, 8, 15, 30)
+    assert paper.model.num_clusters * 512 == 16384
+    cpu = preset("cpu", epochs=1, model={"lambda1": 0.2})
+    assert cpu.model.backbone == "light" and cpu.model.lambda1 == 0.2 and cpu.epochs == 1
+    assert TrainConfig.from_dict(cpu.to_dict()) == cpu
+    with pytest.raises(Exception, match="unknown training preset"):
+        preset("gpu")
+
+
+def test_read_traversal_takes_labels_and_poses(synth_logs: list[Path]) -> None:
+    trav = read_traversal(synth_logs[0], 32, 24, semantic_source="labels")
+    assert trav.images.shape[1:] == (24, 32, 3)
+    assert trav.labels.shape[1:] == (24, 32) and trav.has_labels.all()
+    assert trav.labels.max() > 0
+    assert np.allclose(np.linalg.norm(trav.forwards, axis=1), 1.0)
+    none = read_traversal(synth_logs[0], 32, 24, semantic_source="none")
+    assert not none.has_labels.any() and none.labels.max() == 0
+
+
+@pytest.mark.slow
+def test_cli_train_on_synthetic_logs(synth_logs: list[Path], tmp_path: Path) -> None:
+    from logloc.cli import main
+
+    out = tmp_path / "model.pt"
+    rc = main(["-q", "train", *map(str, synth_logs), "-o", str(out), "--epochs", "1",
+               "--tuples-per-epoch", "4", "--batch", "2", "--negatives", "2", "--size", "32x24",
+               "--semantic-source", "labels", "--threads", "1"])
+    assert rc == 0
+    assert load_checkpoint(out).epoch == 1
+    assert main(["-q", "train", str(synth_logs[0]), "-o", str(tmp_path / "x.pt")]) == 2
