@@ -8,6 +8,7 @@ import logging
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from typing import TypeVar, cast
 
 from logloc import __version__
 from logloc.errors import LoglocError
@@ -68,9 +69,12 @@ def _progress(args: argparse.Namespace, label: str) -> Progress:
 def _cmd_describe(args: argparse.Namespace) -> int:
     from logloc.pipeline import describe
 
+    describe = _fleet_or_local(args, describe)
+
     with _progress(args, "describe") as progress:
         summary = describe(
             args.logs, args.output, method=args.method, map_path=args.map,
+            method_options={"weights": args.weights} if args.weights else None,
             cameras=args.camera, every_n=args.every_n, progress=progress,
         )
     print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id})")
@@ -80,9 +84,12 @@ def _cmd_describe(args: argparse.Namespace) -> int:
 def _cmd_build_map(args: argparse.Namespace) -> int:
     from logloc.pipeline import build_map
 
+    build_map = _fleet_or_local(args, build_map)
+
     with _progress(args, "build-map") as progress:
         summary = build_map(
             args.logs, args.output, method=args.method, pose_topic=args.pose_topic,
+            method_options={"weights": args.weights} if args.weights else None,
             world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
             min_distance_m=args.min_distance, progress=progress,
         )
@@ -95,10 +102,14 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
 def _cmd_localize(args: argparse.Namespace) -> int:
     from logloc.pipeline import localize
 
+    localize = _fleet_or_local(args, localize)
+
     with _progress(args, "localize") as progress:
         summary = localize(
             args.queries, args.map, args.output, args.poses, pose_format=args.pose_format,
             top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
+            sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
+            pose_k=args.pose_k, index=args.index, index_storage=args.index_storage,
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
     print(f"{summary.out}: localized {counts}; poses in {', '.join(map(str, summary.poses))}")
@@ -119,6 +130,131 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     else:
         print(format_table(table))
     return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from logloc.report import write_report
+
+    summary = write_report(
+        args.poses, args.gt, args.map, args.output, localized=args.localized or (),
+        map_logs=args.map_log, labels=args.label, gt_topic=args.gt_topic,
+        gt_world_frame=args.gt_world_frame, worst=args.worst, title=args.title,
+    )
+    print(summary.path)
+    return EXIT_OK
+
+
+def _cmd_layout(args: argparse.Namespace) -> int:
+    from logloc.report.layout import write_layout
+
+    print(write_layout(args.output, args.namespace, image_topic=args.image_topic, world_frame=args.world_frame))
+    return EXIT_OK
+
+
+def _cmd_train_seg(args: argparse.Namespace) -> int:
+    from logloc.errors import UsageError
+    from logloc.training.segmentation import SegTrainConfig, train_seg
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must be WxH, e.g. 160x120, got {args.size!r}") from None
+    config = SegTrainConfig(
+        preset=args.preset, input_size=(w, h), steps=args.steps, batch_labeled=args.batch,
+        batch_pairs=args.pairs, lr=args.lr, omega=args.omega, corr_warmup=args.corr_warmup,
+        clusters=args.clusters,
+        seed=args.seed, threads=args.threads,
+    )
+    with _progress(args, "train-seg steps") as progress:
+        summary = train_seg(
+            args.logs, args.output, config, reference=args.reference, label_logs=args.label_log,
+            every_n=args.every_n, correspondences=args.correspondences, camera=args.camera,
+            init=args.init, progress=progress,
+        )
+    print(f"{summary.path}: {summary.steps} steps on {summary.labeled_images} labelled images and "
+          f"{summary.pairs} pairs; L_ce {summary.loss_ce:.3f}, L_corr {summary.loss_corr:.3f} "
+          f"({summary.seconds:.0f} s, {summary.images_per_s:.1f} images/s)")
+    return EXIT_OK
+
+
+def _cmd_segment(args: argparse.Namespace) -> int:
+    from logloc.segment import segment
+
+    with _progress(args, "segment") as progress:
+        summary = segment(args.logs, args.output, checkpoint=args.checkpoint, cameras=args.camera,
+                          every_n=args.every_n, colour=not args.no_colour, threads=args.threads,
+                          progress=progress)
+    counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
+    print(f"{summary.path}: segmented {counts} ({summary.checkpoint_id}, {summary.images_per_s:.1f} images/s)")
+    return EXIT_OK
+
+
+# -- fleet runs (logloc.fleet): --executor, --address, --resume, --run-dir ------------------
+
+EXIT_PARTIAL = 3  # logloc.fleet.EXIT_PARTIAL: some logs failed, the rest were merged
+
+
+def _add_fleet_options(p: argparse.ArgumentParser) -> None:
+    """Fleet flags for a pipeline command; any of them routes it through logloc.fleet."""
+    g = p.add_argument_group("fleet (one job per log; any of these runs it through logloc.fleet)")
+    g.add_argument("--executor", default=None, choices=["local", "ray"],
+                   help="where jobs run: local (this process) or ray (actors; pip install 'logloc[fleet]')")
+    g.add_argument("--address", default=None, help="Ray cluster to join (implies --executor ray)")
+    g.add_argument("--resume", action="store_true", help="skip jobs the run folder holds complete and unchanged")
+    g.add_argument("--run-dir", default=None, help="folder for part files and manifest.json (default OUTPUT.run)")
+    p.set_defaults(func=_with_fleet_exit(p.get_default("func")))
+
+
+def _wants_fleet(args: argparse.Namespace) -> bool:
+    return bool(args.executor or args.address or args.resume or args.run_dir)
+
+
+_PipelineFn = TypeVar("_PipelineFn", bound=Callable[..., object])
+
+
+def _fleet_or_local(args: argparse.Namespace, fn: _PipelineFn) -> _PipelineFn:
+    """``fn`` itself (the default path), or its logloc.fleet twin when a fleet flag is given."""
+    if not _wants_fleet(args):
+        return fn
+    from logloc import fleet
+
+    fleet_fn = getattr(fleet, fn.__name__)
+
+    def run(*a: object, **kw: object) -> object:
+        summary = fleet_fn(*a, executor=args.executor or ("ray" if args.address else "local"),
+                           address=args.address, resume=args.resume, run_dir=args.run_dir, **kw)
+        args.fleet_summary = summary
+        return summary.result
+
+    return cast(_PipelineFn, run)
+
+
+def _with_fleet_exit(handler: Handler) -> Handler:
+    """After a fleet run, name each failed log on stderr and exit EXIT_PARTIAL if any failed."""
+
+    def wrapped(args: argparse.Namespace) -> int:
+        code = handler(args)
+        summary = getattr(args, "fleet_summary", None)
+        if summary is None or code != EXIT_OK:
+            return code
+        for r in summary.failed:
+            msg = r.error if str(r.log) in (r.error or "") else f"{r.log}: {r.error}"
+            sys.stderr.write(f"logloc: error: {msg}\n")
+            if r.internal and r.traceback:
+                sys.stderr.write(r.traceback)
+        counts = summary.counts()
+        if summary.failed or not args.quiet:
+            sys.stderr.write(
+                f"logloc: {summary.command}: {counts.get('done', 0)} logs done, "
+                f"{counts.get('skipped', 0)} resumed, {counts.get('failed', 0)} failed"
+                + (f" ({', '.join(str(r.log) for r in summary.failed)})" if summary.failed else "")
+                + f"; run folder {summary.run_dir}\n"
+            )
+        if any(r.internal for r in summary.failed):
+            return EXIT_INTERNAL
+        return EXIT_PARTIAL if summary.failed else EXIT_OK
+
+    return wrapped
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -146,15 +282,19 @@ def build_parser() -> argparse.ArgumentParser:
     from logloc.descriptors import DEFAULT_METHOD, available_methods
 
     methods = ", ".join(available_methods())
+    from logloc.localize.pose_from_neighbours import POSE_METHODS
+    from logloc.localize.search import BACKENDS, STORAGES
 
     p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file")
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
     p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
     p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
+    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
     p.set_defaults(func=_cmd_describe)
+    _add_fleet_options(p)
 
     p = sub.add_parser("build-map", help="make a map from logs whose images have poses")
     p.add_argument("logs", nargs="+", help="one or several traversals")
@@ -166,7 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
     p.add_argument("--min-distance", type=float, default=0.0, help="skip frames closer than this (m)")
+    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     p.set_defaults(func=_cmd_build_map)
+    _add_fleet_options(p)
 
     p = sub.add_parser("localize", help="localize query logs against a map")
     p.add_argument("queries", nargs="+", help="query logs")
@@ -177,7 +319,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--top-k", type=int, default=10, help="map matches kept per query")
     p.add_argument("--method", default=None, help="check the map was built with this method")
     p.add_argument("--camera", action="append", help="query camera (repeatable)")
+    p.add_argument("--sequence", type=int, default=1, metavar="N",
+                   help="match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)")
+    p.add_argument("--two-sided", action="store_true",
+                   help="offline: centre the --sequence window on each frame instead of ending it there")
+    p.add_argument("--pose-from", default="top1", choices=list(POSE_METHODS),
+                   help="pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)")
+    p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
+    p.add_argument("--index", default="exact", choices=list(BACKENDS),
+                   help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
+    p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
+                   help="map descriptor storage of the exact backend")
     p.set_defaults(func=_cmd_localize)
+    _add_fleet_options(p)
 
     p = sub.add_parser("evaluate", help="score a pose file against ground-truth poses")
     p.add_argument("poses")
@@ -189,13 +343,68 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    p = sub.add_parser("report", help="HTML evaluation report with plots (one or several runs)")
+    p.add_argument("poses", nargs="+", help="pose file(s); several = runs shown side by side")
+    p.add_argument("--gt", action="append", required=True, help="query log with ground-truth poses (repeatable)")
+    p.add_argument("--map", required=True, help="the map the queries were localized against")
+    p.add_argument("-o", "--output", required=True, help="report folder (index.html + PNGs)")
+    p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N and the matched images); one per pose file")
+    p.add_argument("--map-log", action="append", help="map image logs (default: the map's recorded sources)")
+    p.add_argument("--label", action="append", help="run label, one per pose file (default: file stems)")
+    p.add_argument("--worst", type=int, default=6, help="failures shown per run (default 6)")
+    p.add_argument("--title", default=None, help="page title")
+    p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
+    p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("layout", help="write the Foxglove layout for localized logs")
+    p.add_argument("-o", "--output", required=True, help="layout file to write (JSON)")
+    p.add_argument("--namespace", default="/cam0", help="camera namespace (default /cam0)")
+    p.add_argument("--image-topic", default=None, help="image topic (default <namespace>/image_raw/compressed)")
+    p.add_argument("--world-frame", default="world", help="frame the 3D panel draws in (default world)")
+    p.set_defaults(func=_cmd_layout)
+
+    p = sub.add_parser("train-seg", help="train the PSPNet segmenter (cross-entropy + correspondence loss)")
+    p.add_argument("logs", nargs="+", help="traversals: labels where a log has them, pairs between them")
+    p.add_argument("-o", "--output", required=True, help="checkpoint to write (.pt)")
+    p.add_argument("--reference", action="append", help="traversal correspondences point into (repeatable; "
+                   "default: the synthetic reference traversal, else the first log)")
+    p.add_argument("--label-log", action="append", help="use labels only from these logs (repeatable; default: all)")
+    p.add_argument("--correspondences", default="auto", choices=["auto", "depth", "sift"],
+                   help="exact from depth, SIFT matching, or depth where present (default)")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--size", default="160x120", help="model input WxH (default 160x120)")
+    p.add_argument("--steps", type=int, default=400)
+    p.add_argument("--batch", type=int, default=6, help="labelled images per step")
+    p.add_argument("--pairs", type=int, default=3, help="correspondence pairs per step")
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--omega", type=float, default=1.0, help="weight of the correspondence loss (0: off)")
+    p.add_argument("--corr-warmup", type=float, default=0.3,
+                   help="share of the steps over which that weight ramps up from 0 (default 0.3)")
+    p.add_argument("--clusters", type=int, default=0, help="k-means classes instead of labels (FGSN)")
+    p.add_argument("--init", default=None, help="start from this checkpoint")
+    p.add_argument("--camera", default=None, help="camera name, namespace or topic")
+    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.set_defaults(func=_cmd_train_seg)
+
+    p = sub.add_parser("segment", help="write semantic class-id and colour channels into a new MCAP")
+    p.add_argument("logs", nargs="+")
+    p.add_argument("-o", "--output", required=True, help="output MCAP file")
+    p.add_argument("--checkpoint", default=None, help="segmentation checkpoint (default: the shipped one)")
+    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
+    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--no-colour", action="store_true", help="write only the class-id channel")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.set_defaults(func=_cmd_segment)
+
+    from logloc.training.cli import add_train_command
+
+    add_train_command(sub)
+
     return parser
 
-
-# Later stages (pipeline commands) add their subcommands here.
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []  # type: ignore[type-arg]
 
 
 def _setup_logging(verbose: int, quiet: bool) -> None:

@@ -21,7 +21,9 @@ from logloc.io.log import NO_POSES, Log, PoseSpec, open_log
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
 from logloc.io.topics import logloc_topic
-from logloc.localize.search import NNIndex
+from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
+from logloc.localize.search import BACKEND_EXACT, NNIndex
+from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
 from logloc.types import ImageFrame, Pose
@@ -34,7 +36,7 @@ DEFAULT_BATCH = 16
 DEFAULT_FIT_IMAGES = 200
 
 
-def _noop(done: int, total: int | None = None) -> None:
+def no_progress(done: int, total: int | None = None) -> None:
     return None
 
 
@@ -64,7 +66,7 @@ def _batched(frames: Iterable[ImageFrame], method: DescriptorMethod, batch_size:
         yield from zip(batch, describe_frames(method, batch), strict=True)
 
 
-def _fit(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None, n_images: int, poses: PoseSpec) -> int:
+def fit_method(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None, n_images: int, poses: PoseSpec) -> int:
     """Fit the method on about ``n_images`` frames spread evenly over the log."""
     total = sum(c.count for c in lg.select_cameras(cameras))
     every = max(1, total // max(1, n_images))
@@ -86,7 +88,7 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> None:
+def check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> None:
     """Refuse an output that would overwrite an input: inputs are never modified."""
     ins = {Path(p).resolve() for p in inputs}
     for o in outputs:
@@ -119,7 +121,7 @@ def build_map(
     min_distance_m: float = 0.0,
     fit_images: int = DEFAULT_FIT_IMAGES,
     batch_size: int = DEFAULT_BATCH,
-    progress: ProgressFn = _noop,
+    progress: ProgressFn = no_progress,
 ) -> BuildMapSummary:
     """Make a map log from logs whose images have poses (several logs = several traversals).
 
@@ -130,13 +132,13 @@ def build_map(
     if pose_topic and world_frame:
         raise UsageError("give --pose-topic or --world-frame, not both")
     out = Path(out)
-    _check_outputs(logs, out)
+    check_outputs(logs, out)
     spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
     m = method if isinstance(method, DescriptorMethod) else create_method(method, **(method_options or {}))
     with open_log(logs) as lg:
         cams = lg.select_cameras(cameras)
         if m.needs_fit and not m.fitted:
-            _fit(m, lg, cameras, fit_images, spec)
+            fit_method(m, lg, cameras, fit_images, spec)
         counts: dict[str, int] = defaultdict(int)
         total = _total(lg, cameras, every_n)
         done = 0
@@ -168,7 +170,7 @@ def build_map(
                     f"{lg.name}: no image has a pose, so there is nothing to map "
                     f"({stats.summary()}; pose sources: {', '.join(s.topic for s in lg.pose_sources()) or 'none'})"
                 )
-            sources = [{"path": str(p), "sha256": _file_sha256(Path(p))} for p in lg.paths]
+            sources = [{"path": str(Path(p).resolve()), "sha256": _file_sha256(Path(p))} for p in lg.paths]
             mo.add_metadata(
                 MAP_METADATA,
                 {
@@ -210,14 +212,14 @@ def describe(
     every_n: int = 1,
     fit_images: int = DEFAULT_FIT_IMAGES,
     batch_size: int = DEFAULT_BATCH,
-    progress: ProgressFn = _noop,
+    progress: ProgressFn = no_progress,
 ) -> DescribeSummary:
     """Write a descriptor channel per camera into a new MCAP file.
 
     A method that needs a fit takes its state from ``map_path`` (so descriptors compare with
     that map's) or else is fitted on the logs themselves.
     """
-    _check_outputs([*logs, *([map_path] if map_path else [])], out)
+    check_outputs([*logs, *([map_path] if map_path else [])], out)
     if map_path is not None:
         mp = load_map(map_path)
         if not isinstance(method, DescriptorMethod) and method not in (DEFAULT_METHOD, mp.method.name):
@@ -228,7 +230,7 @@ def describe(
     n = 0
     with open_log(logs) as lg:
         if m.needs_fit and not m.fitted:
-            _fit(m, lg, cameras, fit_images, NO_POSES)
+            fit_method(m, lg, cameras, fit_images, NO_POSES)
         total = _total(lg, cameras, every_n)
         with McapOut(out) as mo:
             frames = lg.frames(cameras, every_n=every_n, poses=NO_POSES, with_labels=uses_labels(m))
@@ -242,6 +244,22 @@ def describe(
                 progress(n, total)
             mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
     return DescribeSummary(Path(out), m.method_id, n)
+
+
+@dataclass(frozen=True)
+class _QueryRecord:
+    """What localize() writes about a query frame, without its image (held for offline work)."""
+
+    camera: str
+    namespace: str
+    topic: str
+    frame_id: str
+    log_time_ns: int
+    stamp_ns: int
+
+    @staticmethod
+    def of(f: ImageFrame) -> _QueryRecord:
+        return _QueryRecord(f.camera, f.namespace, f.topic, f.frame_id, f.log_time_ns, f.stamp_ns)
 
 
 @dataclass
@@ -262,10 +280,21 @@ def localize(
     method: str | None = None,
     cameras: Sequence[str] | None = None,
     batch_size: int = DEFAULT_BATCH,
-    progress: ProgressFn = _noop,
+    progress: ProgressFn = no_progress,
+    sequence: int = 1,
+    two_sided: bool = False,
+    pose_from: str = POSE_TOP1,
+    pose_k: int = 3,
+    index: str = BACKEND_EXACT,
+    index_storage: str = "float32",
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
+
+    ``sequence`` > 1 matches each frame with the last ``sequence`` frames of its camera
+    (logloc.localize.sequence; ``two_sided`` centres the window instead, offline).
+    ``pose_from`` is ``top1`` or a weighting of the best ``pose_k`` matches (ewb, bdi, csi);
+    ``index`` / ``index_storage`` choose the search backend (logloc.localize.search).
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -275,7 +304,14 @@ def localize(
         raise UsageError(f"--top-k must be >= 1, got {top_k}")
     if pose_format not in ("vl", "tum"):
         raise UsageError(f"unknown pose format '{pose_format}'; choose one of: vl, tum")
-    _check_outputs([*queries, map_path], out, poses_path)
+    if pose_from not in POSE_METHODS:
+        raise UsageError(f"unknown --pose-from '{pose_from}'; choose one of: {', '.join(POSE_METHODS)}")
+    if pose_k < 1:
+        raise UsageError(f"--pose-k must be >= 1, got {pose_k}")
+    seq_config = SequenceConfig(length=sequence, two_sided=two_sided)
+    seq_config.validate()
+    use_sequence = sequence > 1 or two_sided
+    check_outputs([*queries, map_path], out, poses_path)
     mp = load_map(map_path)
     if method is not None and method != mp.method.name and method != mp.method_id:
         raise MapError(
@@ -290,10 +326,35 @@ def localize(
         cams = lg.select_cameras(cameras)
         for c in cams:
             cam = mp.camera(c.name)  # MapError names the missing camera before any work
-            indexes[c.name] = NNIndex(cam.descriptors, mp.metric)
+            indexes[c.name] = NNIndex(cam.descriptors, mp.metric, backend=index, storage=index_storage)
+        matchers = {name: CausalSequenceMatcher(seq_config) for name in indexes} if use_sequence and not two_sided else {}
+        # two-sided matching waits for the whole log: per camera (frame, descriptor, distances)
+        offline: dict[str, list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
         total = _total(lg, cameras)
         with McapOut(out) as mo:
             pending: list[ImageFrame] = []
+
+            def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64]) -> None:
+                cam = mp.cameras[f.camera]
+                if pose_from == POSE_TOP1:
+                    world_from_camera = cam.world_from_camera(int(idx[0]))
+                else:
+                    nb = idx[:pose_k]
+                    world_from_camera = pose_from_neighbours(
+                        pose_from, vec, cam.descriptors[nb], cam.positions[nb], cam.quats_wxyz[nb])
+                mo.write_pose(
+                    logloc_topic(f.namespace, "pose"), log_time_ns=f.log_time_ns,
+                    stamp_ns=f.stamp_ns, frame_id=cam.world_frame, world_from_camera=world_from_camera,
+                )
+                mo.write_localization(
+                    f.namespace, log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns, frame_id=f.frame_id,
+                    source_topic=f.topic, map_camera=cam.name,
+                    matched_stamps_ns=[int(cam.stamps_ns[j]) for j in idx],
+                    distances=d.astype(np.float32), matched_positions=cam.positions[idx],
+                    confidence=ratio_confidence(d), method=mp.method_id,
+                )
+                entries.append(PoseFileEntry(f.camera, f.stamp_ns, world_from_camera))
+                counts[f.camera] += 1
 
             def flush() -> None:
                 vecs = describe_frames(m, pending)
@@ -302,28 +363,23 @@ def localize(
                     by_cam[f.camera].append(i)
                 results: dict[int, tuple[NDArray[np.float32], NDArray[np.int64]]] = {}
                 for name, rows in by_cam.items():
-                    d, idx = indexes[name].search(vecs[rows], top_k)
+                    if not use_sequence:
+                        d, idx = indexes[name].search(vecs[rows], top_k)
+                    else:
+                        # sequence matching needs each frame's distances to the whole map
+                        full = indexes[name].distances(vecs[rows])
+                        if two_sided:
+                            for j, r in enumerate(rows):
+                                offline[name].append((_QueryRecord.of(pending[r]), vecs[r], full[j]))
+                            continue
+                        _, idx = matchers[name].push(full, top_k)
+                        d = np.take_along_axis(full, idx, axis=1)
                     for j, r in enumerate(rows):
                         results[r] = (d[j], idx[j])
                 for i, f in enumerate(pending):
-                    d, idx = results[i]
-                    cam = mp.cameras[f.camera]
-                    best = int(idx[0])
-                    world_from_camera = cam.world_from_camera(best)
-                    mo.write_pose(
-                        logloc_topic(f.namespace, "pose"), log_time_ns=f.log_time_ns,
-                        stamp_ns=f.stamp_ns, frame_id=cam.world_frame, world_from_camera=world_from_camera,
-                    )
-                    mo.write_localization(
-                        f.namespace, log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns, frame_id=f.frame_id,
-                        source_topic=f.topic, map_camera=cam.name,
-                        matched_stamps_ns=[int(cam.stamps_ns[j]) for j in idx],
-                        distances=d.astype(np.float32), matched_positions=cam.positions[idx],
-                        confidence=ratio_confidence(d), method=mp.method_id,
-                    )
-                    entries.append(PoseFileEntry(f.camera, f.stamp_ns, world_from_camera))
-                    counts[f.camera] += 1
-                progress(len(entries), total)
+                    if i in results:
+                        emit(_QueryRecord.of(f), vecs[i], *results[i])
+                progress(len(entries) + sum(map(len, offline.values())), total)
                 pending.clear()
 
             for frame in lg.frames(cameras, poses=NO_POSES, with_labels=uses_labels(m)):
@@ -332,6 +388,11 @@ def localize(
                     flush()
             if pending:
                 flush()
+            for recs in offline.values():
+                full_all = np.stack([r[2] for r in recs])
+                _, idx_all = match_sequences(full_all, seq_config, top_k)
+                for (rec, vec, full), idx in zip(recs, idx_all, strict=True):
+                    emit(rec, vec, full[idx], idx)
             if not entries:
                 raise LogReadError(f"{lg.name}: query log has no images to localize")
             written = write_poses(poses_path, entries, fmt=pose_format)

@@ -123,7 +123,7 @@ def test_bad_input_leaves_no_output(tmp_path: Path, map_and_query: tuple[Path, P
     code, err = _cli(capsys, "build-map", str(mp), "-o", str(tmp_path / "x.mcap"), "--method", "nope")
     _one_line_exit2(code, err, "unknown descriptor method 'nope'", "thumbnail")
     assert not out.exists() and not poses.exists() and not (tmp_path / "x.mcap").exists()
-    assert not [p for p in tmp_path.rglob("*.part")]
+    assert not list(tmp_path.rglob("*.part"))
 
 
 def test_several_traversals_make_one_map(tmp_path: Path) -> None:

@@ -131,6 +131,13 @@ class RecoveredBag:
             raise LogReadError(f"{path}: cut off before any connection was written")
 
     def _walk(self) -> Iterator[tuple[int, int, bytes]]:
+        try:
+            yield from self._walk_records()
+        except (ValueError, KeyError, struct.error, UnicodeDecodeError) as err:
+            # Garbage where a record should be (not a clean cut): say so rather than guess.
+            raise LogReadError(f"{self.path}: damaged record: {type(err).__name__}: {err}") from err
+
+    def _walk_records(self) -> Iterator[tuple[int, int, bytes]]:
         with self.path.open("rb") as f:
             f.seek(len(MAGIC))
             for header, payload in _file_records(f):

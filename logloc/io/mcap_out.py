@@ -251,6 +251,11 @@ class McapOut:
             raise UsageError(f"{self.path}: McapOut is not open; use it in a 'with' block")
         return self._writer
 
+    def write_raw(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
+        """Write an already CDR-encoded message of one of logloc's types (e.g. copied from
+        another logloc file); the schema is registered from logloc's own definitions."""
+        self._write(topic, datatype, data, log_time_ns)
+
     def _write(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
         writer = self._require_writer()
         known = self._topic_types.get(topic)

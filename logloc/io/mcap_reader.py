@@ -24,8 +24,18 @@ log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
-# Errors a damaged file raises from deep inside mcap and the compression libraries.
-_DAMAGE = (McapError, EndOfFile, struct.error, ValueError, KeyError, IndexError, EOFError, RuntimeError)
+# Errors a damaged file raises from deep inside mcap and the compression libraries: a bad
+# offset makes seek fail (OSError), a bad length a huge read (MemoryError, OverflowError).
+_DAMAGE: tuple[type[BaseException], ...] = (
+    McapError, EndOfFile, struct.error, ValueError, KeyError, IndexError, EOFError, RuntimeError,
+    OSError, MemoryError, OverflowError,
+)
+try:
+    from zstandard import ZstdError
+
+    _DAMAGE = (*_DAMAGE, ZstdError)
+except ImportError:  # pragma: no cover - zstandard is optional for mcap
+    pass
 
 
 class _JsonDecoderFactory(DecoderFactory):
@@ -127,7 +137,10 @@ class McapLog:
         """Counts and ranges per channel: from the index when there is one, else one pass
         over the message records (no payload decoding)."""
         if self._scan is None and not self.truncated:
-            self._scan = self._scan_index()
+            try:
+                self._scan = self._scan_index()
+            except _DAMAGE as err:
+                raise LogReadError(f"{self.path}: message index is damaged: {_describe(err)}") from err
         if self._scan is None:
             stats: dict[int, list[int]] = {}
             for channel, message in self._iter_records(None, None, None):

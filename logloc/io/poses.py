@@ -115,8 +115,11 @@ def _make_pose(translation: Any, rotation: Any) -> Pose | str:
         return f"non-finite translation {t}"
     if not all(math.isfinite(v) for v in q):
         return f"non-finite quaternion (w, x, y, z) = {q}"
-    if math.sqrt(sum(v * v for v in q)) < 1e-12:
+    norm = math.sqrt(sum(v * v for v in q))
+    if norm < 1e-12:
         return "zero quaternion"
+    if not math.isfinite(norm):  # finite components whose squares overflow
+        return f"quaternion too large to normalise (w, x, y, z) = {q}"
     return Pose(np.array(q), np.array(t))
 
 

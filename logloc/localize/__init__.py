@@ -1,5 +1,22 @@
-"""Localization: nearest-neighbour search over map descriptors, pose from the best match."""
+"""Localization: nearest-neighbour search, sequence matching, pose from the retrieved neighbours."""
 
-from logloc.localize.search import NNIndex
+from logloc.localize.pose_from_neighbours import (
+    POSE_METHODS,
+    neighbour_weights,
+    pose_from_neighbours,
+)
+from logloc.localize.search import BACKENDS, STORAGES, NNIndex, faiss_available
+from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 
-__all__ = ["NNIndex"]
+__all__ = [
+    "BACKENDS",
+    "POSE_METHODS",
+    "STORAGES",
+    "CausalSequenceMatcher",
+    "NNIndex",
+    "SequenceConfig",
+    "faiss_available",
+    "match_sequences",
+    "neighbour_weights",
+    "pose_from_neighbours",
+]
