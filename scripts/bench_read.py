@@ -9,11 +9,9 @@ Prints a table. Logs are written to a temporary folder with mcap_ros2's writer.
 from __future__ import annotations
 
 import argparse
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -63,37 +61,48 @@ def write_log(path: Path, n: int, jpegs: list[bytes]) -> None:
 
 CHILD = """
 import resource, sys, time
+import cv2, numpy as np
 from logloc.io.log import open_log, NO_POSES
-n = 0
-t = time.perf_counter()
-with open_log(sys.argv[1]) as lg:
-    for f in lg.frames(poses=NO_POSES):
-        n += 1
-dt = time.perf_counter() - t
-print(n, dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+from logloc.io._cdr import parse_compressed_image
+from mcap.reader import make_reader
+
+path, mode = sys.argv[1], sys.argv[2]
+if mode == "memory":
+    with open_log(path) as lg:
+        n = sum(1 for _ in lg.frames(poses=NO_POSES))
+    print(n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    raise SystemExit
+# speed: bare cv2.imdecode on the log's first 1000 JPEGs and logloc reading+decoding the same
+# frames, alternating, best of 3 each, in this one process
+datas = []
+with open(path, "rb") as f:
+    for _s, _c, m in make_reader(f).iter_messages():
+        datas.append(np.frombuffer(bytes(parse_compressed_image(m.data).data), np.uint8))
+        if len(datas) >= 1000:
+            break
+bare, ours = [], []
+for _ in range(3):
+    t = time.perf_counter()
+    for d in datas:
+        cv2.imdecode(d, cv2.IMREAD_COLOR_RGB)
+    bare.append(len(datas) / (time.perf_counter() - t))
+    t = time.perf_counter()
+    n = 0
+    with open_log(path) as lg:
+        for _f in lg.frames(poses=NO_POSES):
+            n += 1
+            if n >= len(datas):
+                break
+    ours.append(n / (time.perf_counter() - t))
+print(max(bare), max(ours))
 """
 
 
-def run_child(path: Path) -> tuple[int, float, float]:
-    out = subprocess.run([sys.executable, "-c", CHILD, str(path)], check=True, capture_output=True, text=True)
-    n, dt, rss_kb = out.stdout.split()
-    return int(n), float(dt), float(rss_kb) / 1024.0
-
-
-def imdecode_rate(path: Path, limit: int = 1000) -> float:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    datas = []
-    with path.open("rb") as f:
-        for _s, _c, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-            datas.append(msg.data)
-            if len(datas) >= limit:
-                break
-    t = time.perf_counter()
-    for d in datas:
-        cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR)
-    return len(datas) / (time.perf_counter() - t)
+def run_child(path: Path, mode: str) -> list[float]:
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, str(path), mode], check=True, capture_output=True, text=True
+    )
+    return [float(x) for x in out.stdout.split()]
 
 
 def main() -> None:
@@ -108,17 +117,16 @@ def main() -> None:
         for n in args.frames:
             p = Path(tmp) / f"bench_{n}.mcap"
             write_log(p, n, jpegs)
-            base = imdecode_rate(p)
-            got, dt, rss = run_child(p)
-            assert got == n, (got, n)
-            rate = n / dt
-            rows.append((n, p.stat().st_size / 2**20, base, rate, rate / base, rss))
+            base, rate = run_child(p, "speed")
+            got, rss_kb = run_child(p, "memory")
+            assert int(got) == n, (got, n)
+            rows.append((n, p.stat().st_size / 2**20, base, rate, rate / base, rss_kb / 1024.0))
             p.unlink()
-    print(f"{args.width}x{args.height} JPEG frames in ROS 2 MCAP (zstd chunks), one process, this machine")
+    print(f"{args.width}x{args.height} JPEG frames in ROS 2 MCAP (zstd chunks), this machine. Speed: first")
+    print("1000 frames, best of 3, bare imdecode and logloc alternating in one process")
     print(f"{'frames':>8} {'log MiB':>8} {'imdecode/s':>11} {'logloc/s':>9} {'ratio':>6} {'peak RSS MiB':>13}")
     for n, mib, base, rate, ratio, rss in rows:
         print(f"{n:>8} {mib:>8.1f} {base:>11.1f} {rate:>9.1f} {ratio:>6.2f} {rss:>13.1f}")
-    _ = resource
 
 
 if __name__ == "__main__":

@@ -217,3 +217,36 @@ def encode_image(stamp_ns: int, frame_id: str, height: int, width: int, encoding
     w.u32(step)
     w.u8_seq(data)
     return w.bytes()
+
+
+class StampView(NamedTuple):
+    sec: int
+    nanosec: int
+
+
+class HeaderView(NamedTuple):
+    stamp: StampView
+    frame_id: str
+
+
+class CompressedImageView(NamedTuple):
+    """A ROS 2 sensor_msgs/msg/CompressedImage read without copying its data."""
+
+    header: HeaderView
+    format: str
+    data: memoryview
+
+
+def parse_compressed_image(buf: bytes | memoryview) -> CompressedImageView:
+    """The hot path of reading JPEG logs: the generic decoder copies the image bytes and
+    builds objects field by field; this reads the three fields and slices the data."""
+    c = _Cursor(buf)
+    sec = c.i32()
+    nsec = c.u32()
+    frame = c.string()
+    fmt = c.string()
+    n = c.u32()
+    if c.pos + n > len(buf):
+        raise ValueError("image data runs past the end of the message")
+    data = memoryview(buf)[c.pos : c.pos + n]
+    return CompressedImageView(HeaderView(StampView(sec, nsec), frame), fmt, data)

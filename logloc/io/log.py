@@ -14,6 +14,7 @@ import numpy as np
 
 from logloc.errors import LogReadError, PoseError, UsageError
 from logloc.io import _msg
+from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
 from logloc.io.topics import aux_role, camera_name, camera_namespace
 from logloc.types import CameraInfo, ImageFrame, Pose
@@ -448,7 +449,7 @@ class Log:
 
         topics = list(by_topic) + list(label_topics)
         if not label_topics:
-            for raw in self._merged(topics, start_ns, end_ns):
+            for raw in prefetch(self._merged(topics, start_ns, end_ns)):
                 frame = accept(by_topic[raw.topic], raw)
                 if frame is not None:
                     yield frame
@@ -460,7 +461,7 @@ class Log:
         # Pair each image with the label image of the same camera and header stamp.
         waiting: dict[tuple[str, int], ImageFrame] = {}
         labels: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
-        for raw in self._merged(topics, start_ns, end_ns):
+        for raw in prefetch(self._merged(topics, start_ns, end_ns)):
             now = raw.log_time_ns
             if raw.topic in label_topics:
                 cam = label_topics[raw.topic]

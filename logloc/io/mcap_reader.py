@@ -17,6 +17,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
 from logloc.errors import LogReadError
+from logloc.io import _cdr
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
 
@@ -36,6 +37,12 @@ try:
     _DAMAGE = (*_DAMAGE, ZstdError)
 except ImportError:  # pragma: no cover - zstandard is optional for mcap
     pass
+
+
+# ROS 2 types whose CDR logloc parses itself on the hot path (zero-copy image bytes).
+_FAST_CDR: dict[str, Callable[[bytes], Any]] = {
+    "sensor_msgs/msg/CompressedImage": _cdr.parse_compressed_image,
+}
 
 
 class _JsonDecoderFactory(DecoderFactory):
@@ -291,6 +298,14 @@ class McapLog:
         dec = self._decoders.get(channel.id)
         if dec is None:
             schema = self._schemas.get(channel.schema_id)
+            if (
+                channel.message_encoding == "cdr"
+                and schema is not None
+                and schema.name in _FAST_CDR
+            ):
+                dec = _FAST_CDR[schema.name]
+                self._decoders[channel.id] = dec
+                return dec
             for factory in self._factories:
                 try:
                     dec = factory.decoder_for(channel.message_encoding, schema)

@@ -391,3 +391,33 @@ def test_bare_rosbag2_storage_files(tmp_path: Path) -> None:
             frames = list(lg.frames())
         assert [f.stamp_ns for f in frames] == [f.stamp_ns for f in spec.frames]
         np.testing.assert_array_equal(frames[2].image, spec.frames[2].image)
+
+
+def test_prefetch_keeps_order_forwards_errors_and_stops_early() -> None:
+    import threading
+
+    from logloc.io._prefetch import prefetch
+
+    assert list(prefetch(iter(range(500)), depth=4)) == list(range(500))
+
+    def boom():  # type: ignore[no-untyped-def]
+        yield 1
+        raise LogReadError("x.mcap: corrupt data")
+
+    with pytest.raises(LogReadError, match="corrupt"):
+        list(prefetch(boom()))
+    closed = threading.Event()
+
+    def endless():  # type: ignore[no-untyped-def]
+        try:
+            i = 0
+            while True:
+                yield i
+                i += 1
+        finally:
+            closed.set()
+
+    it = prefetch(endless(), depth=2)
+    assert next(it) == 0
+    it.close()  # the consumer stops early: the worker closes the source
+    assert closed.wait(5.0)
