@@ -539,7 +539,13 @@ def _merge_localized(
             _write_merged_lines(target, streams, fmt)
             written.append(target)
     with McapOut(out) as mo:
+        paths_seen: set[str] = set()
         for msg in _merged_messages(parts, scratch):
+            # every part carries the map trajectory once; the merged log, like localize's, once
+            if msg[1].endswith("/logloc/map_path"):
+                if msg[1] in paths_seen:
+                    continue
+                paths_seen.add(msg[1])
             _write_raw(mo, msg)
     return pipeline.LocalizeSummary(out, written, dict(queries))
 

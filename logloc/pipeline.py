@@ -334,8 +334,18 @@ def localize(
         with McapOut(out) as mo:
             pending: list[ImageFrame] = []
 
+            paths_written: set[str] = set()
+
             def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64]) -> None:
                 cam = mp.cameras[f.camera]
+                if f.camera not in paths_written:
+                    # the map's whole trajectory, once, at the camera's first query time
+                    paths_written.add(f.camera)
+                    mo.write_path(
+                        logloc_topic(f.namespace, "map_path"), log_time_ns=f.log_time_ns,
+                        stamp_ns=f.stamp_ns, frame_id=cam.world_frame, stamps_ns=cam.stamps_ns.tolist(),
+                        positions=cam.positions, quats_wxyz=cam.quats_wxyz,
+                    )
                 if pose_from == POSE_TOP1:
                     world_from_camera = cam.world_from_camera(int(idx[0]))
                 else:

@@ -44,7 +44,7 @@ def test_output_channels_decode_with_both_libraries(tmp_path: Path, map_and_quer
     src_stamps = sorted(f.stamp_ns for f in simple_spec(12).frames)
     expected = {
         "map.mcap": {"/cam0/logloc/descriptor", "/cam0/logloc/map_pose"},
-        "loc.mcap": {"/cam0/logloc/pose", "/cam0/logloc/localization"},
+        "loc.mcap": {"/cam0/logloc/pose", "/cam0/logloc/localization", "/cam0/logloc/map_path"},
         "desc.mcap": {"/cam0/logloc/descriptor"},
     }
     for name, topics in expected.items():
@@ -60,14 +60,20 @@ def test_output_channels_decode_with_both_libraries(tmp_path: Path, map_and_quer
                 assert message.log_time == stamp  # the image's log time == its stamp here
                 seen.setdefault(channel.topic, []).append(stamp)
         assert set(seen) == topics, name
-        for stamps in seen.values():
-            assert sorted(stamps) == src_stamps
+        for topic, stamps in seen.items():
+            if topic.endswith("map_path"):  # the map's trajectory, once
+                assert stamps == [src_stamps[0]]
+            else:
+                assert sorted(stamps) == src_stamps
         with AnyReader([path]) as reader:
             for conn, _t, raw in reader.messages():
                 msg = reader.deserialize(raw, conn.msgtype)
                 if conn.msgtype == "logloc_msgs/msg/Localization":
                     assert len(msg.matched_stamps) == 3 and len(msg.distances) == 3
                     assert 0.0 <= msg.confidence <= 1.0
+                if conn.msgtype == "nav_msgs/msg/Path":
+                    assert [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in msg.poses] == src_stamps
+                    assert [p.pose.position.x for p in msg.poses] == [float(i) for i in range(12)]
                 if conn.msgtype == "logloc_msgs/msg/GlobalDescriptor":
                     assert msg.dim == len(msg.data) and msg.method.startswith("thumbnail@")
 

@@ -5,6 +5,7 @@ seconds for a 20k-image map; these read the fixed layouts with numpy."""
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -184,6 +185,20 @@ def encode_pose_stamped(stamp_ns: int, frame_id: str, t_xyz: tuple[float, ...], 
     w.header(stamp_ns, frame_id)
     w.f64s(*t_xyz)
     w.f64s(*q_xyzw)
+    return w.bytes()
+
+
+def encode_path(
+    stamp_ns: int, frame_id: str, poses: Sequence[tuple[int, tuple[float, ...], tuple[float, ...]]]
+) -> bytes:
+    """nav_msgs/Path: header, then PoseStamped[] (each with its own header, frame_id as the path's)."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.u32(len(poses))
+    for s, t, q_xyzw in poses:
+        w.header(s, frame_id)
+        w.f64s(*t)
+        w.f64s(*q_xyzw)
     return w.bytes()
 
 

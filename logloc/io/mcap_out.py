@@ -34,12 +34,14 @@ GLOBAL_DESCRIPTOR = "logloc_msgs/msg/GlobalDescriptor"
 LOCALIZATION = "logloc_msgs/msg/Localization"
 IMAGE = "sensor_msgs/msg/Image"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
 
 DESCRIPTOR_LEAF = "descriptor"
 LOCALIZATION_LEAF = "localization"
 SEMANTIC_LEAF = "semantic"
 MAP_POSE_LEAF = "map_pose"
 POSE_LEAF = "pose"
+MAP_PATH_LEAF = "map_path"
 
 # How ROS 2 (rosbag2's MCAP storage) and mcap_ros2 join a definition with its dependencies.
 MSGDEF_SEPARATOR = "=" * 80 + "\n"
@@ -53,6 +55,7 @@ _STANDARD_MSGDEFS: dict[str, str] = {
     "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
     "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
     "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+    "nav_msgs/Path": "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n",
     "sensor_msgs/Image": (
         "std_msgs/Header header\n"
         "uint32 height\n"
@@ -324,6 +327,30 @@ class McapOut:
             _checked_stamp(stamp_ns, topic), str(frame_id), (t_x, t_y, t_z), (q_x, q_y, q_z, q_w)
         )
         self._write(topic, POSE_STAMPED, data, log_time_ns)
+
+    def write_path(
+        self,
+        topic: str,
+        *,
+        log_time_ns: int,
+        stamp_ns: int,
+        frame_id: str,
+        stamps_ns: Sequence[int],
+        positions: ArrayLike,
+        quats_wxyz: ArrayLike,
+    ) -> None:
+        """Write a nav_msgs/Path of world_from_camera poses (e.g. a map's whole trajectory in
+        one message, so Foxglove's 3D panel shows all of it at once)."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        quat = np.asarray(quats_wxyz, dtype=np.float64).reshape(-1, 4)
+        if not len(stamps_ns) == pos.shape[0] == quat.shape[0]:
+            raise UsageError(f"{topic}: {len(stamps_ns)} stamps, {pos.shape[0]} positions and {quat.shape[0]} rotations differ")
+        poses = [
+            (_checked_stamp(int(s), topic), tuple(map(float, t)), (float(q[1]), float(q[2]), float(q[3]), float(q[0])))
+            for s, t, q in zip(stamps_ns, pos, quat, strict=True)
+        ]
+        data = _cdr.encode_path(_checked_stamp(stamp_ns, topic), str(frame_id), poses)
+        self._write(topic, PATH, data, log_time_ns)
 
     def write_localization(
         self,
