@@ -62,6 +62,8 @@ def main() -> int:
           f"{len(held)} winter (queries)")
     methods: list[tuple[str, object]] = [
         ("hybrid (shipped)", HybridDescriptor(weights=args.weights, semantic_source="none")),
+        # the semantic branch fed by the shipped PSPNet (trained on synthetic classes)
+        ("hybrid, predicted semantics", HybridDescriptor(weights=args.weights, semantic_source="segmenter")),
     ]
     if args.rgb_only:
         methods.append(("hybrid RGB-only", HybridDescriptor(weights=args.rgb_only, semantic_source="none")))
