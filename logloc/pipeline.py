@@ -450,7 +450,10 @@ def evaluate(
     from logloc.evaluation import QueryResult
     from logloc.evaluation import evaluate as score
 
-    est = {e.name: e.world_from_camera for e in read_poses(poses_path)}
+    entries = read_poses(poses_path)
+    est = {e.name: e.world_from_camera for e in entries}
+    # A TUM file names no camera: its lines match ground truth by stamp alone.
+    est_by_stamp = {e.stamp_ns // 1000: e.world_from_camera for e in entries if not e.camera}
     retrieved = _read_localized(localized) if localized else {}
     results: list[QueryResult] = []
     seen: set[str] = set()
@@ -469,13 +472,14 @@ def evaluate(
                 results.append(
                     QueryResult(
                         name=name, condition=condition, gt_world_from_camera=f.world_from_camera,
-                        est_world_from_camera=est.get(name), retrieved_positions=retrieved.get(name),
+                        est_world_from_camera=est.get(name) or est_by_stamp.get(f.stamp_ns // 1000),
+                        retrieved_positions=retrieved.get(name),
                         region=region_of(f.world_from_camera.t_xyz) if region_of else None,
                     )
                 )
     if not results:
         raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
-    unmatched = len(set(est) - seen)
+    unmatched = len(set(est) - seen) if not est_by_stamp else 0
     if unmatched:
         log.warning("%s: %d poses match no ground-truth image", poses_path, unmatched)
     return score(results, by=tuple(by))

@@ -188,3 +188,15 @@ def test_densevlad_beats_thumbnail_across_conditions(tmp_path: Path) -> None:
         assert set(table["condition"]) == {"sunny", "no_foliage", "all"}  # conditions from the logs
         share[m] = float(table.filter(table["condition"] == "all")["5m_10deg"][0])
     assert share["densevlad"] > share["thumbnail"], share
+
+
+def test_tum_pose_file_evaluates_like_vl(tmp_path: Path, map_and_query: tuple[Path, Path]) -> None:
+    mp, q = map_and_query
+    build_map([mp], tmp_path / "map.mcap", method="thumbnail")
+    shares = []
+    for fmt in ("vl", "tum"):
+        localize([q], tmp_path / "map.mcap", tmp_path / f"loc_{fmt}.mcap", tmp_path / f"poses_{fmt}.txt", pose_format=fmt)
+        table = evaluate(tmp_path / f"poses_{fmt}.txt", [q])
+        row = table.filter(table["condition"] == "all").to_dicts()[0]
+        shares.append((row["localized"], row["0.25m_2deg"]))
+    assert shares == [(12, 1.0), (12, 1.0)]
