@@ -295,7 +295,7 @@ def _run(
         "config_hash": config_hash, "jobs": {}, "outputs": None,
     }
     old_jobs: dict[str, Any] = old.get("jobs", {}) if old.get("config_hash") == config_hash else {}
-    if resume and old and not old_jobs:
+    if resume and old.get("config_hash") not in (None, config_hash):
         log.warning("%s: earlier run had another configuration; redoing every job", run_dir)
 
     jobs: list[Job] = []

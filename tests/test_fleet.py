@@ -193,9 +193,15 @@ def test_sigkill_mid_run_then_resume_gives_identical_outputs(tmp_path: Path) -> 
     assert 1 <= len(finals) < len(logs)
     assert all(_complete_mcap(p) for p in finals)  # nothing partial under a final name
 
+    # A part renamed into place a moment before the kill may not be in the manifest yet: only
+    # jobs the manifest records as complete can be trusted, and only they are resumed.
+    manifest = rd / "manifest.json"
+    recorded = len(json.loads(manifest.read_text())["jobs"]) if manifest.exists() else 0
+    assert recorded <= len(finals)
     resumed = subprocess.run([*args, "--resume"], env=env, capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
-    assert f"{len(finals)} resumed" in resumed.stderr
+    assert f"{recorded} resumed" in resumed.stderr
+    assert "another configuration" not in resumed.stderr
     assert not [p for p in parts.iterdir() if p.name.endswith(".part")]  # stale temps cleared
     assert not list(tmp_path.glob(".map.mcap.*"))
     fleet.build_map(logs, tmp_path / "clean.mcap", method="thumbnail", run_dir=tmp_path / "rd2")
