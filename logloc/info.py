@@ -46,7 +46,7 @@ def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
                 for c in cams
             ],
             "pose_sources": [
-                {"topic": s.topic, "type": s.type, "count": s.count} for s in lg.pose_sources()
+                {"topic": s.topic, "type": s.type_name, "count": s.count} for s in lg.pose_sources()
             ],
             "metadata": meta,
         }

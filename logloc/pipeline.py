@@ -18,6 +18,7 @@ from logloc import __version__
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, save_state
 from logloc.errors import LogReadError, MapError, UsageError
 from logloc.io.log import NO_POSES, Log, PoseSpec, open_log
+from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
 from logloc.io.topics import logloc_topic
@@ -26,7 +27,7 @@ from logloc.localize.search import BACKEND_EXACT, NNIndex
 from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
-from logloc.types import ImageFrame, Pose
+from logloc.types import ImageFrame
 
 log = logging.getLogger(__name__)
 
@@ -417,22 +418,6 @@ def log_condition(lg: Log) -> str:
     return Path(lg.paths[0]).stem
 
 
-def _read_localized(paths: Sequence[str | Path]) -> dict[str, NDArray[np.float64]]:
-    """Top-k matched map positions per pose-file name, from localized logs."""
-    from logloc.io import _msg
-    from logloc.io.mcap_logloc import read_logloc_channels
-    from logloc.io.topics import camera_name
-
-    out: dict[str, NDArray[np.float64]] = {}
-    for p in paths:
-        for ns, _t, msg in read_logloc_channels(p, "localization"):
-            stamp = _msg.header_stamp_ns(msg) or 0
-            pts = _msg.get(msg, "matched_positions") or []
-            arr = np.array([[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64).reshape(-1, 3)
-            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = arr
-    return out
-
-
 def evaluate(
     poses_path: str | Path,
     gt_logs: Sequence[str | Path],
@@ -454,7 +439,7 @@ def evaluate(
     est = {e.name: e.world_from_camera for e in entries}
     # A TUM file names no camera: its lines match ground truth by stamp alone.
     est_by_stamp = {e.stamp_ns // 1000: e.world_from_camera for e in entries if not e.camera}
-    retrieved = _read_localized(localized) if localized else {}
+    retrieved = {k: v.matched_positions for k, v in read_localizations(localized).items()} if localized else {}
     results: list[QueryResult] = []
     seen: set[str] = set()
     for gt_path in gt_logs:
@@ -491,7 +476,3 @@ def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], s
     from logloc.synth import region_at
 
     return lambda xyz: region_at(meta, xyz)
-
-
-def pose_of(entries: Iterable[PoseFileEntry]) -> dict[str, Pose]:
-    return {e.name: e.world_from_camera for e in entries}

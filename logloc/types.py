@@ -133,11 +133,3 @@ class ImageFrame:
     @property
     def width(self) -> int:
         return int(self.image.shape[1])
-
-
-@dataclass(frozen=True)
-class StampedPose:
-    """A pose at a time, with the convention in the field name."""
-
-    stamp_ns: int
-    world_from_camera: Pose

@@ -29,7 +29,7 @@ def timed(fn, *args, **kw):  # type: ignore[no-untyped-def]
     return out, time.perf_counter() - t
 
 
-def write_big_map(path: Path, n: int, dim: int = 1024) -> None:
+def write_big_map(path: Path, n: int) -> None:
     """A thumbnail-method map file of n random descriptors (only its size matters here)."""
     method = create_method("thumbnail")
     rng = np.random.default_rng(0)
@@ -44,7 +44,6 @@ def write_big_map(path: Path, n: int, dim: int = 1024) -> None:
         mo.add_metadata(MAP_METADATA, {"format_version": "1", "method": method.name, "method_id": method.method_id,
                                        "metric": method.metric, "dim": str(method.dim), "cameras": "[]", "sources": "[]"})
         mo.add_attachment(METHOD_ATTACHMENT, save_state(method))
-    _ = dim
 
 
 def main() -> None:

@@ -57,9 +57,10 @@ def get(msg: Any, name: str, default: Any = None) -> Any:
 
 
 def has(msg: Any, name: str) -> bool:
+    """Whether field ``name`` is set (protobuf sub-messages that were never set read as absent)."""
     if isinstance(msg, Mapping):
         return name in msg
-    if hasattr(msg, "HasField"):  # protobuf: unset sub-messages still read as defaults
+    if hasattr(msg, "HasField"):
         try:
             return bool(msg.HasField(name))
         except ValueError:

@@ -16,6 +16,7 @@ from logloc.errors import LogReadError, PoseError, UsageError
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
+from logloc.io.poses import PoseSource
 from logloc.io.topics import aux_role, camera_name, camera_namespace
 from logloc.types import CameraInfo, ImageFrame, Pose
 
@@ -45,15 +46,6 @@ class CameraStream:
     depth_topic: str | None = None
     width: int | None = None
     height: int | None = None
-
-
-@dataclass(frozen=True)
-class PoseSourceInfo:
-    """A topic that can give camera poses."""
-
-    topic: str
-    type: str
-    count: int
 
 
 @dataclass(frozen=True)
@@ -317,12 +309,12 @@ class Log:
             return replace(cam, width=int(w), height=int(h))
         return cam
 
-    def pose_sources(self) -> list[PoseSourceInfo]:
+    def pose_sources(self) -> list[PoseSource]:
         """Pose topics and the TF tree, as sources of camera poses."""
-        out: list[PoseSourceInfo] = []
+        out: list[PoseSource] = []
         for t in self.topics():
             if t.count and (t.canonical_type in _msg.POSE_TYPES or t.canonical_type in _msg.TF_TYPES):
-                out.append(PoseSourceInfo(t.topic, t.canonical_type, t.count))
+                out.append(PoseSource(t.topic, t.canonical_type, t.count))
         return out
 
     def require_cameras(self) -> list[CameraStream]:
@@ -538,14 +530,20 @@ class _PoseResolver:
     """Gives each image its world_from_camera pose from the source the PoseSpec picks."""
 
     def __init__(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> None:
-        from logloc.io.poses import PoseSample, PoseTrack, TfBuffer, pose_samples
+        from logloc.io.poses import (
+            PoseSample,
+            PoseTrack,
+            TfBuffer,
+            is_static_tf_topic,
+            pose_samples,
+        )
 
         self.spec = spec
         self.log_name = log_.name
         self._warned: set[str] = set()
         sources = {s.topic: s for s in log_.pose_sources()}
-        pose_topics = [t for t, s in sources.items() if s.type in _msg.POSE_TYPES]
-        tf_topics = [t for t, s in sources.items() if s.type in _msg.TF_TYPES]
+        pose_topics = [t for t, s in sources.items() if s.type_name in _msg.POSE_TYPES]
+        tf_topics = [t for t, s in sources.items() if s.type_name in _msg.TF_TYPES]
         if spec.topic is not None and spec.topic not in sources:
             choices = ", ".join(sorted(sources)) or "none"
             raise PoseError(f"{log_.name}: no pose topic '{spec.topic}'; pose sources: {choices}")
@@ -573,7 +571,7 @@ class _PoseResolver:
         self.tf = TfBuffer()
         edges: dict[tuple[str, str], list[tuple[bool, PoseSample]]] = defaultdict(list)
         for raw in log_._merged(read):
-            static = raw.topic.endswith("tf_static")
+            static = is_static_tf_topic(raw.topic)
             is_tf = raw.topic in tf_topics and raw.topic not in wanted_pose_topics
             for sample in pose_samples(raw.canonical_type, raw.decoded):
                 if is_tf:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import logging
 import os
 import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -16,8 +17,9 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from logloc.errors import LogReadError
+from logloc.io import _msg
 from logloc.io._msg import get
-from logloc.io.topics import LOGLOC_SEGMENT
+from logloc.io.topics import LOGLOC_SEGMENT, camera_name
 
 log = logging.getLogger(__name__)
 
@@ -135,3 +137,36 @@ def read_attachment(path: str | os.PathLike[str], name: str) -> bytes | None:
 def descriptor_vector(msg: Any) -> NDArray[np.float32]:
     """The float32 vector of a decoded GlobalDescriptor (any decoding library)."""
     return np.asarray(get(msg, "data"), dtype=np.float32).reshape(-1)
+
+
+@dataclass(frozen=True)
+class Localization:
+    map_camera: str
+    matched_stamps_ns: tuple[int, ...]
+    matched_positions: NDArray[np.float64]
+
+
+def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
+    """The ``*/logloc/localization`` messages of localized logs, keyed by pose-file name
+    (``<camera>/<stamp_us>.jpg``).
+
+    Raises:
+        LogReadError: a file has no localization channel.
+    """
+    out: dict[str, Localization] = {}
+    for p in paths:
+        found = 0
+        for ns, _t, msg in read_logloc_channels(p, "localization"):
+            stamp = _msg.header_stamp_ns(msg) or 0
+            pts = _msg.get(msg, "matched_positions") or []
+            positions = np.array(
+                [[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64
+            ).reshape(-1, 3)
+            stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
+            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = Localization(
+                str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions
+            )
+            found += 1
+        if not found:
+            raise LogReadError(f"{p}: no */logloc/localization channel (is it a localized log?)")
+    return out

@@ -101,10 +101,6 @@ class McapLog:
         if self._summary is not None:
             self._channels = dict(self._summary.channels)
             self._schemas = dict(self._summary.schemas)
-        elif not self.truncated:
-            # A complete file written without a summary section: stream it like a cut one,
-            # but this is not damage, so no warning.
-            pass
 
     # -- listing ---------------------------------------------------------------------------
 
@@ -202,18 +198,6 @@ class McapLog:
                     raise LogReadError(f"{self.path}: cannot read metadata: {err}") from err
             self._metadata = meta
         return self._metadata
-
-    def attachments(self) -> dict[str, bytes]:
-        """Attachments by name (used for maps; small)."""
-        out: dict[str, bytes] = {}
-        try:
-            self._stream.seek(0)
-            reader = SeekingReader(self._stream, validate_crcs=True)
-            for att in reader.iter_attachments():
-                out[att.name] = att.data
-        except _DAMAGE as err:
-            raise LogReadError(f"{self.path}: cannot read attachments: {err}") from err
-        return out
 
     # -- messages --------------------------------------------------------------------------
 

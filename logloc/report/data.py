@@ -16,9 +16,8 @@ from logloc.errors import LoglocError, LogReadError, UsageError
 from logloc.evaluation import QueryResult, evaluate, query_errors
 from logloc.io import _msg
 from logloc.io.log import PoseSpec, open_log
-from logloc.io.mcap_logloc import read_logloc_channels
+from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
-from logloc.io.topics import camera_name
 from logloc.mapdb.mapdb import MapCamera, MapDB
 from logloc.pipeline import log_condition
 from logloc.types import Pose
@@ -96,34 +95,6 @@ def read_ground_truth(
                 out.append(GroundTruth(name, f.camera, f.stamp_ns, condition, Path(path), f.world_from_camera))
     if not out:
         raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
-    return out
-
-
-@dataclass(frozen=True)
-class _Localization:
-    map_camera: str
-    matched_stamps_ns: tuple[int, ...]
-    matched_positions: NDArray[np.float64]
-
-
-def read_localizations(paths: Iterable[str | Path]) -> dict[str, _Localization]:
-    """The ``*/logloc/localization`` messages of localized logs, by pose-file name."""
-    out: dict[str, _Localization] = {}
-    for p in paths:
-        found = 0
-        for ns, _t, msg in read_logloc_channels(p, "localization"):
-            stamp = _msg.header_stamp_ns(msg) or 0
-            pts = _msg.get(msg, "matched_positions") or []
-            positions = np.array(
-                [[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64
-            ).reshape(-1, 3)
-            stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
-            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = _Localization(
-                str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions
-            )
-            found += 1
-        if not found:
-            raise LogReadError(f"{p}: no */logloc/localization channel (is it a localized log?)")
     return out
 
 
