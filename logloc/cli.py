@@ -196,17 +196,19 @@ EXIT_PARTIAL = 3  # logloc.fleet.EXIT_PARTIAL: some logs failed, the rest were m
 
 def _add_fleet_options(p: argparse.ArgumentParser) -> None:
     """Fleet flags for a pipeline command; any of them routes it through logloc.fleet."""
-    g = p.add_argument_group("fleet (one job per log; any of these runs it through logloc.fleet)")
+    g = p.add_argument_group("fleet (one job per log or segment; any of these runs it through logloc.fleet)")
     g.add_argument("--executor", default=None, choices=["local", "ray"],
                    help="where jobs run: local (this process) or ray (actors; pip install 'logloc[fleet]')")
     g.add_argument("--address", default=None, help="Ray cluster to join (implies --executor ray)")
     g.add_argument("--resume", action="store_true", help="skip jobs the run folder holds complete and unchanged")
     g.add_argument("--run-dir", default=None, help="folder for part files and manifest.json (default OUTPUT.run)")
+    g.add_argument("--segment", type=float, default=None, metavar="SECONDS",
+                   help="cut logs longer than this (log time) into one job per SECONDS-long segment")
     p.set_defaults(func=_with_fleet_exit(p.get_default("func")))
 
 
 def _wants_fleet(args: argparse.Namespace) -> bool:
-    return bool(args.executor or args.address or args.resume or args.run_dir)
+    return bool(args.executor or args.address or args.resume or args.run_dir or args.segment is not None)
 
 
 _PipelineFn = TypeVar("_PipelineFn", bound=Callable[..., object])
@@ -222,7 +224,8 @@ def _fleet_or_local(args: argparse.Namespace, fn: _PipelineFn) -> _PipelineFn:
 
     def run(*a: object, **kw: object) -> object:
         summary = fleet_fn(*a, executor=args.executor or ("ray" if args.address else "local"),
-                           address=args.address, resume=args.resume, run_dir=args.run_dir, **kw)
+                           address=args.address, resume=args.resume, run_dir=args.run_dir,
+                           segment_s=args.segment, **kw)
         args.fleet_summary = summary
         return summary.result
 
@@ -237,17 +240,22 @@ def _with_fleet_exit(handler: Handler) -> Handler:
         summary = getattr(args, "fleet_summary", None)
         if summary is None or code != EXIT_OK:
             return code
+        from logloc.fleet import failure_lines
+
+        for line in failure_lines(summary.failed):
+            sys.stderr.write(f"logloc: error: {line}\n")
         for r in summary.failed:
-            msg = r.error if str(r.log) in (r.error or "") else f"{r.log}: {r.error}"
-            sys.stderr.write(f"logloc: error: {msg}\n")
             if r.internal and r.traceback:
                 sys.stderr.write(r.traceback)
+                break
         counts = summary.counts()
+        what = "jobs" if any(r.segments > 1 for r in summary.jobs) else "logs"
+        bad = list(dict.fromkeys(str(r.log) for r in summary.failed))
         if summary.failed or not args.quiet:
             sys.stderr.write(
-                f"logloc: {summary.command}: {counts.get('done', 0)} logs done, "
+                f"logloc: {summary.command}: {counts.get('done', 0)} {what} done, "
                 f"{counts.get('skipped', 0)} resumed, {counts.get('failed', 0)} failed"
-                + (f" ({', '.join(str(r.log) for r in summary.failed)})" if summary.failed else "")
+                + (f" ({', '.join(bad)})" if bad else "")
                 + f"; run folder {summary.run_dir}\n"
             )
         if any(r.internal for r in summary.failed):

@@ -1,7 +1,10 @@
-"""Fleet runs: one job per log through an Executor, part files and a manifest, resume, merge.
+"""Fleet runs: one job per log (or per time segment of a long log) through an Executor, part
+files and a manifest, resume, merge.
 
-Each job runs the pipeline function (build_map, describe, localize) on one log into its own
-part file in the run folder; the pipeline writes it under a temporary name and renames it
+Each job runs the pipeline function (build_map, describe, localize) on one log, or on one
+time segment of it (``segment_s``: logs whose cameras span more than that many seconds of
+log time are cut into windows of that length, one job each), into its own part file in the
+run folder; the pipeline writes it under a temporary name and renames it
 when complete, so a part under its final name is always whole. ``manifest.json`` (rewritten
 atomically after every job) records each job's input (size, mtime, sha256), the run's
 config hash and the part files with their sha256. ``resume=True`` skips jobs whose record,
@@ -12,9 +15,11 @@ the merged output holds what succeeded, and the summary names the failures.
 A method that needs a fit (DenseVLAD) is fitted once, up front, on all the logs exactly as
 ``pipeline.build_map`` fits it; its state bytes go to every worker, which rebuilds it once.
 So with ``every_n=1`` and no ``min_distance_m`` a fleet map equals, message for message,
-the map ``pipeline.build_map`` writes from the same logs. Subsampling (``every_n``,
-``min_distance_m``) and sequence matching (``sequence``) restart at each log here, where
-the single-process functions carry them across logs merged by time.
+the map ``pipeline.build_map`` writes from the same logs, segmented or not. Subsampling
+(``every_n``, ``min_distance_m``) and sequence matching (``sequence``) restart at each log
+and each segment here, where the single-process functions carry them across logs merged by
+time. A segment with no image to map or localize gives an empty part; a segmented log
+whose every segment is empty fails as the whole log would.
 """
 
 from __future__ import annotations
@@ -81,6 +86,15 @@ class Job:
     part_poses: str | None
     options: dict[str, Any]
     map_path: str | None = None
+    # A time segment of the log: images of log time in [start_ns, end_ns); None: unbounded.
+    start_ns: int | None = None
+    end_ns: int | None = None
+    segment: int = 0
+    segments: int = 1
+
+    def where(self) -> str:
+        """The log, and the segment when the log is cut into several."""
+        return self.log if self.segments == 1 else f"{self.log} (segment {self.segment + 1}/{self.segments})"
 
 
 @dataclass
@@ -92,6 +106,8 @@ class JobReport:
     error: str | None = None
     internal: bool = False  # failed on a bug rather than on bad input
     traceback: str | None = None
+    segment: int = 0  # which time segment of the log, when it was cut into several
+    segments: int = 1
 
 
 @dataclass
@@ -136,22 +152,28 @@ def _setup(state: bytes | None) -> _Context:
 def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
     """Run one job; returns the input's sha256, the parts written with theirs, and counts."""
     input_sha = _sha256(Path(job.log))
+    window: dict[str, Any] = {"start_ns": job.start_ns, "end_ns": job.end_ns}
+    # One segment of several may hold no image to map or localize; the log as a whole is
+    # judged when the run ends (_fail_empty_logs).
+    empty_ok: dict[str, Any] = {"allow_empty": job.segments > 1}
     info: dict[str, Any]
     if job.kind == BUILD_MAP:
         assert ctx.method is not None
-        s = pipeline.build_map([job.log], job.part, method=ctx.method, **job.options)
+        s = pipeline.build_map([job.log], job.part, method=ctx.method, **job.options, **window, **empty_ok)
         written = [Path(job.part)]
-        info = {"frames": dict(s.frames), "without_pose": s.without_pose}
+        info = {"frames": dict(s.frames), "without_pose": s.without_pose, "count": sum(s.frames.values())}
     elif job.kind == DESCRIBE:
         assert ctx.method is not None
-        d = pipeline.describe([job.log], job.part, method=ctx.method, **job.options)
+        d = pipeline.describe([job.log], job.part, method=ctx.method, **job.options, **window)
         written = [Path(job.part)]
-        info = {"frames": d.frames}
+        info = {"frames": d.frames, "count": d.frames}
     elif job.kind == LOCALIZE:
         assert job.map_path is not None and job.part_poses is not None
-        loc = pipeline.localize([job.log], job.map_path, job.part, job.part_poses, **job.options)
+        loc = pipeline.localize([job.log], job.map_path, job.part, job.part_poses, **job.options,
+                                **window, **empty_ok)
         written = [Path(job.part), *loc.poses]
-        info = {"queries": dict(loc.queries), "poses": [str(p) for p in loc.poses]}
+        info = {"queries": dict(loc.queries), "poses": [str(p) for p in loc.poses],
+                "count": sum(loc.queries.values())}
     else:
         raise UsageError(f"unknown fleet job kind '{job.kind}'")
     return {
@@ -247,6 +269,35 @@ def _job_key(path: Path) -> str:
     return hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]
 
 
+Window = tuple[int | None, int | None]
+
+
+def _windows(path: Path, segment_ns: int | None, cameras: Sequence[str] | None) -> list[Window]:
+    """The time segments of a log's jobs: [(None, None)] unless its cameras span more than
+    ``segment_ns`` of log time. The first segment starts and the last ends unbounded, so
+    every image falls in exactly one. A log that cannot be opened gets one job, which then
+    fails with the reader's message."""
+    whole: list[Window] = [(None, None)]
+    if not segment_ns:
+        return whole
+    try:
+        with open_log([path]) as lg:
+            topics = {c.topic for c in lg.select_cameras(cameras)}
+            spans = [(t.start_ns, t.end_ns) for t in lg.topics() if t.topic in topics]
+    except LoglocError:
+        return whole
+    starts = [a for a, _ in spans if a is not None]
+    ends = [b for _, b in spans if b is not None]
+    if not starts or not ends:
+        return whole  # no time range in the log's index (a recovered log): one job
+    t0, t1 = min(starts), max(ends)
+    n = (t1 - t0) // segment_ns + 1
+    if n <= 1:
+        return whole
+    cuts = [t0 + k * segment_ns for k in range(1, n)]
+    return list(zip([None, *cuts], [*cuts, None], strict=True))
+
+
 # -- the run ----------------------------------------------------------------------------
 
 
@@ -259,6 +310,7 @@ class _Plan:
     options: dict[str, Any]
     finals: list[Path]
     map_path: str | None = None
+    segment_ns: int | None = None
 
 
 def _default_run_dir(out: Path) -> Path:
@@ -301,12 +353,18 @@ def _run(
     jobs: list[Job] = []
     stats: list[dict[str, Any]] = []
     for p in plan.logs:
-        key = _job_key(p)
-        stem = _part_stem(p, key)
-        part_poses = str(parts / f"{stem}.poses.txt") if plan.kind == LOCALIZE else None
-        jobs.append(Job(key, plan.kind, str(p), str(parts / f"{stem}.mcap"), part_poses,
-                        plan.options, plan.map_path))
-        stats.append(_stat(p) if p.exists() else {})
+        stat = _stat(p) if p.exists() else {}
+        windows = _windows(p, plan.segment_ns, plan.options.get("cameras"))
+        for k, (start, end) in enumerate(windows):
+            key = _job_key(p) + (f"-{k:05d}" if len(windows) > 1 else "")
+            stem = _part_stem(p, key)
+            part_poses = str(parts / f"{stem}.poses.txt") if plan.kind == LOCALIZE else None
+            jobs.append(Job(key, plan.kind, str(p), str(parts / f"{stem}.mcap"), part_poses,
+                            plan.options, plan.map_path, start, end, k, len(windows)))
+            stats.append(stat)
+    if len(jobs) > len(plan.logs):
+        log.info("%d logs in %d jobs (segments of %.0f s)", len(plan.logs), len(jobs),
+                 (plan.segment_ns or 0) / 1e9)
 
     done: dict[int, dict[str, Any]] = {}
     reports: dict[int, JobReport] = {}
@@ -315,7 +373,7 @@ def _run(
         rec = old_jobs.get(job.key)
         if rec is not None and _still_valid(rec, job, stats[i]):
             done[i] = rec["result"]
-            reports[i] = JobReport(Path(job.log), "skipped")
+            reports[i] = JobReport(Path(job.log), "skipped", segment=job.segment, segments=job.segments)
             manifest["jobs"][job.key] = rec
         else:
             todo.append(i)
@@ -331,22 +389,50 @@ def _run(
         job = jobs[i]
         if outcome.ok:
             done[i] = outcome.result
-            reports[i] = JobReport(Path(job.log), "done")
+            reports[i] = JobReport(Path(job.log), "done", segment=job.segment, segments=job.segments)
             manifest["jobs"][job.key] = {
-                "log": job.log, "input": {**stats[i], "sha256": outcome.result["input_sha256"]},
+                "log": job.log, "segment": [job.start_ns, job.end_ns],
+                "input": {**stats[i], "sha256": outcome.result["input_sha256"]},
                 "config_hash": config_hash, "outputs": outcome.result["outputs"],
                 "result": outcome.result, "status": "done",
             }
         else:
             reports[i] = JobReport(Path(job.log), "failed", outcome.error,
-                                   internal=not outcome.bad_input, traceback=outcome.traceback)
-            manifest["jobs"][job.key] = {"log": job.log, "status": "failed", "error": outcome.error,
+                                   internal=not outcome.bad_input, traceback=outcome.traceback,
+                                   segment=job.segment, segments=job.segments)
+            manifest["jobs"][job.key] = {"log": job.log, "segment": [job.start_ns, job.end_ns],
+                                         "status": "failed", "error": outcome.error,
                                          "config_hash": config_hash}
-            log.warning("%s: job failed: %s", job.log, outcome.error)
+            log.warning("%s: job failed: %s", job.where(), outcome.error)
         _write_manifest(manifest_path, manifest)
         progress(len(done), len(jobs))
+    _fail_empty_logs(plan.kind, jobs, done, reports)
     finished = [(jobs[i], done[i]) for i in sorted(done)]
     return finished, [reports[i] for i in range(len(jobs))]
+
+
+def _fail_empty_logs(kind: str, jobs: Sequence[Job], done: dict[int, dict[str, Any]],
+                     reports: dict[int, JobReport]) -> None:
+    """A log cut into segments, all of which ran and none of which held an image to map or
+    localize, fails as the log would have failed whole (build_map: MapError, localize:
+    LogReadError): its empty parts are left out of the merge."""
+    if kind == DESCRIBE:
+        return
+    by_log: dict[str, list[int]] = defaultdict(list)
+    for i, job in enumerate(jobs):
+        if job.segments > 1:
+            by_log[job.log].append(i)
+    for path, idx in by_log.items():
+        if not all(i in done for i in idx) or any(done[i]["info"].get("count", 1) for i in idx):
+            continue
+        what = "no image has a pose, so there is nothing to map" if kind == BUILD_MAP else \
+            "query log has no images to localize"
+        error = f"{path}: {what} (in any of its {len(idx)} segments)"
+        log.warning("%s", error)
+        for i in idx:
+            del done[i]
+            reports[i] = JobReport(Path(path), "failed", error, segment=jobs[i].segment,
+                                   segments=jobs[i].segments)
 
 
 def _still_valid(rec: dict[str, Any], job: Job, stat: dict[str, Any]) -> bool:
@@ -374,9 +460,23 @@ def _finish(plan: _Plan, summary: FleetSummary) -> None:
     _write_manifest(manifest_path, manifest)
 
 
+def failure_lines(reports: Sequence[JobReport]) -> list[str]:
+    """One line per distinct failure, naming the log (and segment) it came from."""
+    out: list[str] = []
+    for r in reports:
+        if r.status != "failed":
+            continue
+        msg = r.error or "failed"
+        line = msg if str(r.log) in msg else f"{r.log}: {msg}"
+        if r.segments > 1 and "segments)" not in line:
+            line = f"{line} [segment {r.segment + 1}/{r.segments}]"
+        if line not in out:
+            out.append(line)
+    return out
+
+
 def _all_failed(kind: str, reports: Sequence[JobReport]) -> FleetError:
-    lines = "; ".join(f"{r.log}: {r.error}" for r in reports if r.status == "failed")
-    return FleetError(f"{kind}: every log failed, nothing written: {lines}")
+    return FleetError(f"{kind}: every log failed, nothing written: {'; '.join(failure_lines(reports))}")
 
 
 # -- merging parts ----------------------------------------------------------------------
@@ -454,7 +554,9 @@ def _merge_map(
             else:
                 prev["frames"] += c.get("frames", 0)
                 prev["without_pose"] += c.get("without_pose", 0)
-        sources.extend(json.loads(meta.get("sources", "[]")))
+        for src in json.loads(meta.get("sources", "[]")):
+            if src not in sources:  # the segments of one log name it once
+                sources.append(src)
         without_pose += int(meta.get("without_pose", "0"))
     for c in cameras.values():
         if c.get("frames"):
@@ -606,6 +708,19 @@ def _fitted_state(
     return m, state
 
 
+def _segment_ns(segment_s: float | None) -> int | None:
+    if segment_s is None:
+        return None
+    if not segment_s > 0:
+        raise UsageError(f"--segment must be a positive number of seconds, got {segment_s}")
+    return int(round(segment_s * 1e9))
+
+
+def _segment_config(seg_ns: int | None) -> dict[str, int]:
+    # only when set, so that runs without segments keep the config hash they always had
+    return {"segment_ns": seg_ns} if seg_ns else {}
+
+
 def _check_logs(logs: Sequence[str | Path]) -> list[Path]:
     if not logs:
         raise UsageError("no log files given")
@@ -653,15 +768,18 @@ def build_map(
     resume: bool = False,
     run_dir: str | Path | None = None,
     progress: ProgressFn = pipeline.no_progress,
+    segment_s: float | None = None,
     **options: Any,
 ) -> FleetSummary:
-    """pipeline.build_map, one job per log; ``options`` are build_map's keyword arguments.
+    """pipeline.build_map, one job per log (per ``segment_s`` seconds of log time when
+    given); ``options`` are build_map's keyword arguments.
 
     Raises:
         FleetError: every log failed (each named), or the run folder is in use.
         UsageError, DescriptorError: bad arguments.
     """
     paths = _check_logs(logs)
+    seg_ns = _segment_ns(segment_s)
     out = Path(out)
     pipeline.check_outputs(paths, out)
     if options.get("pose_topic") and options.get("world_frame"):
@@ -674,8 +792,8 @@ def build_map(
         int(options.get("fit_images", pipeline.DEFAULT_FIT_IMAGES)), spec,
     )
     job_options = {k: v for k, v in options.items() if k != "fit_images"}
-    plan = _Plan(BUILD_MAP, paths, rd, {"kind": BUILD_MAP, "method_id": m.method_id, "options": job_options},
-                 job_options, [out])
+    plan = _Plan(BUILD_MAP, paths, rd, {"kind": BUILD_MAP, "method_id": m.method_id, "options": job_options,
+                                        **_segment_config(seg_ns)}, job_options, [out], segment_ns=seg_ns)
     return _execute(plan, state, executor, address, resume, progress,
                     lambda fin: _merge_map(fin, out, state, rd / "scratch"))
 
@@ -692,14 +810,17 @@ def describe(
     resume: bool = False,
     run_dir: str | Path | None = None,
     progress: ProgressFn = pipeline.no_progress,
+    segment_s: float | None = None,
     **options: Any,
 ) -> FleetSummary:
-    """pipeline.describe, one job per log; ``options`` are describe's keyword arguments.
+    """pipeline.describe, one job per log (per ``segment_s`` seconds of log time when
+    given); ``options`` are describe's keyword arguments.
 
     The method comes from ``map_path`` when given (checked as describe checks it), else it
     is fitted once on all logs when it needs a fit.
     """
     paths = _check_logs(logs)
+    seg_ns = _segment_ns(segment_s)
     out = Path(out)
     pipeline.check_outputs([*paths, *([map_path] if map_path else [])], out)
     rd = Path(run_dir) if run_dir is not None else _default_run_dir(out)
@@ -717,8 +838,8 @@ def describe(
             int(options.get("fit_images", pipeline.DEFAULT_FIT_IMAGES)), NO_POSES,
         )
     job_options = {k: v for k, v in options.items() if k != "fit_images"}
-    plan = _Plan(DESCRIBE, paths, rd, {"kind": DESCRIBE, "method_id": m.method_id, "options": job_options},
-                 job_options, [out])
+    plan = _Plan(DESCRIBE, paths, rd, {"kind": DESCRIBE, "method_id": m.method_id, "options": job_options,
+                                       **_segment_config(seg_ns)}, job_options, [out], segment_ns=seg_ns)
     return _execute(plan, state, executor, address, resume, progress,
                     lambda fin: _merge_descriptors(fin, out, state, m.method_id, rd / "scratch"))
 
@@ -734,13 +855,20 @@ def localize(
     resume: bool = False,
     run_dir: str | Path | None = None,
     progress: ProgressFn = pipeline.no_progress,
+    segment_s: float | None = None,
     **options: Any,
 ) -> FleetSummary:
-    """pipeline.localize, one job per query log; ``options`` are localize's keyword arguments.
+    """pipeline.localize, one job per query log (per ``segment_s`` seconds of log time when
+    given); ``options`` are localize's keyword arguments. Sequence matching (``sequence``)
+    restarts at each segment.
 
     Each worker reads the map itself (by path), so on a cluster it must lie on shared storage.
     """
     paths = _check_logs(queries)
+    seg_ns = _segment_ns(segment_s)
+    if seg_ns and (int(options.get("sequence", 1)) > 1 or options.get("two_sided")):
+        log.warning("--segment with --sequence: sequence matching restarts at each segment, so "
+                    "the first frames of every segment are matched with a shorter sequence")
     out, poses_path = Path(out), Path(poses_path)
     pipeline.check_outputs([*paths, map_path], out, poses_path)
     fmt = str(options.get("pose_format", "vl"))
@@ -750,9 +878,9 @@ def localize(
     rd = Path(run_dir) if run_dir is not None else _default_run_dir(out)
     rd.mkdir(parents=True, exist_ok=True)
     config = {"kind": LOCALIZE, "map_sha256": _sha256(Path(map_path)), "method_id": mp.method_id,
-              "options": options}
+              "options": options, **_segment_config(seg_ns)}
     plan = _Plan(LOCALIZE, paths, rd, config, dict(options), [out, poses_path],
-                 str(Path(map_path).resolve()))
+                 str(Path(map_path).resolve()), segment_ns=seg_ns)
     return _execute(plan, None, executor, address, resume, progress,
                     lambda fin: _merge_localized(fin, out, poses_path, fmt, rd / "scratch"))
 
@@ -765,5 +893,6 @@ __all__ = [
     "JobReport",
     "build_map",
     "describe",
+    "failure_lines",
     "localize",
 ]

@@ -97,8 +97,26 @@ def check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> 
             raise UsageError(f"{o}: output would overwrite an input log; choose another name")
 
 
-def _total(lg: Log, cameras: Sequence[str] | None, every_n: int = 1) -> int:
-    return sum((c.count + every_n - 1) // every_n for c in lg.select_cameras(cameras))
+def _total(lg: Log, cameras: Sequence[str] | None, every_n: int = 1, start_ns: int | None = None,
+           end_ns: int | None = None) -> int:
+    """Frames to expect; within a time window, the camera's count times the window's share."""
+    windowed = start_ns is not None or end_ns is not None
+    ranges = {t.topic: (t.start_ns, t.end_ns) for t in lg.topics()} if windowed else {}
+    total = 0
+    for c in lg.select_cameras(cameras):
+        n = c.count
+        t0, t1 = ranges.get(c.topic, (None, None))
+        if t0 is not None and t1 is not None:
+            lo = t0 if start_ns is None else max(t0, start_ns)
+            hi = t1 + 1 if end_ns is None else min(t1 + 1, end_ns)
+            n = round(n * max(0, hi - lo) / (t1 + 1 - t0))
+        total += (n + every_n - 1) // every_n
+    return total
+
+
+def check_window(start_ns: int | None, end_ns: int | None) -> None:
+    if start_ns is not None and end_ns is not None and end_ns <= start_ns:
+        raise UsageError(f"empty time window: end {end_ns} ns is not after start {start_ns} ns")
 
 
 @dataclass
@@ -123,8 +141,15 @@ def build_map(
     fit_images: int = DEFAULT_FIT_IMAGES,
     batch_size: int = DEFAULT_BATCH,
     progress: ProgressFn = no_progress,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    allow_empty: bool = False,
 ) -> BuildMapSummary:
     """Make a map log from logs whose images have poses (several logs = several traversals).
+
+    ``start_ns``/``end_ns`` map only images of log time in [start_ns, end_ns) (a fitted
+    method is still fitted on the whole logs). ``allow_empty`` writes a map with no image
+    instead of failing when no image has a pose (a time segment of a fleet run).
 
     Raises:
         LogReadError: a log cannot be read or has no images.
@@ -132,6 +157,7 @@ def build_map(
     """
     if pose_topic and world_frame:
         raise UsageError("give --pose-topic or --world-frame, not both")
+    check_window(start_ns, end_ns)
     out = Path(out)
     check_outputs(logs, out)
     spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
@@ -141,12 +167,12 @@ def build_map(
         if m.needs_fit and not m.fitted:
             fit_method(m, lg, cameras, fit_images, spec)
         counts: dict[str, int] = defaultdict(int)
-        total = _total(lg, cameras, every_n)
+        total = _total(lg, cameras, every_n, start_ns, end_ns)
         done = 0
         with McapOut(out) as mo:
             frames = lg.frames(
                 cameras, every_n=every_n, min_distance_m=min_distance_m, poses=spec,
-                require_pose=True, with_labels=uses_labels(m),
+                require_pose=True, with_labels=uses_labels(m), start_ns=start_ns, end_ns=end_ns,
             )
             world_frames: dict[str, str] = {}
             for frame, vec in _batched(frames, m, batch_size):
@@ -166,7 +192,7 @@ def build_map(
                 done += 1
                 progress(done, total)
             stats = lg.stats
-            if not counts:
+            if not counts and not allow_empty:
                 raise MapError(
                     f"{lg.name}: no image has a pose, so there is nothing to map "
                     f"({stats.summary()}; pose sources: {', '.join(s.topic for s in lg.pose_sources()) or 'none'})"
@@ -214,12 +240,16 @@ def describe(
     fit_images: int = DEFAULT_FIT_IMAGES,
     batch_size: int = DEFAULT_BATCH,
     progress: ProgressFn = no_progress,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
 ) -> DescribeSummary:
     """Write a descriptor channel per camera into a new MCAP file.
 
     A method that needs a fit takes its state from ``map_path`` (so descriptors compare with
-    that map's) or else is fitted on the logs themselves.
+    that map's) or else is fitted on the logs themselves. ``start_ns``/``end_ns`` describe
+    only images of log time in [start_ns, end_ns).
     """
+    check_window(start_ns, end_ns)
     check_outputs([*logs, *([map_path] if map_path else [])], out)
     if map_path is not None:
         mp = load_map(map_path)
@@ -232,9 +262,10 @@ def describe(
     with open_log(logs) as lg:
         if m.needs_fit and not m.fitted:
             fit_method(m, lg, cameras, fit_images, NO_POSES)
-        total = _total(lg, cameras, every_n)
+        total = _total(lg, cameras, every_n, start_ns, end_ns)
         with McapOut(out) as mo:
-            frames = lg.frames(cameras, every_n=every_n, poses=NO_POSES, with_labels=uses_labels(m))
+            frames = lg.frames(cameras, every_n=every_n, poses=NO_POSES, with_labels=uses_labels(m),
+                               start_ns=start_ns, end_ns=end_ns)
             for frame, vec in _batched(frames, m, batch_size):
                 mo.write_descriptor(
                     frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
@@ -288,6 +319,9 @@ def localize(
     pose_k: int = 3,
     index: str = BACKEND_EXACT,
     index_storage: str = "float32",
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    allow_empty: bool = False,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -296,6 +330,9 @@ def localize(
     (logloc.localize.sequence; ``two_sided`` centres the window instead, offline).
     ``pose_from`` is ``top1`` or a weighting of the best ``pose_k`` matches (ewb, bdi, csi);
     ``index`` / ``index_storage`` choose the search backend (logloc.localize.search).
+    ``start_ns``/``end_ns`` localize only images of log time in [start_ns, end_ns);
+    ``allow_empty`` writes empty outputs instead of failing when there is no image to
+    localize (a time segment of a fleet run).
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -311,6 +348,7 @@ def localize(
         raise UsageError(f"--pose-k must be >= 1, got {pose_k}")
     seq_config = SequenceConfig(length=sequence, two_sided=two_sided)
     seq_config.validate()
+    check_window(start_ns, end_ns)
     use_sequence = sequence > 1 or two_sided
     check_outputs([*queries, map_path], out, poses_path)
     mp = load_map(map_path)
@@ -331,7 +369,7 @@ def localize(
         matchers = {name: CausalSequenceMatcher(seq_config) for name in indexes} if use_sequence and not two_sided else {}
         # two-sided matching waits for the whole log: per camera (frame, descriptor, distances)
         offline: dict[str, list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
-        total = _total(lg, cameras)
+        total = _total(lg, cameras, 1, start_ns, end_ns)
         with McapOut(out) as mo:
             pending: list[ImageFrame] = []
 
@@ -393,7 +431,8 @@ def localize(
                 progress(len(entries) + sum(map(len, offline.values())), total)
                 pending.clear()
 
-            for frame in lg.frames(cameras, poses=NO_POSES, with_labels=uses_labels(m)):
+            for frame in lg.frames(cameras, poses=NO_POSES, with_labels=uses_labels(m),
+                                   start_ns=start_ns, end_ns=end_ns):
                 pending.append(frame)
                 if len(pending) >= batch_size:
                     flush()
@@ -404,7 +443,7 @@ def localize(
                 _, idx_all = match_sequences(full_all, seq_config, top_k)
                 for (rec, vec, full), idx in zip(recs, idx_all, strict=True):
                     emit(rec, vec, full[idx], idx)
-            if not entries:
+            if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize")
             written = write_poses(poses_path, entries, fmt=pose_format)
     return LocalizeSummary(Path(out), list(written), dict(counts))

@@ -223,3 +223,99 @@ def test_simple_spec_logs_still_merge_ties_in_log_order(tmp_path: Path) -> None:
     pipeline.build_map([a, b], tmp_path / "ref.mcap", method="thumbnail")
     fleet.build_map([a, b], tmp_path / "fl.mcap", method="thumbnail")
     assert dump_mcap(tmp_path / "fl.mcap") == dump_mcap(tmp_path / "ref.mcap")
+
+
+# -- time segments of long logs ---------------------------------------------------------
+
+
+@pytest.fixture
+def long_logs(tmp_path: Path) -> list[Path]:
+    """A 3 s log (30 frames), a short one, and a 3 s log that overlaps the first in time."""
+    src = tmp_path / "long"
+    return [
+        write_log(src, "ros2-mcap", traversal(0, n=30), name="long0"),
+        write_log(src, "ros1-bag", traversal(1, n=5), name="short1"),
+        write_log(src, "ros1-mcap", traversal(0, n=30, shift_s=0.55), name="long2"),
+    ]
+
+
+def test_segments_equal_the_pipeline_message_for_message(tmp_path: Path, long_logs: list[Path]) -> None:
+    pipeline.build_map(long_logs, tmp_path / "ref.mcap", method="thumbnail")
+    s = fleet.build_map(long_logs, tmp_path / "seg.mcap", method="thumbnail", segment_s=0.7)
+    # 2.9 s of camera time in 0.7 s segments: 5 jobs for each long log, 1 for the short one
+    assert [(j.log.name, j.segment, j.segments) for j in s.jobs][:6] == [
+        ("long0.mcap", k, 5) for k in range(5)] + [("short1.bag", 0, 1)]
+    assert s.counts() == {"done": 11} and s.result.frames == {"cam0": 65}
+    assert dump_mcap(tmp_path / "seg.mcap") == dump_mcap(tmp_path / "ref.mcap")
+    meta = dict(dump_mcap(tmp_path / "seg.mcap")["metadata"])["logloc.map"]
+    assert len(json.loads(meta["sources"])) == 3  # each log once, not once per segment
+
+    pipeline.describe(long_logs, tmp_path / "d_ref.mcap", method="thumbnail")
+    fleet.describe(long_logs, tmp_path / "d.mcap", method="thumbnail", segment_s=0.7)
+    assert dump_mcap(tmp_path / "d.mcap") == dump_mcap(tmp_path / "d_ref.mcap")
+    for fmt in ("vl", "tum"):
+        pipeline.localize(long_logs, tmp_path / "ref.mcap", tmp_path / f"l_ref_{fmt}.mcap",
+                          tmp_path / f"p_ref_{fmt}.txt", pose_format=fmt, top_k=3)
+        loc = fleet.localize(long_logs, tmp_path / "ref.mcap", tmp_path / f"l_{fmt}.mcap",
+                             tmp_path / f"p_{fmt}.txt", pose_format=fmt, top_k=3, segment_s=0.7)
+        assert len(loc.jobs) == 11 and loc.result.queries == {"cam0": 65}
+        assert dump_mcap(tmp_path / f"l_{fmt}.mcap") == dump_mcap(tmp_path / f"l_ref_{fmt}.mcap")
+        assert (tmp_path / f"p_{fmt}.txt").read_bytes() == (tmp_path / f"p_ref_{fmt}.txt").read_bytes()
+
+
+def test_segments_resume_and_change_with_the_segment_length(tmp_path: Path, long_logs: list[Path]) -> None:
+    out, rd = tmp_path / "map.mcap", tmp_path / "rd"
+    fleet.build_map(long_logs, out, method="thumbnail", run_dir=rd, segment_s=1.0)
+    first = out.read_bytes()
+    again = fleet.build_map(long_logs, out, method="thumbnail", run_dir=rd, segment_s=1.0, resume=True)
+    assert again.counts() == {"skipped": 7} and out.read_bytes() == first
+    other = fleet.build_map(long_logs, out, method="thumbnail", run_dir=rd, segment_s=2.0, resume=True)
+    assert other.counts() == {"done": 5}  # another segmentation is another configuration
+    assert out.read_bytes() == first
+    # A run without segments keeps the configuration hash runs before segments had.
+    whole = fleet.build_map(long_logs, out, method="thumbnail", run_dir=rd)
+    manifest = json.loads((rd / "manifest.json").read_text())
+    assert "segment_ns" not in manifest["config"] and whole.counts() == {"done": 3}
+
+
+def test_segment_without_poses_is_empty_and_a_log_without_any_fails_alone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "logs"
+    half = traversal(0, n=30)
+    for fr in half.frames[12:]:  # poses for the first 1.2 s only: later segments map nothing
+        fr.world_from_camera = None
+    none = traversal(1, n=30)
+    for fr in none.frames:
+        fr.world_from_camera = None
+    good = write_log(src, "ros2-mcap", half, name="half")
+    other = write_log(src, "ros2-mcap", traversal(2, n=10), name="other")
+    blind = write_log(src, "ros2-mcap", none, name="blind")
+    # every frame of "blind" lacks a pose, so the whole log fails, as it fails unsegmented
+    code = main(["build-map", str(good), str(blind), str(other), "-o", str(tmp_path / "m.mcap"),
+                 "--method", "thumbnail", "--segment", "0.5"])
+    err = capsys.readouterr().err
+    assert code == fleet.EXIT_PARTIAL, err
+    errors = [line for line in err.splitlines() if line.startswith("logloc: error:")]
+    assert len(errors) == 1 and "blind.mcap" in errors[0] and "in any of its 6 segments" in errors[0]
+    assert "jobs done" in err and "(" + str(blind) + ")" in err
+    pipeline.build_map([good, other], tmp_path / "ref.mcap", method="thumbnail")
+    assert dump_mcap(tmp_path / "m.mcap") == dump_mcap(tmp_path / "ref.mcap")
+    # alone, it is bad input: exit 2, one line, no map
+    code = main(["build-map", str(blind), "-o", str(tmp_path / "b.mcap"), "--method", "thumbnail",
+                 "--segment", "0.5"])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "b.mcap").exists()
+    assert [line for line in err.splitlines() if line.startswith("logloc: error")] == [
+        f"logloc: error: build_map: every log failed, nothing written: {blind}: no image has a pose, "
+        "so there is nothing to map (in any of its 6 segments)"]
+
+
+def test_bad_segment_length_is_a_usage_error(tmp_path: Path, logs: list[Path],
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    for bad in ("0", "-3", "nan"):
+        code = main(["describe", str(logs[0]), "-o", str(tmp_path / "d.mcap"), "--method", "thumbnail",
+                     "--segment", bad])
+        err = capsys.readouterr().err
+        assert code == 2 and "--segment must be a positive number of seconds" in err, err
+    assert not (tmp_path / "d.mcap").exists()

@@ -375,6 +375,8 @@ class Log:
         stream one at a time. Frames without a pose are counted in ``self.stats`` and still
         given out (with ``world_from_camera=None``) unless ``require_pose`` is set.
         ``decode=False`` gives frames with an empty image (for pose-only passes).
+        ``start_ns``/``end_ns`` keep images of log time in [start_ns, end_ns); poses still
+        come from the whole log, so a window's frames get the poses the whole log gives them.
         """
         if every_n < 1:
             raise UsageError(f"every_n must be >= 1, got {every_n}")
@@ -450,11 +452,19 @@ class Log:
 
         from logloc.io.images import decode_labels
 
-        # Pair each image with the label image of the same camera and header stamp.
+        # Pair each image with the label image of the same camera and header stamp. A time
+        # window reads labels a pairing wait beyond its edges, so an image at the edge keeps
+        # its label; images outside the window are passed over.
         waiting: dict[tuple[str, int], ImageFrame] = {}
         labels: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
-        for raw in prefetch(self._merged(topics, start_ns, end_ns)):
+        lo = start_ns - _LABEL_WAIT_NS if start_ns is not None else None
+        hi = end_ns + _LABEL_WAIT_NS if end_ns is not None else None
+        for raw in prefetch(self._merged(topics, lo, hi)):
             now = raw.log_time_ns
+            if raw.topic not in label_topics and (
+                (start_ns is not None and now < start_ns) or (end_ns is not None and now >= end_ns)
+            ):
+                continue
             if raw.topic in label_topics:
                 cam = label_topics[raw.topic]
                 msg = raw.decoded

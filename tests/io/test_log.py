@@ -134,6 +134,20 @@ def test_labels_paired_with_images(tmp_path: Path) -> None:
     assert [int(f.labels[0, 0]) for f in frames if f.labels is not None] == [3, 4, 5, 6]
 
 
+def test_time_window_keeps_labels_at_its_edges(tmp_path: Path) -> None:
+    # the factory logs each label 1 ns after its image: a window ending right after an
+    # image, or starting right after one, still pairs the images inside it with their labels
+    spec = simple_spec(6)
+    for i, fr in enumerate(spec.frames):
+        fr.labels = np.full(fr.image.shape[:2], i + 3, np.uint8)
+    stamps = [f.stamp_ns for f in spec.frames]
+    with open_log(write_log(tmp_path, "ros2-mcap", spec)) as lg:
+        head = list(lg.frames(with_labels=True, end_ns=stamps[2] + 1))
+        tail = list(lg.frames(with_labels=True, start_ns=stamps[2] + 1))
+    assert [f.stamp_ns for f in head] == stamps[:3] and [f.stamp_ns for f in tail] == stamps[3:]
+    assert [None if f.labels is None else int(f.labels[0, 0]) for f in head + tail] == [3, 4, 5, 6, 7, 8]
+
+
 def test_cameras_found_by_type_not_name(tmp_path: Path) -> None:
     spec = simple_spec(2, namespace="/robot/front_left")
     with open_log(write_log(tmp_path, "ros2-mcap", spec)) as lg:
