@@ -52,7 +52,7 @@ from logloc.io.atomic import atomic_path
 from logloc.io.log import NO_POSES, PoseSpec, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import tum_paths
-from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
+from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
 
 log = logging.getLogger(__name__)
 
@@ -140,9 +140,16 @@ class FleetSummary:
 
 @dataclass
 class _Context:
-    """What a worker sets up once: the descriptor method rebuilt from its state bytes."""
+    """What a worker sets up once: the descriptor method rebuilt from its state bytes, and
+    the maps its localize jobs read (each loaded on first use, then kept for later jobs)."""
 
     method: DescriptorMethod | None
+    maps: dict[str, MapDB] = field(default_factory=dict)
+
+    def map(self, path: str) -> MapDB:
+        if path not in self.maps:
+            self.maps[path] = load_map(path)
+        return self.maps[path]
 
 
 def _setup(state: bytes | None) -> _Context:
@@ -170,7 +177,7 @@ def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
     elif job.kind == LOCALIZE:
         assert job.map_path is not None and job.part_poses is not None
         loc = pipeline.localize([job.log], job.map_path, job.part, job.part_poses, **job.options,
-                                **window, **empty_ok)
+                                **window, **empty_ok, map_db=ctx.map(job.map_path))
         written = [Path(job.part), *loc.poses]
         info = {"queries": dict(loc.queries), "poses": [str(p) for p in loc.poses],
                 "count": sum(loc.queries.values())}
@@ -862,7 +869,7 @@ def localize(
     given); ``options`` are localize's keyword arguments. Sequence matching (``sequence``)
     restarts at each segment.
 
-    Each worker reads the map itself (by path), so on a cluster it must lie on shared storage.
+    Each worker loads the map once, by path, for all its jobs; on a cluster it must lie on shared storage.
     """
     paths = _check_logs(queries)
     seg_ns = _segment_ns(segment_s)

@@ -25,7 +25,7 @@ from logloc.io.topics import logloc_topic
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
 from logloc.localize.search import BACKEND_EXACT, NNIndex
 from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
-from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
+from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
 from logloc.types import ImageFrame
 
@@ -322,6 +322,7 @@ def localize(
     start_ns: int | None = None,
     end_ns: int | None = None,
     allow_empty: bool = False,
+    map_db: MapDB | None = None,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -332,7 +333,8 @@ def localize(
     ``index`` / ``index_storage`` choose the search backend (logloc.localize.search).
     ``start_ns``/``end_ns`` localize only images of log time in [start_ns, end_ns);
     ``allow_empty`` writes empty outputs instead of failing when there is no image to
-    localize (a time segment of a fleet run).
+    localize (a time segment of a fleet run). ``map_db`` is the map already loaded from
+    ``map_path`` (fleet workers load it once for all their jobs).
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -351,7 +353,7 @@ def localize(
     check_window(start_ns, end_ns)
     use_sequence = sequence > 1 or two_sided
     check_outputs([*queries, map_path], out, poses_path)
-    mp = load_map(map_path)
+    mp = map_db if map_db is not None else load_map(map_path)
     if method is not None and method != mp.method.name and method != mp.method_id:
         raise MapError(
             f"{map_path}: map was built with descriptor method '{mp.method_id}'; "

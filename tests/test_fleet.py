@@ -319,3 +319,21 @@ def test_bad_segment_length_is_a_usage_error(tmp_path: Path, logs: list[Path],
         err = capsys.readouterr().err
         assert code == 2 and "--segment must be a positive number of seconds" in err, err
     assert not (tmp_path / "d.mcap").exists()
+
+
+def test_localize_workers_load_the_map_once(tmp_path: Path, long_logs: list[Path],
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    pipeline.build_map(long_logs[:1], tmp_path / "map.mcap", method="thumbnail")
+    loads: list[str] = []
+    real = fleet.load_map
+
+    def counting(path: str | Path) -> Any:
+        loads.append(str(path))
+        return real(path)
+
+    monkeypatch.setattr(fleet, "load_map", counting)
+    monkeypatch.setattr(pipeline, "load_map", counting)
+    s = fleet.localize(long_logs, tmp_path / "map.mcap", tmp_path / "l.mcap", tmp_path / "p.txt",
+                       segment_s=0.7, executor=LocalExecutor())
+    assert len(s.jobs) == 11
+    assert len(loads) == 2  # checked once up front, loaded once by the one worker
