@@ -9,11 +9,21 @@ from typing import Any
 from logloc.io.log import open_log
 
 
+def _is_logloc_topic(topic: str) -> bool:
+    return "/logloc/" in topic or topic.startswith("logloc/")
+
+
 def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
-    """The JSON-ready description `logloc info --json` prints (schema in README.md)."""
+    """The JSON-ready description `logloc info --json` prints (schema in README.md).
+
+    A log with no camera fails (LogReadError), unless it is one of logloc's own outputs (a
+    map, descriptors, a localized or segmented log: channels under ``<ns>/logloc/``), which
+    is described without cameras.
+    """
     with open_log(paths) as lg:
         topics = lg.topics()
-        cams = lg.require_cameras()
+        ours = [t for t in topics if _is_logloc_topic(t.topic)]
+        cams = lg.cameras() if ours else lg.require_cameras()
         meta = lg.metadata()
         return {
             "files": [str(p) for p in lg.paths],
@@ -48,6 +58,7 @@ def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
             "pose_sources": [
                 {"topic": s.topic, "type": s.type_name, "count": s.count} for s in lg.pose_sources()
             ],
+            "logloc_channels": [{"topic": t.topic, "type": t.type, "count": t.count} for t in ours],
             "metadata": meta,
         }
 
@@ -68,7 +79,12 @@ def format_info(info: dict[str, Any]) -> str:
          "yes" if c["camera_info"] else "no", "yes" if c["labels_topic"] else "no")
         for c in info["cameras"]
     ]
-    lines += ["", "cameras:", *_table(rows)]
+    if info["cameras"] or not info.get("logloc_channels"):
+        lines += ["", "cameras:", *_table(rows)]
+    if info.get("logloc_channels"):
+        rows = [("logloc channel", "type", "count")]
+        rows += [(c["topic"], c["type"], str(c["count"])) for c in info["logloc_channels"]]
+        lines += ["", "logloc channels (an output of logloc):", *_table(rows)]
     if info["pose_sources"]:
         rows = [("pose source", "type", "count")]
         rows += [(s["topic"], s["type"], str(s["count"])) for s in info["pose_sources"]]

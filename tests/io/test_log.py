@@ -311,6 +311,23 @@ def test_info_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["info", str(path)]) == 0
     text = capsys.readouterr().out
     assert "cam0" in text and "pose sources" in text
+    assert info["logloc_channels"] == []
+
+
+def test_info_describes_logloc_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from logloc import pipeline
+
+    path = write_log(tmp_path, "ros2-mcap", simple_spec(4))
+    pipeline.build_map([path], tmp_path / "map.mcap", method="thumbnail")
+    assert main(["info", "--json", str(tmp_path / "map.mcap")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["cameras"] == []
+    assert {c["topic"]: c["count"] for c in info["logloc_channels"]} == {
+        "/cam0/logloc/descriptor": 4, "/cam0/logloc/map_pose": 4}
+    assert info["metadata"]["logloc.map"]["method"] == "thumbnail"
+    assert main(["info", str(tmp_path / "map.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert "logloc channels (an output of logloc)" in text and "cameras:" not in text
 
 
 # -- real data -------------------------------------------------------------------------------
