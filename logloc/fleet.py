@@ -46,7 +46,7 @@ from logloc.descriptors import (
     load_method,
     save_state,
 )
-from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, create_executor
+from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, resolve_executor
 from logloc.errors import LoglocError, LogReadError, UsageError
 from logloc.io.atomic import atomic_path
 from logloc.io.log import NO_POSES, PoseSpec, open_log
@@ -322,14 +322,6 @@ class _Plan:
 
 def _default_run_dir(out: Path) -> Path:
     return out.with_name(out.name + ".run")
-
-
-def _make_executor(executor: str | Executor, address: str | None) -> tuple[Executor, bool]:
-    if not isinstance(executor, str):
-        return executor, False
-    if address and executor == "local":
-        raise UsageError("--address names a Ray cluster; use it with --executor ray")
-    return create_executor(executor, **({"address": address} if address else {})), True
 
 
 def _run(
@@ -747,7 +739,7 @@ def _execute(
     merge: Callable[[Sequence[tuple[Job, dict[str, Any]]]], Any],
 ) -> FleetSummary:
     with _locked(plan.run_dir):
-        ex, owned = _make_executor(executor, address)
+        ex, owned = resolve_executor(executor, address)
         try:
             finished, reports = _run(plan, state, ex, resume, progress)
         finally:

@@ -1,12 +1,22 @@
-"""Where fleet jobs run: the Executor protocol, LocalExecutor, RayExecutor and their registry."""
+"""Where fleet jobs and training's descriptor cache run: the Executor protocol and registry."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any
 
-from logloc.distributed.base import Executor, Outcome, SetupFn, TaskFn, run_guarded
-from logloc.distributed.local import LocalExecutor
+from logloc.distributed.base import (
+    Executor,
+    ExecutorSession,
+    IgnoreShared,
+    Outcome,
+    SetupFn,
+    SharedTaskFn,
+    TaskFn,
+    run_guarded,
+    run_shared_guarded,
+)
+from logloc.distributed.local import LocalExecutor, LocalSession
 from logloc.errors import UsageError
 
 DEFAULT_EXECUTOR = "local"
@@ -32,6 +42,20 @@ def available_executors() -> list[str]:
     return sorted(EXECUTORS)
 
 
+def resolve_executor(executor: str | Executor, address: str | None = None) -> tuple[Executor, bool]:
+    """The executor a command asked for by name (``--executor``, ``--address``) or passed in,
+    and whether the caller made it (and so must close it).
+
+    Raises:
+        UsageError: an unknown name, ``address`` with the local executor, or Ray missing.
+    """
+    if not isinstance(executor, str):
+        return executor, False
+    if address and executor == "local":
+        raise UsageError("--address names a Ray cluster; use it with --executor ray")
+    return create_executor(executor, **({"address": address} if address else {})), True
+
+
 def create_executor(name: str, **options: Any) -> Executor:
     """The executor registered as ``name`` (``local`` or ``ray``).
 
@@ -48,11 +72,17 @@ __all__ = [
     "DEFAULT_EXECUTOR",
     "EXECUTORS",
     "Executor",
+    "ExecutorSession",
+    "IgnoreShared",
     "LocalExecutor",
+    "LocalSession",
     "Outcome",
     "SetupFn",
+    "SharedTaskFn",
     "TaskFn",
     "available_executors",
     "create_executor",
+    "resolve_executor",
     "run_guarded",
+    "run_shared_guarded",
 ]

@@ -38,6 +38,12 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUTPUT.last")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--executor", default=None, choices=["local", "ray"],
+                   help="where the hard-negative embedding cache is refreshed: local (this "
+                        "process, on --device; the default) or ray (CPU actors that keep the "
+                        "model and frames for the whole run; pip install 'logloc[fleet]')")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to join (implies --executor ray); default: a local Ray")
     p.set_defaults(func=run_train)
 
 
@@ -86,7 +92,9 @@ def run_train(args: argparse.Namespace) -> int:
     with Progress("train steps", enabled=not args.quiet) as progress:
         result = train(routes, args.output, config, semantic_source=args.semantic_source,
                        init_weights=args.init_weights, resume=args.resume, device=args.device,
-                       progress=progress, on_epoch=on_epoch)
+                       progress=progress, on_epoch=on_epoch,
+                       executor=args.executor or ("ray" if args.address else "local"),
+                       address=args.address)
     print(f"{result.path}: hybrid@{result.checkpoint.hash} ({result.frames} frames, "
           f"{result.anchors} anchors, epoch {result.checkpoint.epoch})")
     return 0

@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from logloc.distributed import Executor, ExecutorSession, resolve_executor
 from logloc.errors import DescriptorError, UsageError
-from logloc.models.hybrid import HybridNet, load_external_weights
+from logloc.models.hybrid import HybridConfig, HybridNet, load_external_weights
 from logloc.models.losses import triplet_loss
 
 from .checkpoint import (
@@ -41,6 +43,9 @@ ProgressFn = Callable[[int, int | None], None]
 RECALL_RADIUS_M = 25.0
 _EMBED_BATCH = 64
 _INIT_IMAGES = 64
+# Frames per embedding job: a multiple of _EMBED_BATCH, so that sharded embedding batches
+# the frames exactly as one pass over the pool does (the same numbers, bit for bit).
+SHARD_FRAMES = 256
 
 
 @dataclass
@@ -72,28 +77,153 @@ def _noop(done: int, total: int | None = None) -> None:
 
 def _to_tensors(model: HybridNet, pool: FramePool, index: NDArray[np.int64],
                 device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    return _batch_tensors(model.config, pool.images[index], pool.labels[index], device)
+
+
+def _batch_tensors(cfg: HybridConfig, images: NDArray[np.uint8], labels: NDArray[np.uint8],
+                   device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     from logloc.models.preprocess import label_tensor, rgb_tensor
 
-    cfg = model.config
-    rgb = rgb_tensor(pool.images[index], cfg.width, cfg.height).to(device)
-    lab = label_tensor(pool.labels[index], cfg.width, cfg.height).to(device)
+    rgb = rgb_tensor(images, cfg.width, cfg.height).to(device)
+    lab = label_tensor(labels, cfg.width, cfg.height).to(device)
     return rgb, lab
+
+
+def pool_shards(n_frames: int, shard_frames: int = SHARD_FRAMES) -> list[tuple[int, int]]:
+    """``(start, stop)`` frame ranges that cover a pool of ``n_frames`` in order, at most
+    ``shard_frames`` each: the jobs of one embedding refresh.
+
+    Shards are cut from the pool as a whole, not per traversal: the frames are in memory
+    already (no log to read per job), and equal shards balance the workers' load.
+
+    Raises:
+        UsageError: ``shard_frames`` is not a positive multiple of the embedding batch (64).
+    """
+    if shard_frames < 1 or shard_frames % _EMBED_BATCH:
+        raise UsageError(f"shard_frames must be a positive multiple of {_EMBED_BATCH}, "
+                         f"got {shard_frames}")
+    return [(start, min(start + shard_frames, n_frames))
+            for start in range(0, n_frames, shard_frames)]
+
+
+@torch.no_grad()
+def _embed_frames(model: HybridNet, images: NDArray[np.uint8], labels: NDArray[np.uint8],
+                  start: int, stop: int, device: torch.device) -> NDArray[np.float32]:
+    """Descriptors of frames ``start:stop`` in batches of _EMBED_BATCH (``model`` in eval mode)."""
+    out = np.empty((stop - start, model.config.out_dim), dtype=np.float32)
+    for lo in range(start, stop, _EMBED_BATCH):
+        hi = min(lo + _EMBED_BATCH, stop)
+        rgb, lab = _batch_tensors(model.config, images[lo:hi], labels[lo:hi], device)
+        out[lo - start:hi - start] = model(rgb, lab).cpu().numpy()
+    return out
 
 
 @torch.no_grad()
 def embed_pool(model: HybridNet, pool: FramePool, device: torch.device,
                index: NDArray[np.int64] | None = None) -> NDArray[np.float32]:
-    """Descriptors of the pool's frames (all, or ``index``), in eval mode."""
+    """Descriptors of the pool's frames (all, or ``index``), in eval mode.
+
+    All frames are embedded shard by shard (``pool_shards``), as the workers of a
+    ``PoolEmbedder`` do, so that in-process and executor embeddings agree.
+    """
     was_training = model.training
     model.eval()
-    idx = np.arange(len(pool)) if index is None else index
-    out = np.empty((idx.size, model.config.out_dim), dtype=np.float32)
-    for start in range(0, idx.size, _EMBED_BATCH):
-        part = idx[start:start + _EMBED_BATCH]
-        rgb, lab = _to_tensors(model, pool, part, device)
-        out[start:start + part.size] = model(rgb, lab).cpu().numpy()
+    if index is None:
+        out = np.empty((len(pool), model.config.out_dim), dtype=np.float32)
+        for start, stop in pool_shards(len(pool)):
+            out[start:stop] = _embed_frames(model, pool.images, pool.labels, start, stop, device)
+    else:
+        out = np.empty((index.size, model.config.out_dim), dtype=np.float32)
+        for start in range(0, index.size, _EMBED_BATCH):
+            part = index[start:start + _EMBED_BATCH]
+            rgb, lab = _to_tensors(model, pool, part, device)
+            out[start:start + part.size] = model(rgb, lab).cpu().numpy()
     model.train(was_training)
     return out
+
+
+@dataclass
+class _EmbedWorker:
+    """A worker's context: a CPU model, the pool's frames, and which weights it holds."""
+
+    model: HybridNet
+    images: NDArray[np.uint8]
+    labels: NDArray[np.uint8]
+    version: int = -1
+
+
+def _embed_setup(payload: tuple[dict[str, Any], NDArray[np.uint8], NDArray[np.uint8]]) -> _EmbedWorker:
+    config, images, labels = payload
+    # The model's random init is overwritten by every refresh's weights; forking keeps it
+    # from drawing on the torch RNG of a training loop in the same process (local executor).
+    with torch.random.fork_rng(devices=[]):
+        model = HybridNet(HybridConfig.from_dict(config))
+    return _EmbedWorker(model.eval(), images, labels)
+
+
+def _embed_task(worker: _EmbedWorker, shard: tuple[int, int],
+                weights: tuple[int, dict[str, torch.Tensor]]) -> NDArray[np.float32]:
+    version, state = weights
+    if worker.version != version:
+        worker.model.load_state_dict(state)
+        worker.version = version
+    return _embed_frames(worker.model, worker.images, worker.labels, *shard, torch.device("cpu"))
+
+
+class PoolEmbedder:
+    """Descriptors of a whole FramePool computed by an executor's workers, on CPU.
+
+    The hard-negative cache of ``train``: one executor session for the whole run, whose
+    workers each build the model once and get the pool's images and labels once (the
+    session's payload); every ``embed`` sends the current weights once (the map call's
+    shared object) and one job per shard (``pool_shards``), and puts the shards' results
+    back in pool order. A ``LocalExecutor`` gives the same numbers as ``embed_pool`` on
+    CPU, bit for bit; Ray workers agree to float rounding (their thread counts differ).
+    """
+
+    def __init__(self, executor: Executor, pool: FramePool, config: HybridConfig,
+                 shard_frames: int = SHARD_FRAMES) -> None:
+        self.executor_name = executor.name
+        self.shards = pool_shards(len(pool), shard_frames)
+        self._size = (len(pool), config.out_dim)
+        self._version = 0
+        self._session: ExecutorSession = executor.session(
+            _embed_setup, (config.to_dict(), pool.images, pool.labels))
+
+    def embed(self, model: HybridNet) -> NDArray[np.float32]:
+        """Descriptors of every pool frame under ``model``'s current weights.
+
+        Raises:
+            DescriptorError: a shard failed on bad input.
+            RuntimeError: a shard failed otherwise (a worker died, a bug): never zeros.
+        """
+        self._version += 1
+        weights = (self._version, {k: v.detach().cpu() for k, v in model.state_dict().items()})
+        out = np.empty(self._size, dtype=np.float32)
+        done = np.zeros(len(self.shards), dtype=bool)
+        for outcome in self._session.map(_embed_task, self.shards, weights):
+            start, stop = self.shards[outcome.index]
+            if not outcome.ok:
+                where = (f"embedding frames {start}-{stop - 1} of {self._size[0]} on the "
+                         f"{self.executor_name} executor failed: {outcome.error}")
+                if outcome.bad_input:
+                    raise DescriptorError(where)
+                raise RuntimeError(where + (f"\n{outcome.traceback}" if outcome.traceback else ""))
+            out[start:stop] = outcome.result
+            done[outcome.index] = True
+        if not done.all():
+            raise RuntimeError(f"the {self.executor_name} executor returned "
+                               f"{int(done.sum())} of {done.size} embedding shards")
+        return out
+
+    def close(self) -> None:
+        self._session.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def validation_recall(pool: FramePool, embeddings: NDArray[np.float32],
@@ -149,6 +279,13 @@ def read_routes(routes: Sequence[Sequence[str | Path]], config: TrainConfig,
             for route in routes]
 
 
+def _resolve_executor(executor: str | Executor, address: str | None) -> tuple[Executor | None, bool]:
+    """The executor for the embedding cache (None: in-process) and whether train owns it."""
+    if executor == "local" and not address:
+        return None, False  # in this process, on the training device: no executor needed
+    return resolve_executor(executor, address)
+
+
 def train(
     routes: Sequence[Sequence[str | Path]],
     out: str | Path,
@@ -161,6 +298,8 @@ def train(
     progress: ProgressFn = _noop,
     on_epoch: Callable[[EpochStats], None] | None = None,
     traversals: Sequence[Sequence[Traversal]] | None = None,
+    executor: str | Executor = "local",
+    address: str | None = None,
 ) -> TrainResult:
     """Train a hybrid model on posed logs and write its checkpoint to ``out`` each epoch.
 
@@ -169,10 +308,44 @@ def train(
     (optimizer, epoch) lives in ``out`` + ".last"; with ``resume`` training continues from
     it. ``traversals`` (already read) replaces reading ``routes`` (for scripts and tests).
 
+    ``executor`` computes the cached embeddings of every frame that hard negatives are
+    mined with (at each epoch start, every ``config.refresh_every`` steps, at each epoch
+    end): ``local`` (the default) in this process on ``device``; ``ray`` (joining the
+    cluster at ``address``, else a local Ray) or an Executor given here on its workers, on
+    CPU, through one session for the run (``PoolEmbedder``). An executor named here is
+    closed at the end; one passed in is left open. The optimizer steps stay in this process.
+
     Raises:
-        UsageError: no tuple can be mined, or a resume state from another config.
+        UsageError: no tuple can be mined, a resume state from another config, an unknown
+            executor, ``address`` with the local executor, or Ray missing.
         LogReadError: a log cannot be read or has no posed image.
+        RuntimeError: an embedding shard failed on a worker (e.g. a Ray actor died).
     """
+    ex, owned = _resolve_executor(executor, address)
+    with contextlib.ExitStack() as closing:  # the embedding session first, then the executor
+        if owned and ex is not None:
+            closing.callback(ex.close)
+        return _train(routes, out, config, semantic_source=semantic_source,
+                      init_weights=init_weights, resume=resume, device=device,
+                      progress=progress, on_epoch=on_epoch, traversals=traversals,
+                      executor=ex, closing=closing)
+
+
+def _train(
+    routes: Sequence[Sequence[str | Path]],
+    out: str | Path,
+    config: TrainConfig,
+    *,
+    semantic_source: str,
+    init_weights: str | Path | None,
+    resume: bool,
+    device: str,
+    progress: ProgressFn,
+    on_epoch: Callable[[EpochStats], None] | None,
+    traversals: Sequence[Sequence[Traversal]] | None,
+    executor: Executor | None,
+    closing: contextlib.ExitStack,
+) -> TrainResult:
     out = Path(out)
     dev = torch.device(device)
     seg = None
@@ -214,18 +387,29 @@ def train(
     total_steps = steps_per_epoch * config.epochs
     done_steps = steps_per_epoch * start_epoch
     p_norm = 1.0 if config.distance == "l1" else 2.0
+    if executor is None:
+        def embed() -> NDArray[np.float32]:
+            return embed_pool(model, pool, dev)
+    else:
+        embedder = closing.enter_context(PoolEmbedder(executor, pool, config.model))
+        logger.info("embedding cache: %d shards on the %s executor", len(embedder.shards),
+                    executor.name)
+
+        def embed() -> NDArray[np.float32]:
+            return embedder.embed(model)
+
     embeddings: NDArray[np.float32] | None = None
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
         rng = np.random.default_rng([config.seed, epoch])
         anchors = rng.choice(miner.anchors, n_tuples, replace=n_tuples > miner.anchors.size)
         if embeddings is None:  # else the previous epoch's final ones: the model is unchanged
-            embeddings = embed_pool(model, pool, dev)
+            embeddings = embed()
         model.train()
         losses: list[float] = []
         for step in range(steps_per_epoch):
             if step and config.refresh_every and step % config.refresh_every == 0:
-                embeddings = embed_pool(model, pool, dev)
+                embeddings = embed()
             batch = anchors[step * config.batch_tuples:(step + 1) * config.batch_tuples]
             tuples = [miner.mine(int(a), embeddings, rng) for a in batch]
             index = np.array([i for t in tuples for i in (t.anchor, t.positive, *t.negatives)],
@@ -240,7 +424,7 @@ def train(
             losses.append(float(loss.detach()))
             done_steps += 1
             progress(done_steps, total_steps)
-        embeddings = embed_pool(model, pool, dev)
+        embeddings = embed()
         recall, n_val = validation_recall(pool, embeddings)
         stats = EpochStats(epoch + 1, float(np.mean(losses)) if losses else float("nan"), recall,
                            n_val, time.perf_counter() - t0, int(anchors.size))

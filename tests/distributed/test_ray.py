@@ -1,8 +1,7 @@
-"""RayExecutor on a local Ray started here (one session for the module): same map as local."""
+"""RayExecutor on a local Ray (tests/conftest.py ray_session): same map as local; sessions."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,20 +9,11 @@ import pytest
 
 from logloc import fleet, pipeline
 from logloc.cli import main
-from tests.distributed.test_executors import setup, task
+from tests.distributed.test_executors import setup, shared_task, task, token_setup, values
 from tests.logfactory import write_log
 from tests.test_fleet import dump_mcap, traversal
 
 ray = pytest.importorskip("ray")
-
-
-@pytest.fixture(scope="module")
-def ray_session() -> Iterator[Any]:
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
 
 
 def test_ray_executor_outcomes(ray_session: Any) -> None:
@@ -55,3 +45,49 @@ def test_same_map_from_local_and_ray(ray_session: Any, tmp_path: Path, capsys: p
     ref = dump_mcap(tmp_path / "ref.mcap")
     assert dump_mcap(tmp_path / "local.mcap") == ref
     assert dump_mcap(tmp_path / "ray.mcap") == ref
+
+
+def test_segmented_long_log_on_ray_equals_the_pipeline(ray_session: Any, tmp_path: Path) -> None:
+    # one long log cut into time segments spreads over the actors; the map is unchanged
+    logs = [write_log(tmp_path, "ros2-mcap", traversal(0, n=30), name="long"),
+            write_log(tmp_path, "ros1-bag", traversal(0, n=30, shift_s=0.33), name="long2")]
+    s = fleet.build_map(logs, tmp_path / "ray.mcap", method="thumbnail", executor="ray", segment_s=0.6)
+    assert len(s.jobs) == 10 and s.counts() == {"done": 10}
+    pipeline.build_map(logs, tmp_path / "ref.mcap", method="thumbnail")
+    assert dump_mcap(tmp_path / "ray.mcap") == dump_mcap(tmp_path / "ref.mcap")
+
+
+def test_ray_session_keeps_its_actors_across_maps(ray_session: Any) -> None:
+    from logloc.distributed.ray_executor import RayExecutor
+
+    ex = RayExecutor(num_workers=2)
+    with ex.session(token_setup, 10) as session:
+        first = list(session.map(shared_task, [1, 2, 3, 4], shared=5))
+        second = list(session.map(shared_task, [5, 1], shared=7))
+    ex.close()
+    assert values(first) == [15, 25, None, None]
+    assert values(second) == [57, 17]
+    # Two actors, each set up once: a setup per map call would show up to four tokens.
+    assert len({o.result[0] for o in first + second if o.ok}) == 2
+    bad, bug = sorted(first, key=lambda o: o.index)[2:]
+    assert bad.bad_input and bad.error == "log3.mcap: corrupt"
+    assert not bug.bad_input and "ZeroDivisionError" in (bug.traceback or "")
+
+
+def test_ray_session_replaces_a_dead_actor(ray_session: Any) -> None:
+    from logloc.distributed.ray_executor import RayExecutor
+
+    with RayExecutor(num_workers=1).session(token_setup, 10) as session:
+        out = sorted(session.map(shared_task, [1, 99, 2], shared=0), key=lambda o: o.index)
+        assert values(out) == [10, None, 20]
+        assert out[1].error is not None and out[1].error.startswith("ray worker failed")
+        assert not out[1].bad_input
+        assert out[0].result[0] != out[2].result[0]  # the fresh actor ran setup again
+        again = list(session.map(shared_task, [3, 1], shared=1))
+        assert values(again) == [None, 11]
+        assert again[-1].result[0] == out[2].result[0]  # and is kept for the next map
+        # A caller that stops reading early leaves no busy actor behind.
+        early = session.map(shared_task, [1, 2], shared=0)
+        next(early)
+        early.close()
+        assert values(list(session.map(shared_task, [2], shared=0))) == [20]
