@@ -158,7 +158,8 @@ def _setup(state: bytes | None) -> _Context:
 
 def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
     """Run one job; returns the input's sha256, the parts written with theirs, and counts."""
-    input_sha = _sha256(Path(job.log))
+    # the log's hash, recorded once per log: by its only job, or by its first segment's
+    input_sha = _sha256(Path(job.log)) if job.segment == 0 else None
     window: dict[str, Any] = {"start_ns": job.start_ns, "end_ns": job.end_ns}
     # One segment of several may hold no image to map or localize; the log as a whole is
     # judged when the run ends (_fail_empty_logs).

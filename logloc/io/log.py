@@ -384,7 +384,7 @@ class Log:
         self.stats = FrameStats()
         by_topic = {c.topic: c for c in cams}
         infos = self._camera_infos(cams)
-        resolver = _PoseResolver(self, cams, poses) if poses.enabled else None
+        resolver = _resolver(self, cams, poses) if poses.enabled else None
         if resolver is not None:
             for c in cams:
                 self.stats.cameras[c.name].pose_source = resolver.describe(c)
@@ -534,6 +534,29 @@ def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
         distortion_model=str(field("distortion_model") or ""),
         frame_id=_msg.frame_id(msg),
     )
+
+
+# The last pose pass, kept for the next frames() call on the same unchanged files, cameras and
+# PoseSpec: the time segments of one long log (fleet jobs on one worker, one after another)
+# then read its poses once, not once per segment. One entry, dropped before another is
+# built, so memory stays that of one log's poses.
+_resolver_cache: dict[tuple[Any, ...], _PoseResolver] = {}
+
+
+def _resolver(log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
+    try:
+        files = tuple((str(Path(p).resolve()), st.st_size, st.st_mtime_ns)
+                      for p in log_.paths for st in [Path(p).stat()] if Path(p).is_file())
+    except OSError:
+        files = ()
+    if len(files) != len(log_.paths):  # a folder (rosbag2) or a file gone: no reuse
+        return _PoseResolver(log_, cams, spec)
+    key = (files, tuple((c.name, c.namespace, c.topic) for c in cams), spec)
+    hit = _resolver_cache.get(key)
+    if hit is None:
+        _resolver_cache.clear()
+        hit = _resolver_cache[key] = _PoseResolver(log_, cams, spec)
+    return hit
 
 
 class _PoseResolver:

@@ -99,6 +99,41 @@ def test_pose_interpolated_between_samples_and_gap_bound(tmp_path: Path) -> None
     assert [f.stamp_ns for f in tight] == [t0, t0 + 1_000_000_000]  # 1 s gap > 0.1 s bound
 
 
+def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from logloc.io import log as log_module
+
+    built: list[str] = []
+    real = log_module._PoseResolver
+
+    class Counting(real):  # type: ignore[misc,valid-type]
+        def __init__(self, *a: object) -> None:
+            built.append("pass")
+            super().__init__(*a)
+
+    monkeypatch.setattr(log_module, "_PoseResolver", Counting)
+    monkeypatch.setattr(log_module, "_resolver_cache", {})
+    spec = simple_spec(6)
+    path = write_log(tmp_path, "ros2-mcap", spec)
+    stamps = [f.stamp_ns for f in spec.frames]
+    with open_log(path) as lg:
+        a = [f.world_from_camera for f in lg.frames(end_ns=stamps[3])]
+    with open_log(path) as lg:  # the next segment of the same log: no second pose pass
+        b = [f.world_from_camera for f in lg.frames(start_ns=stamps[3])]
+    assert len(built) == 1 and all(p is not None for p in a + b)
+    with open_log(path) as lg:  # another PoseSpec is another pass
+        list(lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8)))
+    assert len(built) == 2
+    # The same path rewritten with other poses: its new poses, never the cached ones.
+    moved = replace(spec, frames=[replace(f, world_from_camera=Pose(f.world_from_camera.q_wxyz,
+                                                                    f.world_from_camera.t_xyz + 100.0))
+                                  for f in spec.frames])
+    write_log(tmp_path, "ros2-mcap", moved)
+    with open_log(path) as lg:
+        c = [f.world_from_camera for f in lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8))]
+    assert len(built) == 3
+    assert all(np.allclose(n.t_xyz, o.t_xyz + 100.0) for n, o in zip(c, a + b, strict=True))
+
+
 def test_filters_and_subsampling(tmp_path: Path) -> None:
     spec = simple_spec(10)
     path = write_log(tmp_path, "ros2-mcap", spec)
