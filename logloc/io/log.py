@@ -543,13 +543,23 @@ def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
 _resolver_cache: dict[tuple[Any, ...], _PoseResolver] = {}
 
 
-def _resolver(log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
+def _file_stamps(paths: Sequence[str | Path]) -> tuple[tuple[str, int, int], ...] | None:
+    """(path, size, mtime) of every file of the logs (a rosbag2 folder: each of its files)."""
+    out: list[tuple[str, int, int]] = []
     try:
-        files = tuple((str(Path(p).resolve()), st.st_size, st.st_mtime_ns)
-                      for p in log_.paths for st in [Path(p).stat()] if Path(p).is_file())
+        for p in map(Path, paths):
+            files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
+            for f in files:
+                st = f.stat()
+                out.append((str(f.resolve()), st.st_size, st.st_mtime_ns))
     except OSError:
-        files = ()
-    if len(files) != len(log_.paths):  # a folder (rosbag2) or a file gone: no reuse
+        return None
+    return tuple(out)
+
+
+def _resolver(log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
+    files = _file_stamps(log_.paths)
+    if not files:
         return _PoseResolver(log_, cams, spec)
     key = (files, tuple((c.name, c.namespace, c.topic) for c in cams), spec)
     hit = _resolver_cache.get(key)

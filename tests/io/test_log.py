@@ -99,7 +99,9 @@ def test_pose_interpolated_between_samples_and_gap_bound(tmp_path: Path) -> None
     assert [f.stamp_ns for f in tight] == [t0, t0 + 1_000_000_000]  # 1 s gap > 0.1 s bound
 
 
-def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("fmt", ["ros2-mcap", "rosbag2-db3"])  # a file, a folder
+def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                        fmt: str) -> None:
     from logloc.io import log as log_module
 
     built: list[str] = []
@@ -113,7 +115,7 @@ def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypa
     monkeypatch.setattr(log_module, "_PoseResolver", Counting)
     monkeypatch.setattr(log_module, "_resolver_cache", {})
     spec = simple_spec(6)
-    path = write_log(tmp_path, "ros2-mcap", spec)
+    path = write_log(tmp_path, fmt, spec)
     stamps = [f.stamp_ns for f in spec.frames]
     with open_log(path) as lg:
         a = [f.world_from_camera for f in lg.frames(end_ns=stamps[3])]
@@ -127,7 +129,11 @@ def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypa
     moved = replace(spec, frames=[replace(f, world_from_camera=Pose(f.world_from_camera.q_wxyz,
                                                                     f.world_from_camera.t_xyz + 100.0))
                                   for f in spec.frames])
-    write_log(tmp_path, "ros2-mcap", moved)
+    if path.is_dir():
+        import shutil
+
+        shutil.rmtree(path)
+    assert write_log(tmp_path, fmt, moved) == path
     with open_log(path) as lg:
         c = [f.world_from_camera for f in lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8))]
     assert len(built) == 3
