@@ -19,7 +19,10 @@ the map ``pipeline.build_map`` writes from the same logs, segmented or not. Subs
 (``every_n``, ``min_distance_m``) and sequence matching (``sequence``) restart at each log
 and each segment here, where the single-process functions carry them across logs merged by
 time. A segment with no image to map or localize gives an empty part; a segmented log
-whose every segment is empty fails as the whole log would.
+whose every segment is empty fails as the whole log would. Poses come from the whole log
+for every segment (interpolation and TF need samples beyond a segment's edges); a worker
+keeps its last pose pass (logloc.io.log), so the segments of a log it runs one after
+another read the log's poses once.
 """
 
 from __future__ import annotations
