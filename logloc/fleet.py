@@ -33,6 +33,7 @@ import hashlib
 import heapq
 import json
 import logging
+import math
 import re
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -64,6 +65,8 @@ EXIT_PARTIAL = 3
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
 PARTS = "parts"
+# A log cut into more segments than this is a mistake (a --segment in ms, not s).
+MAX_SEGMENTS = 10_000
 # Beyond this many part files, merge in rounds so that open files stay bounded.
 MAX_OPEN_PARTS = 64
 
@@ -305,6 +308,9 @@ def _windows(path: Path, segment_ns: int | None, cameras: Sequence[str] | None) 
     n = (t1 - t0) // segment_ns + 1
     if n <= 1:
         return whole
+    if n > MAX_SEGMENTS:
+        raise UsageError(f"{path}: --segment {segment_ns / 1e9:g} s would cut its {(t1 - t0) / 1e9:.0f} s "
+                         f"into {n} jobs (at most {MAX_SEGMENTS}); choose longer segments")
     cuts = [t0 + k * segment_ns for k in range(1, n)]
     return list(zip([None, *cuts], [*cuts, None], strict=True))
 
@@ -714,7 +720,7 @@ def _fitted_state(
 def _segment_ns(segment_s: float | None) -> int | None:
     if segment_s is None:
         return None
-    if not segment_s > 0:
+    if not (segment_s > 0 and math.isfinite(segment_s)):
         raise UsageError(f"--segment must be a positive number of seconds, got {segment_s}")
     return int(round(segment_s * 1e9))
 

@@ -114,7 +114,7 @@ def _total(lg: Log, cameras: Sequence[str] | None, every_n: int = 1, start_ns: i
     return total
 
 
-def check_window(start_ns: int | None, end_ns: int | None) -> None:
+def _check_window(start_ns: int | None, end_ns: int | None) -> None:
     if start_ns is not None and end_ns is not None and end_ns <= start_ns:
         raise UsageError(f"empty time window: end {end_ns} ns is not after start {start_ns} ns")
 
@@ -157,7 +157,7 @@ def build_map(
     """
     if pose_topic and world_frame:
         raise UsageError("give --pose-topic or --world-frame, not both")
-    check_window(start_ns, end_ns)
+    _check_window(start_ns, end_ns)
     out = Path(out)
     check_outputs(logs, out)
     spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
@@ -249,7 +249,7 @@ def describe(
     that map's) or else is fitted on the logs themselves. ``start_ns``/``end_ns`` describe
     only images of log time in [start_ns, end_ns).
     """
-    check_window(start_ns, end_ns)
+    _check_window(start_ns, end_ns)
     check_outputs([*logs, *([map_path] if map_path else [])], out)
     if map_path is not None:
         mp = load_map(map_path)
@@ -350,7 +350,7 @@ def localize(
         raise UsageError(f"--pose-k must be >= 1, got {pose_k}")
     seq_config = SequenceConfig(length=sequence, two_sided=two_sided)
     seq_config.validate()
-    check_window(start_ns, end_ns)
+    _check_window(start_ns, end_ns)
     use_sequence = sequence > 1 or two_sided
     check_outputs([*queries, map_path], out, poses_path)
     mp = map_db if map_db is not None else load_map(map_path)

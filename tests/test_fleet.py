@@ -313,11 +313,17 @@ def test_segment_without_poses_is_empty_and_a_log_without_any_fails_alone(
 
 def test_bad_segment_length_is_a_usage_error(tmp_path: Path, logs: list[Path],
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    for bad in ("0", "-3", "nan"):
+    for bad in ("0", "-3", "nan", "inf"):
         code = main(["describe", str(logs[0]), "-o", str(tmp_path / "d.mcap"), "--method", "thumbnail",
                      "--segment", bad])
         err = capsys.readouterr().err
         assert code == 2 and "--segment must be a positive number of seconds" in err, err
+    assert not (tmp_path / "d.mcap").exists()
+    # 0.7 s of frames in 1 us segments: far too many jobs, refused before any runs
+    code = main(["describe", str(logs[0]), "-o", str(tmp_path / "d.mcap"), "--method", "thumbnail",
+                 "--segment", "0.000001"])
+    err = capsys.readouterr().err
+    assert code == 2 and "into 700001 jobs (at most 10000); choose longer segments" in err, err
     assert not (tmp_path / "d.mcap").exists()
 
 
