@@ -53,7 +53,7 @@ from logloc.descriptors import (
 from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, resolve_executor
 from logloc.errors import LoglocError, LogReadError, UsageError
 from logloc.io.atomic import atomic_path
-from logloc.io.log import NO_POSES, PoseSpec, open_log
+from logloc.io.log import NO_POSES, PoseSpec, log_files, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import tum_paths
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
@@ -114,6 +114,7 @@ class JobReport:
     traceback: str | None = None
     segment: int = 0  # which time segment of the log, when it was cut into several
     segments: int = 1
+    whole_log: bool = False  # the failure is the log's as a whole (empty in every segment)
 
 
 @dataclass
@@ -200,13 +201,9 @@ def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
 # -- files, hashes, manifest ------------------------------------------------------------
 
 
-def _files_of(path: Path) -> list[Path]:
-    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-
-
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
-    for p in _files_of(path):
+    for p in log_files(path):
         with p.open("rb") as f:
             while chunk := f.read(1 << 20):
                 h.update(chunk)
@@ -216,7 +213,7 @@ def _sha256(path: Path) -> str:
 def _stat(path: Path) -> dict[str, Any]:
     """Size and mtime of a file (or of every file of a rosbag2 folder): cheap change detection."""
     try:
-        files = _files_of(path)
+        files = log_files(path)
         return {
             "size": sum(p.stat().st_size for p in files),
             "mtime_ns": max((p.stat().st_mtime_ns for p in files), default=0),
@@ -441,7 +438,7 @@ def _fail_empty_logs(kind: str, jobs: Sequence[Job], done: dict[int, dict[str, A
         for i in idx:
             del done[i]
             reports[i] = JobReport(Path(path), "failed", error, segment=jobs[i].segment,
-                                   segments=jobs[i].segments)
+                                   segments=jobs[i].segments, whole_log=True)
 
 
 def _still_valid(rec: dict[str, Any], job: Job, stat: dict[str, Any]) -> bool:
@@ -477,7 +474,7 @@ def failure_lines(reports: Sequence[JobReport]) -> list[str]:
             continue
         msg = r.error or "failed"
         line = msg if str(r.log) in msg else f"{r.log}: {msg}"
-        if r.segments > 1 and "segments)" not in line:
+        if r.segments > 1 and not r.whole_log:
             line = f"{line} [segment {r.segment + 1}/{r.segments}]"
         if line not in out:
             out.append(line)

@@ -543,13 +543,17 @@ def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
 _resolver_cache: dict[tuple[Any, ...], _PoseResolver] = {}
 
 
+def log_files(path: Path) -> list[Path]:
+    """The files a log consists of: itself, or every file of a folder (rosbag2), sorted."""
+    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+
+
 def _file_stamps(paths: Sequence[str | Path]) -> tuple[tuple[str, int, int], ...] | None:
     """(path, size, mtime) of every file of the logs (a rosbag2 folder: each of its files)."""
     out: list[tuple[str, int, int]] = []
     try:
         for p in map(Path, paths):
-            files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
-            for f in files:
+            for f in log_files(p):
                 st = f.stat()
                 out.append((str(f.resolve()), st.st_size, st.st_mtime_ns))
     except OSError:
