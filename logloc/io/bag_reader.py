@@ -39,7 +39,7 @@ class BagLog:
             count = int(conn.msgcount) + (prev.count if prev else 0)
             out[conn.topic] = TopicInfo(
                 topic=conn.topic,
-                type=conn.msgtype,
+                type=_ros1_spelling(conn.msgtype) if self.path.suffix == ".bag" else conn.msgtype,
                 canonical_type=canonical_type(conn.msgtype),
                 encoding="ros1" if self.path.suffix == ".bag" else "cdr",
                 count=count,
@@ -105,6 +105,12 @@ class BagLog:
             self._reader.close()
         except Exception:  # closing a half-opened reader must not mask the real error
             log.debug("%s: error on close", self.path, exc_info=True)
+
+
+def _ros1_spelling(msgtype: str) -> str:
+    """The type as a ROS 1 bag spells it: rosbags reports ``pkg/msg/Name`` for ``pkg/Name``."""
+    pkg, sep, name = msgtype.partition("/msg/")
+    return f"{pkg}/{name}" if sep and "/" not in name else msgtype
 
 
 def _describe(err: BaseException) -> str:

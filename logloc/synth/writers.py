@@ -69,9 +69,25 @@ def _proj(cam: CameraInfo) -> list[float]:
     return [k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0]
 
 
+_JSON_FIELDS = ("route",)  # metadata values that hold JSON; the info message nests them
+
+# The JSON schema of /logloc/synth_info in the Foxglove format: the synth metadata as one
+# object, each value a string except the route (the world's regions, an object).
+INFO_JSON_SCHEMA: dict[str, Any] = {
+    "title": INFO_SCHEMA,
+    "type": "object",
+    "properties": {"route": {"type": "object"}},
+    "additionalProperties": {"type": "string"},
+}
+
+
+def info_object(info: dict[str, str]) -> dict[str, Any]:
+    """The synth metadata as one JSON-ready object (JSON-valued fields nested, not strings)."""
+    return {k: (json.loads(v) if k in _JSON_FIELDS else v) for k, v in sorted(info.items())}
+
+
 def _info_json(info: dict[str, str]) -> str:
-    return json.dumps({k: (json.loads(v) if k in ("route",) else v) for k, v in info.items()},
-                      sort_keys=True)
+    return json.dumps(info_object(info), sort_keys=True)
 
 
 # --------------------------------------------------------------------------- ROS 2 MCAP
@@ -278,12 +294,11 @@ class FoxgloveMcapWriter:
         self._w = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                      writer_options=opts)
         c = self._ctx
-        # Same content as the std_msgs/String of the ROS logs, as a JSON message.
-        info_schema = json.dumps({"type": "object", "properties": {"data": {"type": "string"}}})
+        # The content of the ROS logs' std_msgs/String, as one JSON object (not a string).
         self._info = foxglove.Channel(
             INFO_TOPIC, message_encoding="json", context=c,
             schema=foxglove.Schema(name=INFO_SCHEMA, encoding="jsonschema",
-                                   data=info_schema.encode()))
+                                   data=json.dumps(INFO_JSON_SCHEMA).encode()))
         self._tf_static = ch.FrameTransformsChannel(TF_STATIC_TOPIC, context=c)
         self._image = ch.CompressedImageChannel(IMAGE_TOPIC, context=c)
         self._calib = ch.CameraCalibrationChannel(CAMERA_INFO_TOPIC, context=c)
@@ -314,7 +329,7 @@ class FoxgloveMcapWriter:
 
         self._w.write_metadata(METADATA_NAME, info)
         t0 = first_stamp_ns - 1_000_000
-        self._info.log({"data": _info_json(info)}, log_time=t0)
+        self._info.log(info_object(info), log_time=t0)
         self._tf_static.log(FrameTransforms(transforms=[
             self._ft(t0, self._base, self._optical, BASE_FROM_CAMERA)]), log_time=t0)
 

@@ -82,6 +82,14 @@ def _read(fmt: str, path: Path) -> tuple[dict[str, list[tuple[int, Any]]], dict[
     return _read_bag(path)
 
 
+def _info_of(fmt: str, msg: Any) -> dict[str, Any]:
+    """/logloc/synth_info: a std_msgs/String of JSON in ROS logs, a JSON object in Foxglove's."""
+    if fmt == "foxglove":
+        assert isinstance(msg, dict) and "data" not in msg  # the object itself, not JSON-in-JSON
+        return msg
+    return dict(json.loads(get(msg, "data")))
+
+
 def _pose_of(msg: Any) -> Pose:
     p = get(get(msg, "pose"), "position")
     o = get(get(msg, "pose"), "orientation")
@@ -128,7 +136,7 @@ def test_log_has_the_topics_counts_and_metadata(written: tuple[str, list[Path]])
         assert len(msgs[TF_STATIC_TOPIC]) == 1 and len(msgs[INFO_TOPIC]) == 1
         assert (meta["condition"], meta["traversal"], meta["seed"], meta["world_seed"]) == (
             cond, trav, "3", "3")
-        info = json.loads(get(msgs[INFO_TOPIC][0][1], "data"))
+        info = _info_of(fmt, msgs[INFO_TOPIC][0][1])
         assert info["condition"] == cond and info["route"]["regions"][0]["name"] == "urban"
         # Regions come from the metadata alone, without rebuilding the world.
         first_pose = _pose_of(msgs[POSE_TOPIC][0][1])
@@ -231,3 +239,22 @@ def test_bad_config_is_refused(tmp_path: Path, kw: dict[str, Any], why: str) -> 
     with pytest.raises(UsageError, match=why):
         generate(tmp_path / "out", SynthConfig(**{"frames": 1, **kw}))
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_foxglove_synth_info_is_a_json_object_its_schema_describes(tmp_path: Path) -> None:
+    """In the Foxglove format the info message is the metadata as one object (route nested)."""
+    jsonschema = pytest.importorskip("jsonschema")
+    from mcap.reader import make_reader
+
+    paths = generate(tmp_path, SynthConfig(**{**CONFIG.__dict__, "fmt": "foxglove", "frames": 2}))
+    with open(paths[1], "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}[METADATA_NAME]
+        (schema, channel, message), = list(reader.iter_messages(topics=[INFO_TOPIC]))
+    assert (channel.message_encoding, schema.encoding) == ("json", "jsonschema")
+    obj = json.loads(message.data)
+    jsonschema.validate(obj, json.loads(schema.data))
+    assert isinstance(obj["route"], dict) and obj["route"] == json.loads(meta["route"])
+    assert {k: v for k, v in obj.items() if k != "route"} == {k: v for k, v in meta.items() if k != "route"}
+    with pytest.raises(jsonschema.ValidationError):  # the schema is not a catch-all
+        jsonschema.validate({**obj, "route": json.dumps(obj["route"])}, json.loads(schema.data))
