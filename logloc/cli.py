@@ -147,7 +147,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_layout(args: argparse.Namespace) -> int:
     from logloc.report.layout import write_layout
 
-    print(write_layout(args.output, args.namespace, image_topic=args.image_topic, world_frame=args.world_frame))
+    print(write_layout(args.output, args.namespace, image_topic=args.image_topic, world_frame=args.world_frame,
+                       gt_topic=args.gt_topic))
     return EXIT_OK
 
 
@@ -370,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--namespace", default="/cam0", help="camera namespace (default /cam0)")
     p.add_argument("--image-topic", default=None, help="image topic (default <namespace>/image_raw/compressed)")
     p.add_argument("--world-frame", default="world", help="frame the 3D panel draws in (default world)")
+    p.add_argument("--gt-topic", default=None, help="ground-truth pose topic, e.g. /odom (default <namespace>/pose)")
     p.set_defaults(func=_cmd_layout)
 
     p = sub.add_parser("train-seg", help="train the PSPNet segmenter (cross-entropy + correspondence loss)")

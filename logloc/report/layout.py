@@ -18,6 +18,10 @@ LAYOUT_RESOURCE = "layouts/localized.json"
 DEFAULT_NAMESPACE = "/cam0"
 DEFAULT_WORLD_FRAME = "world"
 _NAMESPACE_RE = re.compile(r"^(/[A-Za-z0-9_.~-]+)+$")
+GT_LEAF = "pose"  # the shipped layout's ground truth: <namespace>/pose
+# The 3D panel's arrows (Okabe-Ito colours, told apart also with red-green colour blindness);
+# the shipped layout's own values, which tests/report/test_layout.py checks against these.
+POSE_COLOURS = {"estimate": "#d55e00ff", "ground truth": "#009e73ff", "map": "#0072b2ff"}
 
 
 def read_layout() -> dict[str, Any]:
@@ -44,12 +48,15 @@ def layout_for(
     *,
     image_topic: str | None = None,
     world_frame: str = DEFAULT_WORLD_FRAME,
+    gt_topic: str | None = None,
 ) -> dict[str, Any]:
     """The layout for one camera: its image, logloc's pose and localization channels.
 
     ``namespace`` is the camera namespace (``/cam0`` for ``/cam0/image_raw/compressed``);
     the image panel shows ``<namespace>/image_raw/compressed`` unless ``image_topic`` is
-    given. The 3D panel is drawn in ``world_frame``, the frame of the map's poses.
+    given. The 3D panel is drawn in ``world_frame``, the frame of the map's poses; it shows
+    the estimate, the ground truth (``gt_topic``, default ``<namespace>/pose``: any pose
+    topic, e.g. ``/odom``) and the map pose as arrows of three colours (``POSE_COLOURS``).
 
     Raises:
         UsageError: a namespace or topic that is not a ROS topic name.
@@ -58,6 +65,10 @@ def layout_for(
         raise UsageError(f"camera namespace {namespace!r} is not a topic name like /cam0 (no trailing '/')")
     if image_topic is not None and not _NAMESPACE_RE.match(image_topic):
         raise UsageError(f"image topic {image_topic!r} is not a topic name like /cam0/image_raw")
+    if gt_topic is not None and not _NAMESPACE_RE.match(gt_topic):
+        raise UsageError(f"ground-truth topic {gt_topic!r} is not a topic name like /odom")
+    if gt_topic in (f"{namespace}/logloc/pose", f"{namespace}/logloc/map_pose"):
+        raise UsageError(f"ground-truth topic {gt_topic!r} is one of logloc's own pose channels")
     if not world_frame or any(c.isspace() for c in world_frame):
         raise UsageError(f"world frame {world_frame!r} is not a frame id")
     data = _retopic(read_layout(), namespace)
@@ -67,6 +78,9 @@ def layout_for(
             config["imageMode"]["imageTopic"] = image_topic
         if key.startswith("3D!"):
             config["followTf"] = world_frame
+            if gt_topic is not None:
+                topics = config["topics"]
+                topics[gt_topic] = topics.pop(f"{namespace}/{GT_LEAF}")
     return data
 
 
@@ -76,9 +90,10 @@ def write_layout(
     *,
     image_topic: str | None = None,
     world_frame: str = DEFAULT_WORLD_FRAME,
+    gt_topic: str | None = None,
 ) -> Path:
     """Write the layout as JSON (atomically) to ``path``; Foxglove imports it from there."""
-    data = layout_for(namespace, image_topic=image_topic, world_frame=world_frame)
+    data = layout_for(namespace, image_topic=image_topic, world_frame=world_frame, gt_topic=gt_topic)
     path = Path(path)
     if path.is_dir():
         raise UsageError(f"{path}: is a folder; give a file name for the layout (e.g. logloc.json)")
