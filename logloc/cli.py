@@ -75,10 +75,19 @@ def _cmd_describe(args: argparse.Namespace) -> int:
         summary = describe(
             args.logs, args.output, method=args.method, map_path=args.map,
             method_options={"weights": args.weights} if args.weights else None,
-            cameras=args.camera, every_n=args.every_n, progress=progress,
+            cameras=args.camera, every_n=args.every_n, progress=progress, strict=args.strict,
         )
-    print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id})")
+    print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id}){_damaged_note(summary.damaged)}")
     return EXIT_OK
+
+
+def _damaged_note(damaged: dict[str, dict[str, int]] | None) -> str:
+    """'; 3 damaged images skipped (cam0: corrupt 2, empty 1)' or ''."""
+    if not damaged:
+        return ""
+    total = sum(sum(r.values()) for r in damaged.values())
+    cams = "; ".join(f"{c}: " + ", ".join(f"{k} {v}" for k, v in sorted(r.items())) for c, r in sorted(damaged.items()))
+    return f"; {total} damaged images skipped ({cams})"
 
 
 def _cmd_build_map(args: argparse.Namespace) -> int:
@@ -91,10 +100,11 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
             args.logs, args.output, method=args.method, pose_topic=args.pose_topic,
             method_options={"weights": args.weights} if args.weights else None,
             world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
-            min_distance_m=args.min_distance, progress=progress,
+            min_distance_m=args.min_distance, progress=progress, strict=args.strict,
         )
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
+    extra += _damaged_note(summary.damaged)
     print(f"{summary.path}: map of {frames} images ({summary.method_id}){extra}")
     return EXIT_OK
 
@@ -109,10 +119,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             args.queries, args.map, args.output, args.poses, pose_format=args.pose_format,
             top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
             sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
-            pose_k=args.pose_k, index=args.index, index_storage=args.index_storage,
+            pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
-    print(f"{summary.out}: localized {counts}; poses in {', '.join(map(str, summary.poses))}")
+    print(f"{summary.out}: localized {counts}; poses in {', '.join(map(str, summary.poses))}"
+          f"{_damaged_note(summary.damaged)}")
     return EXIT_OK
 
 
@@ -193,6 +204,11 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 # -- fleet runs (logloc.fleet): --executor, --address, --resume, --run-dir ------------------
 
 EXIT_PARTIAL = 3  # logloc.fleet.EXIT_PARTIAL: some logs failed, the rest were merged
+
+
+def _add_strict(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--strict", action="store_true",
+                   help="fail on the first damaged image instead of skipping and counting it")
 
 
 def _add_fleet_options(p: argparse.ArgumentParser) -> None:
@@ -302,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    _add_strict(p)
     p.set_defaults(func=_cmd_describe)
     _add_fleet_options(p)
 
@@ -316,6 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
     p.add_argument("--min-distance", type=float, default=0.0, help="skip frames closer than this (m)")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
+    _add_strict(p)
     p.set_defaults(func=_cmd_build_map)
     _add_fleet_options(p)
 
@@ -339,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
     p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
                    help="map descriptor storage of the exact backend")
+    _add_strict(p)
     p.set_defaults(func=_cmd_localize)
     _add_fleet_options(p)
 

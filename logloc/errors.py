@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import os
+
 
 class LoglocError(Exception):
-    """Root of logloc's errors; the CLI turns it into one line and exit code 2."""
+    """Root of logloc's errors; the CLI turns it into one line and exit code 2.
+
+    ``path`` is the file the error is about and ``kind`` a short machine-readable reason
+    (e.g. ``"empty"``, ``"too-large"``), so callers decide on fields, never on the text.
+    """
+
+    def __init__(self, message: str = "", *, path: str | os.PathLike[str] | None = None,
+                 kind: str | None = None) -> None:
+        super().__init__(message)
+        self.path = None if path is None else os.fspath(path)
+        self.kind = kind
 
 
 class UsageError(LoglocError):

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from logloc import __version__
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, save_state
 from logloc.errors import LogReadError, MapError, UsageError
-from logloc.io.log import NO_POSES, Log, PoseSpec, open_log
+from logloc.io.log import NO_POSES, FrameFilter, Log, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
@@ -71,7 +71,7 @@ def fit_method(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None,
     """Fit the method on about ``n_images`` frames spread evenly over the log."""
     total = sum(c.count for c in lg.select_cameras(cameras))
     every = max(1, total // max(1, n_images))
-    frames = list(lg.frames(cameras, every_n=every, poses=poses, with_labels=uses_labels(method)))
+    frames = list(lg.frames(cameras, FrameFilter(every_n=every), poses=poses, with_labels=uses_labels(method)))
     if not frames:
         raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on")
     log.info("fitting %s on %d images", method.name, len(frames))
@@ -125,6 +125,7 @@ class BuildMapSummary:
     method_id: str
     frames: dict[str, int]
     without_pose: int
+    damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
 
 
 def build_map(
@@ -144,12 +145,14 @@ def build_map(
     start_ns: int | None = None,
     end_ns: int | None = None,
     allow_empty: bool = False,
+    strict: bool = False,
 ) -> BuildMapSummary:
     """Make a map log from logs whose images have poses (several logs = several traversals).
 
     ``start_ns``/``end_ns`` map only images of log time in [start_ns, end_ns) (a fitted
     method is still fitted on the whole logs). ``allow_empty`` writes a map with no image
-    instead of failing when no image has a pose (a time segment of a fleet run).
+    instead of failing when no image has a pose (a time segment of a fleet run). Damaged
+    images are skipped and counted (``damaged``); ``strict`` fails on the first instead.
 
     Raises:
         LogReadError: a log cannot be read or has no images.
@@ -158,6 +161,7 @@ def build_map(
     if pose_topic and world_frame:
         raise UsageError("give --pose-topic or --world-frame, not both")
     _check_window(start_ns, end_ns)
+    select = FrameFilter(start_ns, end_ns, every_n, min_distance_m=min_distance_m, require_pose=True)
     out = Path(out)
     check_outputs(logs, out)
     spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
@@ -170,10 +174,7 @@ def build_map(
         total = _total(lg, cameras, every_n, start_ns, end_ns)
         done = 0
         with McapOut(out) as mo:
-            frames = lg.frames(
-                cameras, every_n=every_n, min_distance_m=min_distance_m, poses=spec,
-                require_pose=True, with_labels=uses_labels(m), start_ns=start_ns, end_ns=end_ns,
-            )
+            frames = lg.frames(cameras, select, poses=spec, with_labels=uses_labels(m), strict=strict)
             world_frames: dict[str, str] = {}
             for frame, vec in _batched(frames, m, batch_size):
                 assert frame.world_from_camera is not None
@@ -191,7 +192,7 @@ def build_map(
                 counts[frame.camera] += 1
                 done += 1
                 progress(done, total)
-            stats = lg.stats
+            stats = frames.stats
             if not counts and not allow_empty:
                 raise MapError(
                     f"{lg.name}: no image has a pose, so there is nothing to map "
@@ -209,7 +210,8 @@ def build_map(
                     "dim": str(m.dim),
                     "cameras": json.dumps(
                         [{"name": c.name, "namespace": c.namespace, "topic": c.topic, "frames": counts.get(c.name, 0),
-                          "without_pose": stats.cameras[c.name].without_pose} for c in cams]
+                          "without_pose": stats.cameras[c.name].without_pose,
+                          "damaged": stats.cameras[c.name].damaged} for c in cams]
                     ),
                     "sources": json.dumps(sources),
                     "frames": str(sum(counts.values())),
@@ -218,7 +220,7 @@ def build_map(
             )
             mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
     log.info("map %s: %s", out, ", ".join(f"{k}: {v} images" for k, v in sorted(counts.items())))
-    return BuildMapSummary(out, m.method_id, dict(counts), stats.without_pose)
+    return BuildMapSummary(out, m.method_id, dict(counts), stats.without_pose, stats.damaged_by_camera())
 
 
 @dataclass
@@ -226,6 +228,7 @@ class DescribeSummary:
     path: Path
     method_id: str
     frames: int
+    damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
 
 
 def describe(
@@ -242,6 +245,7 @@ def describe(
     progress: ProgressFn = no_progress,
     start_ns: int | None = None,
     end_ns: int | None = None,
+    strict: bool = False,
 ) -> DescribeSummary:
     """Write a descriptor channel per camera into a new MCAP file.
 
@@ -250,6 +254,7 @@ def describe(
     only images of log time in [start_ns, end_ns).
     """
     _check_window(start_ns, end_ns)
+    select = FrameFilter(start_ns, end_ns, every_n)
     check_outputs([*logs, *([map_path] if map_path else [])], out)
     if map_path is not None:
         mp = load_map(map_path)
@@ -264,8 +269,7 @@ def describe(
             fit_method(m, lg, cameras, fit_images, NO_POSES)
         total = _total(lg, cameras, every_n, start_ns, end_ns)
         with McapOut(out) as mo:
-            frames = lg.frames(cameras, every_n=every_n, poses=NO_POSES, with_labels=uses_labels(m),
-                               start_ns=start_ns, end_ns=end_ns)
+            frames = lg.frames(cameras, select, poses=NO_POSES, with_labels=uses_labels(m), strict=strict)
             for frame, vec in _batched(frames, m, batch_size):
                 mo.write_descriptor(
                     frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
@@ -275,7 +279,7 @@ def describe(
                 n += 1
                 progress(n, total)
             mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
-    return DescribeSummary(Path(out), m.method_id, n)
+    return DescribeSummary(Path(out), m.method_id, n, frames.stats.damaged_by_camera())
 
 
 @dataclass(frozen=True)
@@ -299,6 +303,7 @@ class LocalizeSummary:
     out: Path
     poses: list[Path]
     queries: dict[str, int] = field(default_factory=dict)
+    damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
 
 
 def localize(
@@ -323,6 +328,7 @@ def localize(
     end_ns: int | None = None,
     allow_empty: bool = False,
     map_db: MapDB | None = None,
+    strict: bool = False,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -433,8 +439,9 @@ def localize(
                 progress(len(entries) + sum(map(len, offline.values())), total)
                 pending.clear()
 
-            for frame in lg.frames(cameras, poses=NO_POSES, with_labels=uses_labels(m),
-                                   start_ns=start_ns, end_ns=end_ns):
+            frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=NO_POSES,
+                               with_labels=uses_labels(m), strict=strict)
+            for frame in frames:
                 pending.append(frame)
                 if len(pending) >= batch_size:
                     flush()
@@ -448,7 +455,7 @@ def localize(
             if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize")
             written = write_poses(poses_path, entries, fmt=pose_format)
-    return LocalizeSummary(Path(out), list(written), dict(counts))
+    return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera())
 
 
 def log_condition(lg: Log) -> str:
@@ -489,7 +496,7 @@ def evaluate(
             synth_meta = lg.metadata().get(SYNTH_METADATA)
             region_of = _region_fn(synth_meta) if "region" in by else None
             spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
-            for f in lg.frames(poses=spec, require_pose=True, decode=False):
+            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
                 name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
                 if name in seen:
                     continue

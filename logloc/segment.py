@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from logloc.errors import UsageError
-from logloc.io.log import NO_POSES, open_log
+from logloc.io.log import NO_POSES, FrameFilter, open_log
 from logloc.io.mcap_out import SEMANTIC_LEAF, McapOut
 from logloc.io.topics import logloc_topic
 from logloc.types import ImageFrame
@@ -91,6 +91,7 @@ def _segment(
 ) -> SegmentSummary:
     from logloc.models.segmentation import default_segmenter, load_segmenter
 
+    select = FrameFilter(every_n=every_n)
     paths = [Path(p) for p in logs]
     ins = {p.resolve() for p in paths}
     if Path(output).resolve() in ins:
@@ -109,7 +110,7 @@ def _segment(
         })
         done = 0
         start = time.perf_counter()
-        frames = lg.frames([c.name for c in cams], every_n=every_n, poses=NO_POSES)
+        frames = lg.frames([c.name for c in cams], select, poses=NO_POSES)
         for batch in _batches(frames, batch_size):
             labels = seg([f.image for f in batch])
             for f, lab in zip(batch, labels, strict=True):

@@ -123,10 +123,10 @@ def run(tag: str, map_log: Path, queries: list[Path], method: str, sequences: li
     rows: list[dict[str, Any]] = []
     gt: dict[str, np.ndarray] = {}
     for q in queries:
-        from logloc.io.log import PoseSpec, open_log
+        from logloc.io.log import FrameFilter, PoseSpec, open_log
 
         with open_log([q]) as lg:
-            for f in lg.frames(poses=PoseSpec(), require_pose=True, decode=False):
+            for f in lg.frames(None, FrameFilter(require_pose=True), poses=PoseSpec(), decode=False):
                 assert f.world_from_camera is not None
                 gt[f"{q.stem}|{f.camera}/{f.stamp_ns // 1000}.jpg"] = f.world_from_camera.t_xyz
     variants = [("single", 1, False)] + [(f"seq{n}", n, False) for n in sequences]

@@ -35,6 +35,10 @@ class FrameSpec:
     image: np.ndarray  # RGB (H, W, 3) uint8
     world_from_camera: Pose | None = None
     labels: np.ndarray | None = None
+    # Hostile frames: the image message's bytes as written instead of the encoded image
+    # (a garbage or cut JPEG), and a raw image's step instead of the true one.
+    payload: bytes | None = None
+    raw_step: int | None = None
 
 
 @dataclass
@@ -91,6 +95,17 @@ def _transform(ts: Any, ros1: bool, ns: int, parent: str, child: str, pose: Pose
     )
 
 
+def _compressed(spec: LogSpec, fr: FrameSpec) -> bytes:
+    if fr.payload is not None:
+        return fr.payload
+    return encode_jpeg(fr.image) if spec.compressed_format == "jpeg" else encode_png(fr.image)
+
+
+def _raw(spec: LogSpec, fr: FrameSpec) -> tuple[bytes, int]:
+    data, step = encode_raw(fr.image, spec.raw_encoding)
+    return (fr.payload if fr.payload is not None else data), (fr.raw_step if fr.raw_step is not None else step)
+
+
 def ros_messages(spec: LogSpec, ros1: bool) -> list[tuple[str, str, int, Any]]:
     """(topic, ROS 2 type name, log_time_ns, rosbags message) in log-time order."""
     ts = TS1 if ros1 else TS2
@@ -113,12 +128,12 @@ def ros_messages(spec: LogSpec, ros1: bool) -> list[tuple[str, str, int, Any]]:
                            names[3]: np.concatenate([k.reshape(3, 3), np.zeros((3, 1))], 1).ravel()})
             out.append((f"{ns}/camera_info", "sensor_msgs/msg/CameraInfo", fr.stamp_ns, t["sensor_msgs/msg/CameraInfo"](**fields)))
         if spec.compressed:
-            data = encode_jpeg(fr.image) if spec.compressed_format == "jpeg" else encode_png(fr.image)
+            data = _compressed(spec, fr)
             fmt = "rgb8; jpeg compressed bgr8" if spec.compressed_format == "jpeg" else "rgb8; png compressed bgr8"
             msg = t["sensor_msgs/msg/CompressedImage"](header=hdr, format=fmt, data=np.frombuffer(data, np.uint8))
             out.append((spec.image_topic, "sensor_msgs/msg/CompressedImage", fr.stamp_ns, msg))
         else:
-            data, step = encode_raw(fr.image, spec.raw_encoding)
+            data, step = _raw(spec, fr)
             msg = t["sensor_msgs/msg/Image"](header=hdr, height=h, width=w, encoding=spec.raw_encoding,
                                              is_bigendian=0, step=step, data=np.frombuffer(data, np.uint8))
             out.append((spec.image_topic, "sensor_msgs/msg/Image", fr.stamp_ns, msg))
@@ -246,11 +261,11 @@ def _write_foxglove(path: Path, spec: LogSpec) -> None:
                     K=[w_ * 0.8, 0, w_ / 2, 0, w_ * 0.8, h / 2, 0, 0, 1], R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
                     P=[w_ * 0.8, 0, w_ / 2, 0, 0, w_ * 0.8, h / 2, 0, 0, 0, 1, 0]), fr.stamp_ns)
             if spec.compressed:
-                data = encode_jpeg(fr.image) if spec.compressed_format == "jpeg" else encode_png(fr.image)
+                data = _compressed(spec, fr)
                 log(spec.image_topic, CompressedImageChannel, CompressedImage(
                     timestamp=ts_(fr.stamp_ns), frame_id=spec.frame_id, data=data, format=spec.compressed_format), fr.stamp_ns)
             else:
-                data, step = encode_raw(fr.image, spec.raw_encoding)
+                data, step = _raw(spec, fr)
                 log(spec.image_topic, RawImageChannel, RawImage(
                     timestamp=ts_(fr.stamp_ns), frame_id=spec.frame_id, width=w_, height=h,
                     encoding=spec.raw_encoding, step=step, data=data), fr.stamp_ns)
@@ -293,7 +308,7 @@ def _write_json(path: Path, spec: LogSpec) -> None:
             return cids[topic]
 
         for fr in spec.frames:
-            data = encode_jpeg(fr.image) if spec.compressed_format == "jpeg" else encode_png(fr.image)
+            data = _compressed(spec, fr)
             msg = {"timestamp": _fox_time(fr.stamp_ns), "frame_id": spec.frame_id,
                    "data": base64.b64encode(data).decode(), "format": spec.compressed_format}
             w.add_message(chan(spec.image_topic, "foxglove.CompressedImage"), log_time=fr.stamp_ns,

@@ -12,9 +12,13 @@ is returned as a view of the message bytes); copy before writing into them.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import struct
-from collections.abc import Callable
+import tempfile
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +66,18 @@ _IMREAD_RAW = cv2.IMREAD_UNCHANGED | int(cv2.IMREAD_IGNORE_ORIENTATION)
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+# Largest image logloc decodes: 8192 x 8192 pixels (about 200 MB as RGB). A header that
+# claims more (a damaged or hostile frame) is refused before any pixel memory is taken.
+MAX_IMAGE_PIXELS = 8192 * 8192
+
+# Why a frame cannot be used, as ``ImageDecodeError.kind``: counted per camera and reason.
+DAMAGE_EMPTY = "empty"
+DAMAGE_UNDECODABLE = "undecodable"
+DAMAGE_CORRUPT = "corrupt"  # decodes, but the decoder reported damaged data
+DAMAGE_SIZE = "size-mismatch"  # raw: width/height/step disagree with the data
+DAMAGE_TOO_LARGE = "too-large"
+DAMAGE_UNSUPPORTED = "unsupported"
 
 
 @dataclass(frozen=True)
@@ -133,7 +149,8 @@ def _encoding(encoding: str) -> _Encoding:
     enc = _ENCODINGS.get(str(encoding).strip().lower())
     if enc is None:
         raise ImageDecodeError(
-            f"unsupported raw image encoding {encoding!r}; supported: {', '.join(RAW_ENCODINGS)}"
+            f"unsupported raw image encoding {encoding!r}; supported: {', '.join(RAW_ENCODINGS)}",
+            kind=DAMAGE_UNSUPPORTED,
         )
     return enc
 
@@ -144,7 +161,7 @@ def _byte_view(data: Any) -> NDArray[np.uint8]:
         return data
     if not isinstance(data, (bytes, memoryview)):
         if data is None:
-            raise ImageDecodeError("image message has no data field")
+            raise ImageDecodeError("image message has no data field", kind=DAMAGE_EMPTY)
         data = as_bytes(data)
     try:
         return np.frombuffer(data, dtype=np.uint8)
@@ -182,18 +199,22 @@ def decode_raw(
     row_bytes = width * enc.bytes_per_pixel
     what = f"{enc.name} image {width}x{height} (step {step}, {flat.size} bytes)"
     if width <= 0 or height <= 0:
-        raise ImageDecodeError(f"{what}: width and height must be positive")
+        raise ImageDecodeError(f"{what}: width and height must be positive", kind=DAMAGE_SIZE)
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ImageDecodeError(f"{what}: larger than the {MAX_IMAGE_PIXELS} pixels logloc decodes",
+                               kind=DAMAGE_TOO_LARGE)
     if step == 0:
         step = row_bytes
     if step < row_bytes:
         raise ImageDecodeError(
-            f"{what}: step is smaller than width x {enc.bytes_per_pixel} bytes = {row_bytes}"
+            f"{what}: step is smaller than width x {enc.bytes_per_pixel} bytes = {row_bytes}",
+            kind=DAMAGE_SIZE,
         )
     needed = step * (height - 1) + row_bytes
     if flat.size < needed:
-        raise ImageDecodeError(f"{what}: data too short, need at least {needed} bytes")
+        raise ImageDecodeError(f"{what}: data too short, need at least {needed} bytes", kind=DAMAGE_SIZE)
     if enc.kind == "yuv" and width % 2:
-        raise ImageDecodeError(f"{what}: 4:2:2 images need an even width")
+        raise ImageDecodeError(f"{what}: 4:2:2 images need an even width", kind=DAMAGE_SIZE)
 
     if flat.size >= step * height:
         rows = flat[: step * height].reshape(height, step)[:, :row_bytes]
@@ -300,18 +321,103 @@ def _sniff(flat: NDArray[np.uint8]) -> str:
     return ""
 
 
+class _NativeStderr:
+    """Catches what C libraries write to file descriptor 2 while a decode runs.
+
+    libjpeg reports damaged data ("Corrupt JPEG data: premature end of data segment") by
+    printing a warning and still returning an image; logloc turns that text into a
+    damaged-frame error instead of letting it reach the terminal unattributed. Descriptor 2
+    points at a private temporary file only for the length of one decode (two dup2 calls);
+    anything else written meanwhile (another thread's log line) is passed on to stderr.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._sink: int | None = None
+
+    @contextlib.contextmanager
+    def capture(self) -> Iterator[list[str]]:
+        out: list[str] = []
+        with self._lock:
+            try:
+                if self._sink is None:
+                    with tempfile.TemporaryFile() as f:
+                        self._sink = os.dup(f.fileno())
+                saved = os.dup(2)
+            except OSError:  # no descriptors left: decode without catching
+                yield out
+                return
+            try:
+                os.dup2(self._sink, 2)
+                try:
+                    yield out
+                finally:
+                    _flush_c_stdio()
+                    os.dup2(saved, 2)
+            finally:
+                os.close(saved)
+            if os.fstat(self._sink).st_size:
+                os.lseek(self._sink, 0, os.SEEK_SET)
+                text = os.read(self._sink, 1 << 16).decode("utf-8", "replace")
+                os.ftruncate(self._sink, 0)
+                os.lseek(self._sink, 0, os.SEEK_SET)
+                for line in text.splitlines():
+                    if "JPEG" in line or "jpeg" in line:
+                        out.append(line.strip())
+                    elif line.strip():
+                        os.write(2, (line + "\n").encode())
+
+
+def _c_fflush() -> Callable[[], None]:
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        fflush = libc.fflush
+    except (OSError, AttributeError):
+        return lambda: None
+    fflush.argtypes = [ctypes.c_void_p]
+    return lambda: fflush(None)
+
+
+# libjpeg writes with stdio, which may buffer when stderr is not a terminal.
+_flush_c_stdio = _c_fflush()
+_NATIVE_STDERR = _NativeStderr()
+
+
 def _imdecode(flat: NDArray[np.uint8], flags: int, fmt: str) -> NDArray[Any]:
     if flat.size == 0:
-        raise ImageDecodeError(f"compressed image (format {fmt!r}) has no data")
+        raise ImageDecodeError(f"compressed image (format {fmt!r}) has no data", kind=DAMAGE_EMPTY)
+    kind = _sniff(flat)
+    parser = _SIZE_PARSERS.get(kind)
+    size = parser(flat[:_SIZE_PROBE].tobytes()) if parser is not None else None
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ImageDecodeError(
+            f"compressed image (format {fmt!r}) claims {size[0]}x{size[1]} pixels, more than "
+            f"the {MAX_IMAGE_PIXELS} logloc decodes",
+            kind=DAMAGE_TOO_LARGE,
+        )
+    warnings: list[str] = []
     try:
-        img = cv2.imdecode(flat, flags)
+        if kind == "jpeg":
+            with _NATIVE_STDERR.capture() as warnings:
+                img = cv2.imdecode(flat, flags)
+        else:
+            img = cv2.imdecode(flat, flags)
     except cv2.error as err:
         img = None
         logger.debug("cv2.imdecode failed: %s", err)
     if img is None:
         raise ImageDecodeError(
             f"cannot decode compressed image (format {fmt!r}, {flat.size} bytes, "
-            f"starting {flat[:8].tobytes().hex()})"
+            f"starting {flat[:8].tobytes().hex()})",
+            kind=DAMAGE_UNDECODABLE,
+        )
+    if warnings:
+        raise ImageDecodeError(
+            f"damaged compressed image (format {fmt!r}, {flat.size} bytes): {warnings[0]}",
+            kind=DAMAGE_CORRUPT,
         )
     return np.asarray(img)
 

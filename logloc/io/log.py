@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from logloc.errors import LogReadError, PoseError, UsageError
+from logloc.errors import ImageDecodeError, LogReadError, PoseError, UsageError
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
@@ -29,6 +30,8 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 # Labels are matched to their image by header stamp; an image waits at most this long (log
 # time) for its label before it is given out without one.
 _LABEL_WAIT_NS = 2_000_000_000
+# Images looked at for a camera's size before giving up (a damaged first image is skipped).
+_PROBE_TRIES = 20
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
@@ -68,6 +71,37 @@ class PoseSpec:
 NO_POSES = PoseSpec(enabled=False)
 
 
+@dataclass(frozen=True)
+class FrameFilter:
+    """Which frames of the chosen cameras a ``frames()`` pass gives out.
+
+    ``start_ns``/``end_ns``: images of log time in [start_ns, end_ns) (poses still come
+    from the whole log). ``every_n``: every n-th image of each camera. ``min_interval_ns``
+    and ``min_distance_m``: skip an image closer in time / position to the last one kept.
+    ``require_pose``: drop images without a pose (they are still counted).
+    """
+
+    start_ns: int | None = None
+    end_ns: int | None = None
+    every_n: int = 1
+    min_interval_ns: int = 0
+    min_distance_m: float = 0.0
+    require_pose: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every_n, bool) or int(self.every_n) != self.every_n or self.every_n < 1:
+            raise UsageError(f"--every-n must be a whole number >= 1, got {self.every_n}")
+        if not math.isfinite(self.min_distance_m) or self.min_distance_m < 0:
+            raise UsageError(f"--min-distance must be a finite distance >= 0 m, got {self.min_distance_m}")
+        if self.min_interval_ns < 0:
+            raise UsageError(f"minimum interval must be >= 0 ns, got {self.min_interval_ns}")
+        if self.start_ns is not None and self.end_ns is not None and self.end_ns <= self.start_ns:
+            raise UsageError(f"empty time window: end {self.end_ns} ns is not after start {self.start_ns} ns")
+
+
+ALL_FRAMES = FrameFilter()
+
+
 @dataclass
 class CameraStats:
     messages: int = 0
@@ -75,6 +109,12 @@ class CameraStats:
     subsampled_out: int = 0
     without_pose: int = 0
     pose_source: str = ""
+    # damaged images skipped, by reason (logloc.io.images.DAMAGE_*, "message")
+    damaged: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def damaged_total(self) -> int:
+        return sum(self.damaged.values())
 
 
 @dataclass
@@ -91,6 +131,14 @@ class FrameStats:
     def yielded(self) -> int:
         return sum(c.yielded for c in self.cameras.values())
 
+    @property
+    def damaged(self) -> int:
+        return sum(c.damaged_total for c in self.cameras.values())
+
+    def damaged_by_camera(self) -> dict[str, dict[str, int]]:
+        """{camera: {reason: count}} of the cameras that had damaged images."""
+        return {n: dict(sorted(c.damaged.items())) for n, c in sorted(self.cameras.items()) if c.damaged}
+
     def summary(self) -> str:
         parts = []
         for name, c in sorted(self.cameras.items()):
@@ -99,8 +147,26 @@ class FrameStats:
                 s += f", {c.without_pose} without pose"
             if c.subsampled_out:
                 s += f", {c.subsampled_out} skipped by subsampling"
+            if c.damaged:
+                s += f", {c.damaged_total} damaged skipped (" + ", ".join(
+                    f"{k}: {v}" for k, v in sorted(c.damaged.items())) + ")"
             parts.append(s)
         return "; ".join(parts) if parts else "no frames"
+
+
+class FrameStream:
+    """The frames of one ``Log.frames()`` pass; ``stats`` fills in as they are read and is
+    complete once the stream is exhausted."""
+
+    def __init__(self, stats: FrameStats, frames: Iterator[ImageFrame]) -> None:
+        self.stats = stats
+        self._frames = frames
+
+    def __iter__(self) -> Iterator[ImageFrame]:
+        return self._frames
+
+    def __next__(self) -> ImageFrame:
+        return next(self._frames)
 
 
 def _sniff(path: Path) -> bytes:
@@ -194,7 +260,6 @@ class Log:
             raise
         self._topics: list[TopicInfo] | None = None
         self._cameras: list[CameraStream] | None = None
-        self.stats = FrameStats()
 
     def __enter__(self) -> Log:
         return self
@@ -304,8 +369,16 @@ class Log:
 
         from logloc.io.images import image_size
 
-        for raw in self._merged([cam.topic]):
-            w, h = image_size(raw.canonical_type, raw.decoded)
+        # A damaged first image must not cost the camera: the size comes from the first
+        # image that tells it, within the first few.
+        for i, raw in enumerate(self._merged([cam.topic])):
+            if i >= _PROBE_TRIES:
+                break
+            try:
+                w, h = image_size(raw.canonical_type, raw.decoded)
+            except LogReadError as err:
+                log.debug("%s: camera %s: image %d tells no size: %s", self.name, cam.name, i, err)
+                continue
             return replace(cam, width=int(w), height=int(h))
         return cam
 
@@ -358,75 +431,100 @@ class Log:
     def frames(
         self,
         cameras: Iterable[str] | None = None,
+        select: FrameFilter = ALL_FRAMES,
         *,
-        start_ns: int | None = None,
-        end_ns: int | None = None,
-        every_n: int = 1,
-        min_interval_ns: int = 0,
-        min_distance_m: float = 0.0,
         poses: PoseSpec = PoseSpec(),
-        require_pose: bool = False,
         with_labels: bool = False,
         decode: bool = True,
-    ) -> Iterator[ImageFrame]:
-        """Decoded frames of the chosen cameras in log-time order.
+        strict: bool = False,
+    ) -> FrameStream:
+        """Decoded frames of the chosen cameras in log-time order, as a ``FrameStream``
+        whose ``stats`` count what the pass kept, skipped and could not use.
 
         Memory stays bounded: poses and camera info (small) are read in a first pass, images
-        stream one at a time. Frames without a pose are counted in ``self.stats`` and still
-        given out (with ``world_from_camera=None``) unless ``require_pose`` is set.
-        ``decode=False`` gives frames with an empty image (for pose-only passes).
-        ``start_ns``/``end_ns`` keep images of log time in [start_ns, end_ns); poses still
-        come from the whole log, so a window's frames get the poses the whole log gives them.
+        stream one at a time. Frames without a pose are counted and still given out (with
+        ``world_from_camera=None``) unless ``select.require_pose`` is set. An image that
+        cannot be decoded (garbage, empty or cut-off bytes, a raw size that disagrees with
+        its data, a decoder warning of damaged data) is skipped and counted per camera and
+        reason; ``strict`` raises instead. ``decode=False`` gives frames with an empty image
+        (for pose-only passes).
         """
-        if every_n < 1:
-            raise UsageError(f"every_n must be >= 1, got {every_n}")
         cams = self.select_cameras(cameras)
-        self.stats = FrameStats()
-        by_topic = {c.topic: c for c in cams}
-        infos = self._camera_infos(cams)
+        stats = FrameStats()
         resolver = _resolver(self, cams, poses) if poses.enabled else None
         if resolver is not None:
             for c in cams:
-                self.stats.cameras[c.name].pose_source = resolver.describe(c)
+                stats.cameras[c.name].pose_source = resolver.describe(c)
+        return FrameStream(stats, self._frames(cams, select, resolver, stats, with_labels, decode, strict))
+
+    def _frames(
+        self,
+        cams: Sequence[CameraStream],
+        select: FrameFilter,
+        resolver: _PoseResolver | None,
+        stats: FrameStats,
+        with_labels: bool,
+        decode: bool,
+        strict: bool,
+    ) -> Iterator[ImageFrame]:
+        from logloc.io.images import decode_image, decode_labels
+
+        by_topic = {c.topic: c for c in cams}
+        infos = self._camera_infos(cams)
         label_topics = {c.labels_topic: c for c in cams if with_labels and c.labels_topic}
-        state: dict[str, tuple[int, int, np.ndarray | None]] = {}  # name -> (seen, last stamp, last pos)
+        last: dict[str, tuple[int, np.ndarray | None]] = {}  # name -> (last stamp, last position)
+        start_ns, end_ns = select.start_ns, select.end_ns
+
+        def damaged(cam: CameraStream, raw: RawMessage, index: int, stamp: int | None, err: LogReadError) -> None:
+            kind = err.kind or ("message" if not isinstance(err, ImageDecodeError) else "undecodable")
+            where = f"{raw.source}: topic {raw.topic}: image {index}" + (f" (stamp {stamp} ns)" if stamp else "")
+            if strict:
+                raise type(err)(f"{where}: {err}", path=raw.source, kind=kind) from err
+            counts = stats.cameras[cam.name].damaged
+            if kind not in counts:
+                log.warning("%s: %s; skipping it and counting such frames", where, err)
+            counts[kind] = counts.get(kind, 0) + 1
 
         def accept(cam: CameraStream, raw: RawMessage) -> ImageFrame | None:
-            st = self.stats.cameras[cam.name]
+            st = stats.cameras[cam.name]
+            index = st.messages
             st.messages += 1
-            msg = raw.decoded
-            stamp = _msg.header_stamp_ns(msg)
-            if not stamp:
-                stamp = raw.log_time_ns
-            seen, last_stamp, last_pos = state.get(cam.name, (0, -(2**62), None))
-            state[cam.name] = (seen + 1, last_stamp, last_pos)
-            if seen % every_n or (min_interval_ns and stamp - last_stamp < min_interval_ns):
+            if index % select.every_n:
+                st.subsampled_out += 1
+                return None
+            try:
+                msg = raw.decoded
+            except LogReadError as err:
+                damaged(cam, raw, index, None, err)
+                return None
+            stamp = _msg.header_stamp_ns(msg) or raw.log_time_ns
+            last_stamp, last_pos = last.get(cam.name, (-(2**62), None))
+            if select.min_interval_ns and stamp - last_stamp < select.min_interval_ns:
                 st.subsampled_out += 1
                 return None
             fid = _msg.frame_id(msg)
             pose = resolver.pose(cam, fid, stamp) if resolver is not None else None
             if pose is None and resolver is not None:
                 st.without_pose += 1
-                if require_pose:
+                if select.require_pose:
                     return None
             if (
-                min_distance_m
+                select.min_distance_m
                 and pose is not None
                 and last_pos is not None
-                and float(np.linalg.norm(pose.t_xyz - last_pos)) < min_distance_m
+                and float(np.linalg.norm(pose.t_xyz - last_pos)) < select.min_distance_m
             ):
                 st.subsampled_out += 1
                 return None
-            state[cam.name] = (seen + 1, stamp, pose.t_xyz if pose is not None else last_pos)
             if decode:
-                from logloc.io.images import decode_image
-
                 try:
                     image = decode_image(raw.canonical_type, msg)
                 except LogReadError as err:
-                    raise type(err)(f"{raw.source}: topic {raw.topic}: {err}") from err
+                    damaged(cam, raw, index, stamp, err)
+                    return None
             else:
                 image = np.zeros((0, 0, 3), np.uint8)
+            last[cam.name] = (stamp, pose.t_xyz if pose is not None else last_pos)
             st.yielded += 1
             return ImageFrame(
                 camera=cam.name,
@@ -441,58 +539,66 @@ class Log:
                 world_from_camera=pose,
             )
 
-        topics = list(by_topic) + list(label_topics)
-        if not label_topics:
-            for raw in prefetch(self._merged(topics, start_ns, end_ns)):
-                frame = accept(by_topic[raw.topic], raw)
-                if frame is not None:
-                    yield frame
-            self._log_stats()
-            return
-
-        from logloc.io.images import decode_labels
-
-        # Pair each image with the label image of the same camera and header stamp. A time
-        # window reads labels a pairing wait beyond its edges, so an image at the edge keeps
-        # its label; images outside the window are passed over.
-        waiting: dict[tuple[str, int], ImageFrame] = {}
-        labels: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
-        lo = start_ns - _LABEL_WAIT_NS if start_ns is not None else None
-        hi = end_ns + _LABEL_WAIT_NS if end_ns is not None else None
-        for raw in prefetch(self._merged(topics, lo, hi)):
-            now = raw.log_time_ns
-            if raw.topic not in label_topics and (
-                (start_ns is not None and now < start_ns) or (end_ns is not None and now >= end_ns)
-            ):
-                continue
-            if raw.topic in label_topics:
-                cam = label_topics[raw.topic]
+        def label_of(cam: CameraStream, raw: RawMessage) -> tuple[int, np.ndarray | None]:
+            try:
                 msg = raw.decoded
                 stamp = _msg.header_stamp_ns(msg) or raw.log_time_ns
+            except LogReadError as err:
+                log.debug("%s: topic %s: label message does not decode: %s", raw.source, raw.topic, err)
+                return raw.log_time_ns, None
+            try:
+                return stamp, decode_labels(raw.canonical_type, msg)
+            except LogReadError as err:
+                if strict:
+                    raise
+                log.debug("%s: topic %s: label image at %d ns unusable: %s", raw.source, raw.topic, stamp, err)
+                return stamp, None
+
+        # One loop for every pass. With labels, each image is paired with the label image of
+        # the same camera and header stamp: a time window reads labels a pairing wait beyond
+        # its edges so an image at the edge keeps its label, and images outside the window
+        # are passed over; an image waits at most _LABEL_WAIT_NS for its label.
+        waiting: dict[tuple[str, int], ImageFrame] = {}
+        labels: dict[tuple[str, int], tuple[int, np.ndarray | None]] = {}
+        wait = _LABEL_WAIT_NS if label_topics else 0
+        lo = start_ns - wait if start_ns is not None else None
+        hi = end_ns + wait if end_ns is not None else None
+        for raw in prefetch(self._merged([*by_topic, *label_topics], lo, hi)):
+            now = raw.log_time_ns
+            cam = label_topics.get(raw.topic)
+            if cam is not None:
+                stamp, lab = label_of(cam, raw)
                 key = (cam.name, stamp)
                 frame = waiting.pop(key, None)
                 if frame is not None:
-                    yield _with_labels(frame, decode_labels(raw.canonical_type, msg))
+                    yield _with_labels(frame, lab)
                 else:
-                    labels[key] = (now, decode_labels(raw.canonical_type, msg))
-            else:
+                    labels[key] = (now, lab)
+            elif (start_ns is None or now >= start_ns) and (end_ns is None or now < end_ns):
                 frame = accept(by_topic[raw.topic], raw)
-                if frame is not None:
+                if frame is None:
+                    pass
+                elif not label_topics:
+                    yield frame
+                else:
                     key = (frame.camera, frame.stamp_ns)
                     if key in labels:
                         yield _with_labels(frame, labels.pop(key)[1])
                     else:
                         waiting[key] = frame
-            for key in [k for k, f in waiting.items() if now - f.log_time_ns > _LABEL_WAIT_NS]:
-                yield waiting.pop(key)
-            for key in [k for k, (t, _) in labels.items() if now - t > _LABEL_WAIT_NS]:
-                del labels[key]
+            if label_topics:
+                for key in [k for k, f in waiting.items() if now - f.log_time_ns > _LABEL_WAIT_NS]:
+                    yield waiting.pop(key)
+                for key in [k for k, (t, _) in labels.items() if now - t > _LABEL_WAIT_NS]:
+                    del labels[key]
         yield from sorted(waiting.values(), key=lambda f: f.log_time_ns)
-        self._log_stats()
+        self._log_stats(stats)
 
-    def _log_stats(self) -> None:
-        if self.stats.without_pose:
-            log.warning("%s: %d frames without a pose (%s)", self.name, self.stats.without_pose, self.stats.summary())
+    def _log_stats(self, stats: FrameStats) -> None:
+        if stats.without_pose:
+            log.warning("%s: %d frames without a pose (%s)", self.name, stats.without_pose, stats.summary())
+        if stats.damaged:
+            log.warning("%s: %d damaged images skipped (%s)", self.name, stats.damaged, stats.summary())
 
     def _camera_infos(self, cams: Sequence[CameraStream]) -> dict[str, CameraInfo]:
         """The first camera info message of each camera (they rarely change within a log)."""
@@ -509,7 +615,7 @@ class Log:
         return out
 
 
-def _with_labels(frame: ImageFrame, labels: np.ndarray) -> ImageFrame:
+def _with_labels(frame: ImageFrame, labels: np.ndarray | None) -> ImageFrame:
     from dataclasses import replace
 
     return replace(frame, labels=labels)

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from logloc.errors import LoglocError, LogReadError, UsageError
 from logloc.evaluation import QueryResult, evaluate, query_errors
 from logloc.io import _msg
-from logloc.io.log import PoseSpec, open_log
+from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
 from logloc.mapdb.mapdb import MapCamera, MapDB
@@ -87,7 +87,7 @@ def read_ground_truth(
     for path in gt_logs:
         with open_log([path]) as lg:
             condition = log_condition(lg)
-            for f in lg.frames(poses=spec, require_pose=True, decode=False):
+            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
                 name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
                 if name in seen or f.world_from_camera is None:
                     continue

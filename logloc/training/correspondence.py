@@ -223,7 +223,7 @@ def read_posed_images(
         LogReadError: if the log cannot be read; UsageError: if it has no camera.
     """
     from logloc.io.images import decode_depth
-    from logloc.io.log import open_log
+    from logloc.io.log import FrameFilter, open_log
 
     p = Path(path)
     with open_log([p]) as lg:
@@ -242,7 +242,7 @@ def read_posed_images(
                 except LogReadError as err:
                     raise type(err)(f"{p}: topic {raw.topic}: {err}") from err
         out: list[PosedImage] = []
-        for fr in lg.frames([cam.name], every_n=every_n, with_labels=with_labels):
+        for fr in lg.frames([cam.name], FrameFilter(every_n=every_n), with_labels=with_labels):
             h, w = fr.image.shape[:2]
             depth = depth_by_stamp.get(fr.stamp_ns)
             info: CameraInfo | None = fr.camera_info

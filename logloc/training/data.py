@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import LoglocError, LogReadError, UsageError
-from logloc.io.log import PoseSpec, open_log
+from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.models.preprocess import resize_image, resize_labels
 
 logger = logging.getLogger(__name__)
@@ -86,7 +86,7 @@ def read_traversal(
     forwards: list[NDArray[np.float64]] = []
     cams = [camera] if camera else None
     with open_log([path]) as lg:
-        frames = lg.frames(cams, every_n=every_n, poses=PoseSpec(), require_pose=True,
+        frames = lg.frames(cams, FrameFilter(every_n=every_n, require_pose=True), poses=PoseSpec(),
                            with_labels=semantic_source in (SEMANTIC_LABELS, SEMANTIC_AUTO))
         for frame in frames:
             assert frame.world_from_camera is not None

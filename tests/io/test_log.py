@@ -13,7 +13,7 @@ import pytest
 
 from logloc.cli import main
 from logloc.errors import ImageDecodeError, LogReadError, UsageError
-from logloc.io.log import PoseSpec, open_log
+from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.types import Pose
 from tests.logfactory import (
     FORMATS,
@@ -87,15 +87,16 @@ def test_pose_interpolated_between_samples_and_gap_bound(tmp_path: Path) -> None
         FrameSpec(t0 + 5_000_000_000, smooth_image(3), None),
     ]
     with open_log(write_log(tmp_path, "ros2-mcap", LogSpec(frames=frames))) as lg:
-        got = list(lg.frames())
-        stats = lg.stats
+        stream = lg.frames()
+        got = list(stream)
+        stats = stream.stats
     mid = got[1].world_from_camera
     assert mid is not None
     np.testing.assert_allclose(mid.t_xyz, [1.0, 0.0, 1.5], atol=1e-12)
     assert got[3].world_from_camera is None  # past the last sample: never extrapolated
     assert stats.without_pose == 1 and stats.cameras["cam0"].yielded == 4
     with open_log(write_log(tmp_path / "b", "ros2-mcap", LogSpec(frames=frames))) as lg:
-        tight = list(lg.frames(poses=PoseSpec(max_gap_ns=100_000_000), require_pose=True))
+        tight = list(lg.frames(None, FrameFilter(require_pose=True), poses=PoseSpec(max_gap_ns=100_000_000)))
     assert [f.stamp_ns for f in tight] == [t0, t0 + 1_000_000_000]  # 1 s gap > 0.1 s bound
 
 
@@ -118,9 +119,9 @@ def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypa
     path = write_log(tmp_path, fmt, spec)
     stamps = [f.stamp_ns for f in spec.frames]
     with open_log(path) as lg:
-        a = [f.world_from_camera for f in lg.frames(end_ns=stamps[3])]
+        a = [f.world_from_camera for f in lg.frames(None, FrameFilter(end_ns=stamps[3]))]
     with open_log(path) as lg:  # the next segment of the same log: no second pose pass
-        b = [f.world_from_camera for f in lg.frames(start_ns=stamps[3])]
+        b = [f.world_from_camera for f in lg.frames(None, FrameFilter(start_ns=stamps[3]))]
     assert len(built) == 1 and all(p is not None for p in a + b)
     with open_log(path) as lg:  # another PoseSpec is another pass
         list(lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8)))
@@ -145,11 +146,12 @@ def test_filters_and_subsampling(tmp_path: Path) -> None:
     path = write_log(tmp_path, "ros2-mcap", spec)
     stamps = [f.stamp_ns for f in spec.frames]
     with open_log(path) as lg:
-        assert [f.stamp_ns for f in lg.frames(every_n=3)] == stamps[::3]
-        assert lg.stats.cameras["cam0"].subsampled_out == 6
-        assert [f.stamp_ns for f in lg.frames(start_ns=stamps[2], end_ns=stamps[5])] == stamps[2:5]
-        assert [f.stamp_ns for f in lg.frames(min_interval_ns=250_000_000)] == stamps[::3]
-        assert [f.stamp_ns for f in lg.frames(min_distance_m=2.5)] == stamps[::3]  # 1 m apart
+        stream = lg.frames(None, FrameFilter(every_n=3))
+        assert [f.stamp_ns for f in stream] == stamps[::3]
+        assert stream.stats.cameras["cam0"].subsampled_out == 6
+        assert [f.stamp_ns for f in lg.frames(None, FrameFilter(stamps[2], stamps[5]))] == stamps[2:5]
+        assert [f.stamp_ns for f in lg.frames(None, FrameFilter(min_interval_ns=250_000_000))] == stamps[::3]
+        assert [f.stamp_ns for f in lg.frames(None, FrameFilter(min_distance_m=2.5))] == stamps[::3]  # 1 m apart
         with pytest.raises(UsageError, match="no camera 'cam9'; cameras: cam0"):
             list(lg.frames(cameras=["cam9"]))
 
@@ -183,8 +185,8 @@ def test_time_window_keeps_labels_at_its_edges(tmp_path: Path) -> None:
         fr.labels = np.full(fr.image.shape[:2], i + 3, np.uint8)
     stamps = [f.stamp_ns for f in spec.frames]
     with open_log(write_log(tmp_path, "ros2-mcap", spec)) as lg:
-        head = list(lg.frames(with_labels=True, end_ns=stamps[2] + 1))
-        tail = list(lg.frames(with_labels=True, start_ns=stamps[2] + 1))
+        head = list(lg.frames(None, FrameFilter(end_ns=stamps[2] + 1), with_labels=True))
+        tail = list(lg.frames(None, FrameFilter(start_ns=stamps[2] + 1), with_labels=True))
     assert [f.stamp_ns for f in head] == stamps[:3] and [f.stamp_ns for f in tail] == stamps[3:]
     assert [None if f.labels is None else int(f.labels[0, 0]) for f in head + tail] == [3, 4, 5, 6, 7, 8]
 
@@ -278,8 +280,12 @@ def test_unknown_image_encoding(tmp_path: Path, capsys: pytest.CaptureFixture[st
                 data = bytes(ts.serialize_cdr(replace(msg, encoding="yuv_weird42"), "sensor_msgs/msg/Image"))
             w.add_message(ids[channel.id], message.log_time, data, message.publish_time)
         w.finish()
-    with open_log(bad) as lg, pytest.raises(ImageDecodeError, match="yuv_weird42"):
-        list(lg.frames())
+    with open_log(bad) as lg:
+        stream = lg.frames()
+        assert list(stream) == []  # every image skipped, none lost silently
+        assert stream.stats.damaged_by_camera() == {"cam0": {"unsupported": 2}}
+        with pytest.raises(ImageDecodeError, match=r"image 0 .*yuv_weird42"):
+            list(lg.frames(strict=True))
 
 
 def _chunked_log(tmp_path: Path, n: int = 40) -> Path:
