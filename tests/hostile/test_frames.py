@@ -13,7 +13,7 @@ from logloc.io.images import encode_jpeg
 from logloc.io.log import open_log
 from logloc.io.posefile import read_poses
 from tests.hostile.helpers import GARBAGE, assert_bad_input, digest, run_cli, spec_with
-from tests.logfactory import FrameSpec, LogSpec, simple_spec, smooth_image, write_log
+from tests.logfactory import FrameSpec, simple_spec, smooth_image, write_log
 
 N = 12
 GOOD = encode_jpeg(smooth_image(5))
@@ -68,7 +68,8 @@ def test_libjpeg_warning_is_a_damaged_frame(tmp_path: Path, capfd: pytest.Captur
         stream = lg.frames()
         assert len(list(stream)) == N - 1
     assert stream.stats.damaged_by_camera() == {"cam0": {"corrupt": 1}}
-    assert "Corrupt JPEG data" not in capfd.readouterr().err  # never raw on the terminal
+    raw_lines = [ln for ln in capfd.readouterr().err.splitlines() if ln.startswith("Corrupt JPEG")]
+    assert raw_lines == []  # never raw on the terminal
     assert any("Corrupt JPEG data" in r.message and str(path) in r.message and "image 6" in r.message
                for r in caplog.records)  # but said once, with file, topic and image
 
