@@ -11,12 +11,8 @@ from collections.abc import Callable, Sequence
 from typing import TypeVar, cast
 
 from logloc import __version__
-from logloc.errors import LoglocError
+from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL, LoglocError
 from logloc.progress import Progress
-
-EXIT_OK = 0
-EXIT_INTERNAL = 1
-EXIT_BAD_INPUT = 2
 
 log = logging.getLogger("logloc")
 
@@ -203,8 +199,6 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 
 # -- fleet runs (logloc.fleet): --executor, --address, --resume, --run-dir ------------------
 
-EXIT_PARTIAL = 3  # logloc.fleet.EXIT_PARTIAL: some logs failed, the rest were merged
-
 
 def _add_strict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict", action="store_true",
@@ -308,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     methods = ", ".join(available_methods())
     from logloc.localize.pose_from_neighbours import POSE_METHODS
-    from logloc.localize.search import BACKENDS, STORAGES
+    from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES
 
     p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file")
     p.add_argument("logs", nargs="+")
@@ -343,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output MCAP with pose and localization channels")
     p.add_argument("--poses", required=True, help="pose file to write")
     p.add_argument("--pose-format", default="vl", choices=["vl", "tum"])
-    p.add_argument("--top-k", type=int, default=10, help="map matches kept per query")
+    p.add_argument("--top-k", type=int, default=DEFAULT_TOP_K,
+                   help=f"map matches kept per query (default {DEFAULT_TOP_K}, as in the Python API)")
     p.add_argument("--method", default=None, help="check the map was built with this method")
     p.add_argument("--camera", action="append", help="query camera (repeatable)")
     p.add_argument("--sequence", type=int, default=1, metavar="N",

@@ -38,7 +38,6 @@ import re
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
@@ -51,17 +50,15 @@ from logloc.descriptors import (
     save_state,
 )
 from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, resolve_executor
-from logloc.errors import LoglocError, LogReadError, UsageError
+from logloc.errors import EXIT_PARTIAL, KIND_EMPTY, LoglocError, LogReadError, UsageError
 from logloc.io.atomic import atomic_path
 from logloc.io.log import NO_POSES, PoseSpec, log_files, open_log
 from logloc.io.mcap_out import McapOut
-from logloc.io.posefile import tum_paths
+from logloc.io.posefile import pose_line_order, tum_paths
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
 
 log = logging.getLogger(__name__)
 
-# Exit code of a run where some jobs failed on bad input and the rest were merged.
-EXIT_PARTIAL = 3
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
 PARTS = "parts"
@@ -115,6 +112,8 @@ class JobReport:
     segment: int = 0  # which time segment of the log, when it was cut into several
     segments: int = 1
     whole_log: bool = False  # the failure is the log's as a whole (empty in every segment)
+    error_path: Path | None = None  # the file the error named (LoglocError.path), when it named one
+    error_kind: str | None = None  # LoglocError.kind
 
 
 @dataclass
@@ -405,7 +404,9 @@ def _run(
         else:
             reports[i] = JobReport(Path(job.log), "failed", outcome.error,
                                    internal=not outcome.bad_input, traceback=outcome.traceback,
-                                   segment=job.segment, segments=job.segments)
+                                   segment=job.segment, segments=job.segments,
+                                   error_path=Path(outcome.error_path) if outcome.error_path else None,
+                                   error_kind=outcome.error_kind)
             manifest["jobs"][job.key] = {"log": job.log, "segment": [job.start_ns, job.end_ns],
                                          "status": "failed", "error": outcome.error,
                                          "config_hash": config_hash}
@@ -438,7 +439,8 @@ def _fail_empty_logs(kind: str, jobs: Sequence[Job], done: dict[int, dict[str, A
         for i in idx:
             del done[i]
             reports[i] = JobReport(Path(path), "failed", error, segment=jobs[i].segment,
-                                   segments=jobs[i].segments, whole_log=True)
+                                   segments=jobs[i].segments, whole_log=True, error_path=Path(path),
+                                   error_kind=KIND_EMPTY)
 
 
 def _still_valid(rec: dict[str, Any], job: Job, stat: dict[str, Any]) -> bool:
@@ -473,12 +475,17 @@ def failure_lines(reports: Sequence[JobReport]) -> list[str]:
         if r.status != "failed":
             continue
         msg = r.error or "failed"
-        line = msg if str(r.log) in msg else f"{r.log}: {msg}"
+        # an error that names the job's log says so itself; any other gets the log in front
+        line = msg if r.error_path is not None and _same_file(r.error_path, r.log) else f"{r.log}: {msg}"
         if r.segments > 1 and not r.whole_log:
             line = f"{line} [segment {r.segment + 1}/{r.segments}]"
         if line not in out:
             out.append(line)
     return out
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    return a == b or a.resolve() == b.resolve()
 
 
 def _all_failed(kind: str, reports: Sequence[JobReport]) -> FleetError:
@@ -597,18 +604,6 @@ def _merge_descriptors(
     return pipeline.DescribeSummary(out, method_id, n)
 
 
-def _pose_line_key(fmt: str, line: str) -> tuple[str, int]:
-    """The order write_poses sorts lines in: (camera, stamp)."""
-    first = line.split(maxsplit=1)[0]
-    if fmt == "vl":
-        camera, _, base = first.rpartition("/")
-        return camera, int(base.rsplit(".", 1)[0])
-    try:
-        return "", int(Decimal(first) * 1_000_000_000)
-    except InvalidOperation as err:  # pragma: no cover - the pipeline wrote these lines
-        raise FleetError(f"bad TUM stamp {first!r} in a part pose file") from err
-
-
 def _lines(path: Path) -> Iterator[str]:
     with path.open(encoding="utf-8") as f:
         for line in f:
@@ -618,7 +613,7 @@ def _lines(path: Path) -> Iterator[str]:
 
 def _write_merged_lines(target: Path, streams: list[Iterator[str]], fmt: str) -> None:
     with atomic_path(target) as tmp, tmp.open("w", encoding="utf-8") as f:
-        for line in heapq.merge(*streams, key=lambda s: _pose_line_key(fmt, s)):
+        for line in heapq.merge(*streams, key=lambda s: pose_line_order(fmt, s)):
             f.write(line + "\n")
 
 
@@ -680,7 +675,7 @@ def _fit_once(
                 pipeline.fit_method(m, lg, cameras, fit_images, spec)
             return
         except LoglocError as err:
-            bad = [p for p in good if str(p) in str(err)]
+            bad = [p for p in good if err.path is not None and _same_file(err.path, p)]
             if len(bad) != 1 or len(good) == 1:
                 raise
             log.warning("%s: left out of the descriptor fit: %s", bad[0], err)

@@ -16,14 +16,18 @@ from numpy.typing import NDArray
 
 from logloc import __version__
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, save_state
-from logloc.errors import LogReadError, MapError, UsageError
+from logloc.errors import KIND_EMPTY, LogReadError, MapError, UsageError
+from logloc.evaluation.ground_truth import (
+    Estimates,
+    read_ground_truth,
+)
 from logloc.io.log import NO_POSES, FrameFilter, Log, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
 from logloc.io.topics import logloc_topic
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
-from logloc.localize.search import BACKEND_EXACT, NNIndex
+from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
 from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
@@ -32,7 +36,6 @@ from logloc.types import ImageFrame
 log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[int, int | None], None]
-SYNTH_METADATA = "logloc.synth"
 DEFAULT_BATCH = 16
 DEFAULT_FIT_IMAGES = 200
 
@@ -73,7 +76,8 @@ def fit_method(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None,
     every = max(1, total // max(1, n_images))
     frames = list(lg.frames(cameras, FrameFilter(every_n=every), poses=poses, with_labels=uses_labels(method)))
     if not frames:
-        raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on")
+        raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on", path=lg.path,
+                           kind=KIND_EMPTY)
     log.info("fitting %s on %d images", method.name, len(frames))
     method.fit([f.image for f in frames])
     return len(frames)
@@ -196,7 +200,8 @@ def build_map(
             if not counts and not allow_empty:
                 raise MapError(
                     f"{lg.name}: no image has a pose, so there is nothing to map "
-                    f"({stats.summary()}; pose sources: {', '.join(s.topic for s in lg.pose_sources()) or 'none'})"
+                    f"({stats.summary()}; pose sources: {', '.join(s.topic for s in lg.pose_sources()) or 'none'})",
+                    path=lg.path, kind=KIND_EMPTY,
                 )
             sources = [{"path": str(Path(p).resolve()), "sha256": _file_sha256(Path(p))} for p in lg.paths]
             mo.add_metadata(
@@ -313,7 +318,7 @@ def localize(
     poses_path: str | Path,
     *,
     pose_format: str = "vl",
-    top_k: int = 5,
+    top_k: int = DEFAULT_TOP_K,
     method: str | None = None,
     cameras: Sequence[str] | None = None,
     batch_size: int = DEFAULT_BATCH,
@@ -333,6 +338,7 @@ def localize(
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
 
+    ``top_k`` map matches are kept per query (default 10, as the CLI's ``--top-k``).
     ``sequence`` > 1 matches each frame with the last ``sequence`` frames of its camera
     (logloc.localize.sequence; ``two_sided`` centres the window instead, offline).
     ``pose_from`` is ``top1`` or a weighting of the best ``pose_k`` matches (ewb, bdi, csi);
@@ -453,17 +459,9 @@ def localize(
                 for (rec, vec, full), idx in zip(recs, idx_all, strict=True):
                     emit(rec, vec, full[idx], idx)
             if not entries and not allow_empty:
-                raise LogReadError(f"{lg.name}: query log has no images to localize")
+                raise LogReadError(f"{lg.name}: query log has no images to localize", path=lg.path, kind=KIND_EMPTY)
             written = write_poses(poses_path, entries, fmt=pose_format)
     return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera())
-
-
-def log_condition(lg: Log) -> str:
-    """The condition a log was recorded under: its synth metadata, else the file name."""
-    meta = lg.metadata().get(SYNTH_METADATA, {})
-    if meta.get("condition"):
-        return str(meta["condition"])
-    return Path(lg.paths[0]).stem
 
 
 def evaluate(
@@ -478,49 +476,21 @@ def evaluate(
     """Score a pose file against the ground-truth poses of the query logs.
 
     Every posed image of the query logs is a query; one missing from the pose file counts
-    as a failure. Returns the polars table of logloc.evaluation.evaluate.
+    as a failure. Pose-file lines match queries by logloc.evaluation.ground_truth's rules
+    (the same as ``logloc report``'s). Returns the polars table of logloc.evaluation.evaluate.
     """
     from logloc.evaluation import QueryResult
     from logloc.evaluation import evaluate as score
 
-    entries = read_poses(poses_path)
-    est = {e.name: e.world_from_camera for e in entries}
-    # A TUM file names no camera: its lines match ground truth by stamp alone.
-    est_by_stamp = {e.stamp_ns // 1000: e.world_from_camera for e in entries if not e.camera}
+    est = Estimates(read_poses(poses_path))
     retrieved = {k: v.matched_positions for k, v in read_localizations(localized).items()} if localized else {}
-    results: list[QueryResult] = []
-    seen: set[str] = set()
-    for gt_path in gt_logs:
-        with open_log([gt_path]) as lg:
-            condition = log_condition(lg)
-            synth_meta = lg.metadata().get(SYNTH_METADATA)
-            region_of = _region_fn(synth_meta) if "region" in by else None
-            spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
-            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
-                name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
-                if name in seen:
-                    continue
-                seen.add(name)
-                assert f.world_from_camera is not None
-                results.append(
-                    QueryResult(
-                        name=name, condition=condition, gt_world_from_camera=f.world_from_camera,
-                        est_world_from_camera=est.get(name) or est_by_stamp.get(f.stamp_ns // 1000),
-                        retrieved_positions=retrieved.get(name),
-                        region=region_of(f.world_from_camera.t_xyz) if region_of else None,
-                    )
-                )
-    if not results:
-        raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
-    unmatched = len(set(est) - seen) if not est_by_stamp else 0
-    if unmatched:
-        log.warning("%s: %d poses match no ground-truth image", poses_path, unmatched)
+    truth = read_ground_truth(gt_logs, gt_topic=gt_topic, gt_world_frame=gt_world_frame, regions="region" in by)
+    results = [
+        QueryResult(
+            name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
+            est_world_from_camera=est.get(g), retrieved_positions=retrieved.get(g.name), region=g.region,
+        )
+        for g in truth
+    ]
+    est.warn_unmatched(truth, poses_path)
     return score(results, by=tuple(by))
-
-
-def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], str | None]:
-    if not meta:
-        return lambda xyz: None
-    from logloc.synth import region_at
-
-    return lambda xyz: region_at(meta, xyz)

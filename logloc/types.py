@@ -133,3 +133,53 @@ class ImageFrame:
     @property
     def width(self) -> int:
         return int(self.image.shape[1])
+
+
+QUERY_KEY_SUFFIX = ".jpg"
+_KEY_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+@dataclass(frozen=True, order=True)
+class QueryKey:
+    """The name of one query image across logloc's outputs: ``<camera>/<stamp_us>.jpg``.
+
+    ``stamp_us`` is the image's header stamp in integer microseconds (floored), as the
+    benchmark names images; ``camera`` is the camera's name ("" for a line of a TUM file,
+    which names no camera: its name is then ``<stamp_us>.jpg``). Pose files, localized logs,
+    evaluation and the report all key queries by this type; order is (camera, stamp).
+    """
+
+    camera: str
+    stamp_us: int
+
+    @classmethod
+    def of(cls, camera: str, stamp_ns: int) -> QueryKey:
+        return cls(camera, int(stamp_ns) // 1000)
+
+    @property
+    def name(self) -> str:
+        return f"{self.camera}/{self.stamp_us}{QUERY_KEY_SUFFIX}" if self.camera else f"{self.stamp_us}{QUERY_KEY_SUFFIX}"
+
+    def __str__(self) -> str:
+        return self.name
+
+    @classmethod
+    def parse(cls, name: str) -> QueryKey:
+        """The key of a name: the camera is everything before the last '/', the stamp the
+        stem (``.jpg``, ``.jpeg`` or ``.png``; any other suffix too, as the benchmark allows).
+
+        Raises:
+            ValueError: the stem is not an integer number of microseconds.
+        """
+        camera, _, base = name.rpartition("/")
+        stem = base.rsplit(".", 1)[0] if "." in base else base
+        try:
+            stamp_us = int(stem)
+        except ValueError:
+            raise ValueError(f"image name {name!r} has no integer microsecond stem") from None
+        return cls(camera, stamp_us)
+
+    @staticmethod
+    def looks_like(name: str) -> bool:
+        """Whether a pose file's first field is an image name (a vl line) rather than a stamp."""
+        return name.lower().endswith(_KEY_SUFFIXES)

@@ -29,7 +29,7 @@ import numpy as np
 
 from logloc.io.posefile import read_poses
 from logloc.pipeline import build_map, evaluate, localize
-from logloc.types import Pose
+from logloc.types import Pose, QueryKey
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 T0 = 1_700_000_000_000_000_000
@@ -128,7 +128,7 @@ def run(tag: str, map_log: Path, queries: list[Path], method: str, sequences: li
         with open_log([q]) as lg:
             for f in lg.frames(None, FrameFilter(require_pose=True), poses=PoseSpec(), decode=False):
                 assert f.world_from_camera is not None
-                gt[f"{q.stem}|{f.camera}/{f.stamp_ns // 1000}.jpg"] = f.world_from_camera.t_xyz
+                gt[f"{q.stem}|{QueryKey.of(f.camera, f.stamp_ns).name}"] = f.world_from_camera.t_xyz
     variants = [("single", 1, False)] + [(f"seq{n}", n, False) for n in sequences]
     variants.append((f"seq{max(sequences)}-2sided", max(sequences), True))
     correct: dict[str, dict[str, bool]] = {}

@@ -31,6 +31,9 @@ class Outcome:
     # A LoglocError is bad input (that job's log); anything else is a bug in logloc.
     bad_input: bool = False
     traceback: str | None = None
+    # The LoglocError's fields: the file it named and its kind (logloc.errors.KIND_*).
+    error_path: str | None = None
+    error_kind: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -42,7 +45,8 @@ def run_guarded(task: TaskFn, context: Any, index: int, job: Any) -> Outcome:
     try:
         return Outcome(index, result=task(context, job))
     except LoglocError as err:
-        return Outcome(index, error=str(err), error_type=type(err).__name__, bad_input=True)
+        return Outcome(index, error=str(err), error_type=type(err).__name__, bad_input=True,
+                       error_path=str(err.path) if err.path is not None else None, error_kind=err.kind)
     except Exception as err:
         return Outcome(
             index, error=f"{type(err).__name__}: {err}", error_type=type(err).__name__,

@@ -13,7 +13,16 @@ from typing import Any
 
 import numpy as np
 
-from logloc.errors import ImageDecodeError, LogReadError, PoseError, UsageError
+from logloc.errors import (
+    KIND_EMPTY,
+    KIND_NOT_A_LOG,
+    KIND_NOT_FOUND,
+    ImageDecodeError,
+    LoglocError,
+    LogReadError,
+    PoseError,
+    UsageError,
+)
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
@@ -174,7 +183,7 @@ def _sniff(path: Path) -> bytes:
         with path.open("rb") as f:
             return f.read(16)
     except OSError as err:
-        raise LogReadError(f"{path}: cannot open: {err.strerror}") from err
+        raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind=KIND_NOT_FOUND) from err
 
 
 def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
@@ -196,7 +205,7 @@ def _open_backends(path: Path) -> list[LogBackend]:
     from logloc.io.mcap_reader import McapLog
 
     if not path.exists():
-        raise LogReadError(f"{path}: no such file or folder")
+        raise LogReadError(f"{path}: no such file or folder", path=path, kind=KIND_NOT_FOUND)
     if path.is_dir():
         if (path / "metadata.yaml").exists():
             storage, files = _rosbag2_storage_files(path)
@@ -207,11 +216,12 @@ def _open_backends(path: Path) -> list[LogBackend]:
             return [BagLog(path)]
         inner = sorted(p for p in path.iterdir() if p.suffix in LOG_SUFFIXES)
         if not inner:
-            raise LogReadError(f"{path}: folder holds no log files ({', '.join(LOG_SUFFIXES)})")
+            raise LogReadError(f"{path}: folder holds no log files ({', '.join(LOG_SUFFIXES)})", path=path,
+                               kind=KIND_NOT_A_LOG)
         return [b for p in inner for b in _open_backends(p)]
     head = _sniff(path)
     if not head:
-        raise LogReadError(f"{path}: file is empty")
+        raise LogReadError(f"{path}: file is empty", path=path, kind=KIND_EMPTY)
     if head.startswith(_MCAP_MAGIC):
         return [McapLog(path)]
     if head.startswith(_BAG_MAGIC):
@@ -254,7 +264,11 @@ class Log:
         self._backends: list[LogBackend] = []
         try:
             for p in self.paths:
-                self._backends.extend(_open_backends(p))
+                try:
+                    self._backends.extend(_open_backends(p))
+                except LoglocError as err:
+                    err.with_path(p)
+                    raise
         except BaseException:
             self.close()
             raise
@@ -277,6 +291,11 @@ class Log:
         return ", ".join(str(p) for p in self.paths)
 
     @property
+    def path(self) -> Path | None:
+        """The log's file when it is one file (what its errors name as ``path``), else None."""
+        return self.paths[0] if len(self.paths) == 1 else None
+
+    @property
     def truncated(self) -> bool:
         return any(getattr(b, "truncated", False) for b in self._backends)
 
@@ -287,7 +306,12 @@ class Log:
         if self._topics is None:
             merged: dict[str, TopicInfo] = {}
             for b in self._backends:
-                for t in b.topics():
+                try:
+                    listed = b.topics()
+                except LoglocError as err:
+                    err.with_path(b.path)
+                    raise
+                for t in listed:
                     prev = merged.get(t.topic)
                     if prev is None:
                         merged[t.topic] = t
@@ -306,7 +330,7 @@ class Log:
                     )
             self._topics = sorted(merged.values(), key=lambda x: x.topic)
             if not any(t.count for t in self._topics):
-                raise LogReadError(f"{self.name}: log is empty (no messages)")
+                raise LogReadError(f"{self.name}: log is empty (no messages)", path=self.path, kind=KIND_EMPTY)
         return self._topics
 
     def metadata(self) -> dict[str, dict[str, str]]:
@@ -393,7 +417,8 @@ class Log:
     def require_cameras(self) -> list[CameraStream]:
         cams = self.cameras()
         if not cams:
-            raise LogReadError(f"{self.name}: no image topics (sensor_msgs/Image, CompressedImage, foxglove.RawImage/CompressedImage)")
+            raise LogReadError(f"{self.name}: no image topics (sensor_msgs/Image, CompressedImage, foxglove.RawImage/CompressedImage)",
+                               path=self.path, kind=KIND_EMPTY)
         return cams
 
     def select_cameras(self, wanted: Iterable[str] | None) -> list[CameraStream]:
@@ -407,7 +432,8 @@ class Log:
             match = [c for c in cams if w in (c.name, c.namespace, c.topic)]
             if not match:
                 choices = ", ".join(c.name for c in cams)
-                raise UsageError(f"{self.name}: no camera '{w}'; cameras: {choices}")
+                raise UsageError(f"{self.name}: no camera '{w}'; cameras: {choices}", path=self.path,
+                                 kind=KIND_NOT_FOUND)
             out.extend(m for m in match if m not in out)
         return out
 
@@ -417,7 +443,7 @@ class Log:
         self, topics: Iterable[str] | None, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[RawMessage]:
         topic_list = list(topics) if topics is not None else None
-        streams = [b.messages(topic_list, start_ns, end_ns) for b in self._backends]
+        streams = [_naming_path(b.messages(topic_list, start_ns, end_ns), b.path) for b in self._backends]
         if len(streams) == 1:
             return streams[0]
         return heapq.merge(*streams, key=lambda m: m.log_time_ns)
@@ -615,6 +641,15 @@ class Log:
         return out
 
 
+def _naming_path(stream: Iterator[RawMessage], path: Path) -> Iterator[RawMessage]:
+    """``stream``, its errors naming the file they came from (``LoglocError.path``)."""
+    try:
+        yield from stream
+    except LoglocError as err:
+        err.with_path(path)
+        raise
+
+
 def _with_labels(frame: ImageFrame, labels: np.ndarray | None) -> ImageFrame:
     from dataclasses import replace
 
@@ -699,7 +734,8 @@ class _PoseResolver:
         tf_topics = [t for t, s in sources.items() if s.type_name in _msg.TF_TYPES]
         if spec.topic is not None and spec.topic not in sources:
             choices = ", ".join(sorted(sources)) or "none"
-            raise PoseError(f"{log_.name}: no pose topic '{spec.topic}'; pose sources: {choices}")
+            raise PoseError(f"{log_.name}: no pose topic '{spec.topic}'; pose sources: {choices}", path=log_.path,
+                            kind=KIND_NOT_FOUND)
 
         # Per camera: which pose topic (if any) to use.
         self.topic_for: dict[str, str | None] = {}
@@ -741,7 +777,8 @@ class _PoseResolver:
             for static, sample in samples:
                 self.tf.add(sample, static=static or single)
         if spec.world_frame is not None and not self.tf.has_frame(spec.world_frame):
-            raise PoseError(f"{log_.name}: world frame '{spec.world_frame}' is not in the TF tree")
+            raise PoseError(f"{log_.name}: world frame '{spec.world_frame}' is not in the TF tree",
+                            path=log_.path, kind=KIND_NOT_FOUND)
 
     def describe(self, cam: CameraStream) -> str:
         t = self.topic_for.get(cam.name)

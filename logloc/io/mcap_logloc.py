@@ -20,6 +20,7 @@ from logloc.errors import LogReadError
 from logloc.io import _msg
 from logloc.io._msg import get
 from logloc.io.topics import LOGLOC_SEGMENT, camera_name
+from logloc.types import QueryKey
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +164,7 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
                 [[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64
             ).reshape(-1, 3)
             stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
-            out[f"{camera_name(ns)}/{stamp // 1000}.jpg"] = Localization(
+            out[QueryKey.of(camera_name(ns), stamp).name] = Localization(
                 str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions
             )
             found += 1

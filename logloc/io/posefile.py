@@ -20,16 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from logloc.errors import LoglocError, UsageError
+from logloc.errors import KIND_CORRUPT, KIND_NOT_FOUND, LoglocError, UsageError
 from logloc.io.atomic import atomic_path
-from logloc.types import Pose
+from logloc.types import Pose, QueryKey
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("vl", "tum")
-_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
-__all__ = ["FORMATS", "PoseFileEntry", "PoseFileError", "read_poses", "tum_paths", "write_poses"]
+__all__ = ["FORMATS", "PoseFileEntry", "PoseFileError", "pose_line_order", "read_poses", "tum_paths", "write_poses"]
 
 
 class PoseFileError(LoglocError):
@@ -46,12 +45,16 @@ class PoseFileEntry:
 
     @property
     def stamp_us(self) -> int:
-        return self.stamp_ns // 1000
+        return self.key.stamp_us
+
+    @property
+    def key(self) -> QueryKey:
+        return QueryKey.of(self.camera, self.stamp_ns)
 
     @property
     def name(self) -> str:
         """'<camera>/<stamp_us>.jpg' (integer microseconds, floored), as the benchmark names it."""
-        return f"{self.camera}/{self.stamp_us}.jpg" if self.camera else f"{self.stamp_us}.jpg"
+        return self.key.name
 
 
 def _num(v: float) -> str:
@@ -139,13 +142,38 @@ def write_poses(
     return written
 
 
+def _tum_stamp_ns(token: str) -> int:
+    """A TUM line's stamp (decimal seconds) in integer ns, exactly; ValueError when it is none."""
+    try:
+        return int((Decimal(token) * 1_000_000_000).to_integral_value())
+    except (InvalidOperation, ValueError):
+        raise ValueError(f"bad time stamp {token!r}") from None
+
+
+def pose_line_order(fmt: str, line: str) -> tuple[str, int]:
+    """The (camera, stamp) order :func:`write_poses` writes a line of format ``fmt`` in, read
+    back from the line (so that sorted files can be merged line by line without a reparse
+    of their numbers).
+
+    Raises:
+        ValueError: the line's first field is not a name (vl) or stamp (tum).
+    """
+    first = line.split(maxsplit=1)[0]
+    if fmt == "vl":
+        key = QueryKey.parse(first)
+        return key.camera, key.stamp_us
+    return "", _tum_stamp_ns(first)
+
+
 def _floats(path: Path, lineno: int, tokens: list[str]) -> list[float]:
     try:
         values = [float(t) for t in tokens]
     except ValueError as err:
-        raise PoseFileError(f"{path}:{lineno}: not a number in {' '.join(tokens)!r}") from err
+        raise PoseFileError(f"{path}:{lineno}: not a number in {' '.join(tokens)!r}", path=path,
+                             kind=KIND_CORRUPT) from err
     if not all(math.isfinite(v) for v in values):
-        raise PoseFileError(f"{path}:{lineno}: non-finite number in {' '.join(tokens)!r}")
+        raise PoseFileError(f"{path}:{lineno}: non-finite number in {' '.join(tokens)!r}", path=path,
+                             kind=KIND_CORRUPT)
     return values
 
 
@@ -153,40 +181,35 @@ def _pose(path: Path, lineno: int, q_wxyz: list[float], t_xyz: list[float]) -> P
     try:
         return Pose(np.array(q_wxyz), np.array(t_xyz))
     except ValueError as err:
-        raise PoseFileError(f"{path}:{lineno}: bad quaternion {q_wxyz}: {err}") from err
+        raise PoseFileError(f"{path}:{lineno}: bad quaternion {q_wxyz}: {err}", path=path,
+                            kind=KIND_CORRUPT) from err
 
 
 def _parse_vl(path: Path, lineno: int, tokens: list[str]) -> PoseFileEntry:
     if len(tokens) != 8:
         raise PoseFileError(
             f"{path}:{lineno}: expected '<camera>/<stamp_us>.jpg qw qx qy qz tx ty tz' "
-            f"(8 fields), got {len(tokens)}"
+            f"(8 fields), got {len(tokens)}", path=path, kind=KIND_CORRUPT,
         )
-    name = tokens[0]
-    camera, _, base = name.rpartition("/")
-    stem = base.rsplit(".", 1)[0]
     try:
-        stamp_us = int(stem)
+        key = QueryKey.parse(tokens[0])
     except ValueError as err:
-        raise PoseFileError(
-            f"{path}:{lineno}: image name {name!r} has no integer microsecond stem"
-        ) from err
+        raise PoseFileError(f"{path}:{lineno}: {err}", path=path, kind=KIND_CORRUPT) from err
     v = _floats(path, lineno, tokens[1:])
     camera_from_world = _pose(path, lineno, v[0:4], v[4:7])
-    return PoseFileEntry(camera, stamp_us * 1000, camera_from_world.inverse())
+    return PoseFileEntry(key.camera, key.stamp_us * 1000, camera_from_world.inverse())
 
 
 def _parse_tum(path: Path, lineno: int, tokens: list[str], camera: str) -> PoseFileEntry:
     if len(tokens) != 8:
         raise PoseFileError(
             f"{path}:{lineno}: expected 'stamp_s tx ty tz qx qy qz qw' (8 fields), "
-            f"got {len(tokens)}"
+            f"got {len(tokens)}", path=path, kind=KIND_CORRUPT,
         )
     try:
-        stamp = Decimal(tokens[0])
-        stamp_ns = int((stamp * 1_000_000_000).to_integral_value())
-    except (InvalidOperation, ValueError) as err:
-        raise PoseFileError(f"{path}:{lineno}: bad time stamp {tokens[0]!r}") from err
+        stamp_ns = _tum_stamp_ns(tokens[0])
+    except ValueError as err:
+        raise PoseFileError(f"{path}:{lineno}: {err}", path=path, kind=KIND_CORRUPT) from err
     v = _floats(path, lineno, tokens[1:])
     world_from_camera = _pose(path, lineno, [v[6], v[3], v[4], v[5]], v[0:3])
     return PoseFileEntry(camera, stamp_ns, world_from_camera)
@@ -196,9 +219,9 @@ def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as err:
-        raise PoseFileError(f"{path}: pose file not found") from err
+        raise PoseFileError(f"{path}: pose file not found", path=path, kind=KIND_NOT_FOUND) from err
     except (OSError, UnicodeDecodeError) as err:
-        raise PoseFileError(f"{path}: cannot read pose file: {err}") from err
+        raise PoseFileError(f"{path}: cannot read pose file: {err}", path=path) from err
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
@@ -244,7 +267,7 @@ def read_poses(
     if not lines:
         return []
     if fmt is None:
-        fmt = "vl" if lines[0][1][0].lower().endswith(_IMAGE_SUFFIXES) else "tum"
+        fmt = "vl" if QueryKey.looks_like(lines[0][1][0]) else "tum"
     if fmt == "vl":
         return [_parse_vl(path, n, tokens) for n, tokens in lines]
     tum_camera = _camera_from_file_name(path) if camera is None else camera

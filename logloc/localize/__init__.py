@@ -5,11 +5,12 @@ from logloc.localize.pose_from_neighbours import (
     neighbour_weights,
     pose_from_neighbours,
 )
-from logloc.localize.search import BACKENDS, STORAGES, NNIndex, faiss_available
+from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES, NNIndex, faiss_available
 from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 
 __all__ = [
     "BACKENDS",
+    "DEFAULT_TOP_K",
     "POSE_METHODS",
     "STORAGES",
     "CausalSequenceMatcher",

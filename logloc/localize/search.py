@@ -36,6 +36,9 @@ BACKEND_QUANTIZED = "quantized"
 BACKEND_IVF = "ivf"
 BACKENDS = (BACKEND_EXACT, BACKEND_FAISS, BACKEND_QUANTIZED, BACKEND_IVF)
 STORAGES = ("float32", "float16")
+# Map matches kept per query (the localization channel's matched stamps, recall@N up to it):
+# one default for the CLI, the API and fleet runs.
+DEFAULT_TOP_K = 10
 
 Result = tuple[NDArray[np.float32], NDArray[np.int64]]
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.descriptors import DescriptorMethod, load_method
-from logloc.errors import LoglocError, MapError
+from logloc.errors import KIND_MISMATCH, LoglocError, MapError
 from logloc.geometry import quat_to_matrix
 from logloc.io._cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
@@ -72,7 +72,8 @@ class MapDB:
         cam = self.cameras.get(name)
         if cam is None:
             choices = ", ".join(sorted(self.cameras)) or "none"
-            raise MapError(f"{self.path}: query camera '{name}' is missing from the map (map cameras: {choices})")
+            raise MapError(f"{self.path}: query camera '{name}' is missing from the map (map cameras: {choices})",
+                           path=self.path, kind=KIND_MISMATCH)
         return cam
 
 
@@ -94,7 +95,7 @@ def load_map(path: str | Path) -> MapDB:
 
     path = Path(path)
     if not path.is_file():
-        raise MapError(f"{path}: no such map file")
+        raise MapError(f"{path}: no such map file", path=path)
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
@@ -104,7 +105,7 @@ def load_map(path: str | Path) -> MapDB:
                 if m.name == MAP_METADATA:
                     meta_rec = dict(m.metadata)
             if meta_rec is None:
-                raise MapError(f"{path}: not a logloc map (no '{MAP_METADATA}' metadata record)")
+                raise MapError(f"{path}: not a logloc map (no '{MAP_METADATA}' metadata record)", path=path)
             for a in reader.iter_attachments():
                 if a.name == METHOD_ATTACHMENT:
                     state = bytes(a.data)
@@ -123,9 +124,9 @@ def load_map(path: str | Path) -> MapDB:
     except LoglocError:
         raise
     except (McapError, ValueError, OSError, EOFError) as err:
-        raise MapError(f"{path}: cannot read map: {err}") from err
+        raise MapError(f"{path}: cannot read map: {err}", path=path) from err
     if state is None:
-        raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)")
+        raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)", path=path)
     method = load_method(state)
     cam_meta = {c["namespace"]: c for c in json.loads(meta_rec.get("cameras", "[]"))}
     cameras: dict[str, MapCamera] = {}
@@ -149,10 +150,10 @@ def load_map(path: str | Path) -> MapDB:
             world_frame=pose_by_stamp[stamps[0]][2] or "world",
         )
     if not cameras:
-        raise MapError(f"{path}: map holds no posed images")
+        raise MapError(f"{path}: map holds no posed images", path=path)
     dims = {c.descriptors.shape[1] for c in cameras.values()}
     if dims != {method.dim}:
-        raise MapError(f"{path}: descriptor dimension {sorted(dims)} does not match method {method.method_id} ({method.dim})")
+        raise MapError(f"{path}: descriptor dimension {sorted(dims)} does not match method {method.method_id} ({method.dim})", path=path)
     meta: dict[str, Any] = dict(meta_rec)
     for key in ("cameras", "sources"):
         if key in meta:

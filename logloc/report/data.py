@@ -12,32 +12,20 @@ import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
-from logloc.errors import LoglocError, LogReadError, UsageError
+from logloc.errors import LoglocError, UsageError
 from logloc.evaluation import QueryResult, evaluate, query_errors
+from logloc.evaluation.ground_truth import Estimates, GroundTruth
 from logloc.io import _msg
-from logloc.io.log import FrameFilter, PoseSpec, open_log
+from logloc.io.log import open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
 from logloc.mapdb.mapdb import MapCamera, MapDB
-from logloc.pipeline import log_condition
 from logloc.types import Pose
 
 log = logging.getLogger(__name__)
 
 ImageKey = tuple[str, int]
 """(camera name, header stamp in ns) of one image."""
-
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """Every posed image of the query logs: a query, with its condition and source log."""
-
-    name: str  # '<camera>/<stamp_us>.jpg', as the pose file names it
-    camera: str
-    stamp_ns: int
-    condition: str
-    log_path: Path
-    world_from_camera: Pose
 
 
 @dataclass(frozen=True)
@@ -71,31 +59,6 @@ class RunData:
     table: pl.DataFrame
     records: list[QueryRecord]
     results: list[QueryResult] = field(repr=False, default_factory=list)
-
-
-def read_ground_truth(
-    gt_logs: Sequence[str | Path], *, gt_topic: str | None = None, gt_world_frame: str | None = None
-) -> list[GroundTruth]:
-    """The posed images of the query logs, first log first; an image seen twice counts once.
-
-    Raises:
-        LogReadError: a log cannot be read, or no image of any log has a pose.
-    """
-    out: list[GroundTruth] = []
-    seen: set[str] = set()
-    spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
-    for path in gt_logs:
-        with open_log([path]) as lg:
-            condition = log_condition(lg)
-            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
-                name = f"{f.camera}/{f.stamp_ns // 1000}.jpg"
-                if name in seen or f.world_from_camera is None:
-                    continue
-                seen.add(name)
-                out.append(GroundTruth(name, f.camera, f.stamp_ns, condition, Path(path), f.world_from_camera))
-    if not out:
-        raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs")
-    return out
 
 
 def _map_camera_for(mp: MapDB, camera: str) -> MapCamera:
@@ -133,19 +96,17 @@ def score_run(
         PoseFileError: the pose file is missing or malformed.
         LogReadError: a localized log cannot be read.
     """
-    est = {e.name: e.world_from_camera for e in read_poses(poses_path)}
+    est = Estimates(read_poses(poses_path))
     locs = read_localizations(localized) if localized else {}
     results = [
         QueryResult(
             name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
-            est_world_from_camera=est.get(g.name),
+            est_world_from_camera=est.get(g),
             retrieved_positions=locs[g.name].matched_positions if g.name in locs else None,
         )
         for g in truth
     ]
-    unmatched = len(set(est) - {g.name for g in truth})
-    if unmatched:
-        log.warning("%s: %d poses match no ground-truth image", poses_path, unmatched)
+    est.warn_unmatched(truth, poses_path)
     table = evaluate(results)
     errors = query_errors(results)
     records: list[QueryRecord] = []

@@ -21,6 +21,7 @@ import polars as pl
 from logloc import __version__
 from logloc.errors import UsageError
 from logloc.evaluation import threshold_column, thresholds_of, to_json
+from logloc.evaluation.ground_truth import read_ground_truth
 from logloc.evaluation.metrics import ALL
 from logloc.mapdb import load_map
 from logloc.mapdb.mapdb import MapDB
@@ -30,7 +31,6 @@ from logloc.report.data import (
     RunData,
     localized_per_run,
     map_source_logs,
-    read_ground_truth,
     read_images,
     run_labels,
     score_run,

@@ -161,3 +161,18 @@ def test_explicit_format_and_empty_files(tmp_path: Path) -> None:
     vl.write_text("cam/1.jpg 1 0 0 0 0 0 0\n")
     with pytest.raises(PoseFileError, match="bad time stamp"):
         read_poses(vl, fmt="tum")
+
+
+def test_query_key_builds_and_parses_the_one_name() -> None:
+    from logloc.io.posefile import pose_line_order
+    from logloc.types import QueryKey
+
+    key = QueryKey.of("cam0", 1_234_567_999)
+    assert key.name == "cam0/1234567.jpg" and QueryKey.parse(key.name) == key
+    assert QueryKey.parse("a/b/42.png") == QueryKey("a/b", 42) and QueryKey.of("", 5_000).name == "5.jpg"
+    with pytest.raises(ValueError, match="no integer microsecond stem"):
+        QueryKey.parse("cam0/x.jpg")
+    assert sorted([QueryKey("b", 1), QueryKey("a", 2), QueryKey("a", 1)]) == [
+        QueryKey("a", 1), QueryKey("a", 2), QueryKey("b", 1)]
+    assert pose_line_order("vl", "cam0/17.jpg 1 0 0 0 0 0 0") == ("cam0", 17)
+    assert pose_line_order("tum", "1.000000002 0 0 0 0 0 0 1") == ("", 1_000_000_002)

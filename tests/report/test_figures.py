@@ -10,12 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
+from logloc.evaluation.ground_truth import read_ground_truth
 from logloc.mapdb import load_map
 from logloc.report import ReportSummary, write_report
 from logloc.report.data import (
     map_source_logs,
     nearest_map_image,
-    read_ground_truth,
     score_run,
     worst_failures,
 )

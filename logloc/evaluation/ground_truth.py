@@ -1,0 +1,132 @@
+"""Ground truth for scoring: the posed images of query logs, and which estimate goes with each.
+
+One reader for ``logloc evaluate`` and ``logloc report``, so both score a pose file alike:
+
+- every image of the query logs with a pose (from ``gt_topic`` / ``gt_world_frame``, else
+  the log's own pose source) is a query, keyed by :class:`logloc.types.QueryKey`; an image
+  seen twice (the same camera and microsecond in two logs) counts once, first log first;
+- a pose-file line naming a camera (vl lines; TUM files named ``<stem>.<camera>.txt``)
+  matches the query of that camera and microsecond;
+- a line naming no camera (a TUM file of one camera) matches by stamp alone.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc.errors import KIND_EMPTY, LogReadError
+from logloc.io.log import FrameFilter, Log, PoseSpec, open_log
+from logloc.io.posefile import PoseFileEntry
+from logloc.types import Pose, QueryKey
+
+log = logging.getLogger(__name__)
+
+SYNTH_METADATA = "logloc.synth"
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Every posed image of the query logs: a query, with its condition and source log."""
+
+    name: str  # '<camera>/<stamp_us>.jpg', as the pose file names it (QueryKey.name)
+    camera: str
+    stamp_ns: int
+    condition: str
+    log_path: Path
+    world_from_camera: Pose
+    region: str | None = None  # the synthetic world's region, when asked for
+
+    @property
+    def key(self) -> QueryKey:
+        return QueryKey.of(self.camera, self.stamp_ns)
+
+
+def log_condition(lg: Log) -> str:
+    """The condition a log was recorded under: its synth metadata, else the file name."""
+    meta = lg.metadata().get(SYNTH_METADATA, {})
+    if meta.get("condition"):
+        return str(meta["condition"])
+    return Path(lg.paths[0]).stem
+
+
+def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], str | None]:
+    if not meta:
+        return lambda xyz: None
+    from logloc.synth import region_at
+
+    return lambda xyz: region_at(meta, xyz)
+
+
+def read_ground_truth(
+    gt_logs: Sequence[str | Path], *, gt_topic: str | None = None, gt_world_frame: str | None = None,
+    regions: bool = False,
+) -> list[GroundTruth]:
+    """The posed images of the query logs, first log first; an image seen twice counts once.
+
+    ``regions`` also names each image's region of the synthetic world (None for other logs).
+
+    Raises:
+        LogReadError: a log cannot be read, or no image of any log has a pose.
+    """
+    out: list[GroundTruth] = []
+    seen: set[QueryKey] = set()
+    spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
+    for path in gt_logs:
+        with open_log([path]) as lg:
+            condition = log_condition(lg)
+            region_of = _region_fn(lg.metadata().get(SYNTH_METADATA)) if regions else None
+            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
+                key = QueryKey.of(f.camera, f.stamp_ns)
+                if key in seen or f.world_from_camera is None:
+                    continue
+                seen.add(key)
+                region = region_of(f.world_from_camera.t_xyz) if region_of is not None else None
+                out.append(GroundTruth(key.name, f.camera, f.stamp_ns, condition, Path(path),
+                                       f.world_from_camera, region))
+    if not out:
+        raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs",
+                           path=gt_logs[0] if len(gt_logs) == 1 else None, kind=KIND_EMPTY)
+    return out
+
+
+class Estimates:
+    """A pose file's estimates, looked up by ground-truth image (the module's matching rules)."""
+
+    def __init__(self, entries: Iterable[PoseFileEntry]) -> None:
+        self.by_key: dict[QueryKey, Pose] = {}
+        self.by_stamp_us: dict[int, Pose] = {}  # lines that name no camera
+        for e in entries:
+            if e.camera:
+                self.by_key[e.key] = e.world_from_camera
+            else:
+                self.by_stamp_us[e.stamp_us] = e.world_from_camera
+
+    def __len__(self) -> int:
+        return len(self.by_key) + len(self.by_stamp_us)
+
+    def get(self, gt: GroundTruth) -> Pose | None:
+        """The estimate for a query: the line of its camera and microsecond, else a
+        camera-less line of its microsecond, else None."""
+        key = gt.key
+        est = self.by_key.get(key)
+        return est if est is not None else self.by_stamp_us.get(key.stamp_us)
+
+    def unmatched(self, truth: Iterable[GroundTruth]) -> int:
+        """How many estimates match no ground-truth image."""
+        keys = {g.key for g in truth}
+        stamps = {k.stamp_us for k in keys}
+        return len(set(self.by_key) - keys) + len(set(self.by_stamp_us) - stamps)
+
+    def warn_unmatched(self, truth: Iterable[GroundTruth], poses_path: str | Path) -> None:
+        n = self.unmatched(truth)
+        if n:
+            log.warning("%s: %d poses match no ground-truth image", poses_path, n)
+
+
+__all__ = ["SYNTH_METADATA", "Estimates", "GroundTruth", "log_condition", "read_ground_truth"]
