@@ -1,0 +1,102 @@
+"""Local features: OpenCV SIFT keypoints with uint8 descriptors (stored), RootSIFT for
+matching, and mutual-nearest-neighbour + ratio-test matching."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+DEFAULT_MAX_KEYPOINTS = 1024
+DEFAULT_RATIO = 0.85
+DESCRIPTOR_DIM = 128
+
+
+@dataclass(frozen=True, eq=False)
+class LocalFeatures:
+    """Keypoints of one image: pixel coordinates (N, 2) float32, SIFT descriptors (N, 128)
+    uint8 (OpenCV's 8-bit SIFT: the stored, quantised form), detector response (N,)."""
+
+    keypoints: NDArray[np.float32]
+    descriptors: NDArray[np.uint8]
+    scores: NDArray[np.float32]
+
+    def __len__(self) -> int:
+        return int(self.keypoints.shape[0])
+
+    def subset(self, keep: NDArray[np.intp] | NDArray[np.bool_]) -> LocalFeatures:
+        return LocalFeatures(self.keypoints[keep], self.descriptors[keep], self.scores[keep])
+
+    @staticmethod
+    def empty() -> LocalFeatures:
+        return LocalFeatures(np.zeros((0, 2), np.float32), np.zeros((0, DESCRIPTOR_DIM), np.uint8),
+                             np.zeros(0, np.float32))
+
+
+class SiftExtractor:
+    """OpenCV SIFT on the grey image; the ``max_keypoints`` strongest are kept.
+
+    OpenCV's SIFT doubles the image before its first octave (Lowe's first_octave = -1); that
+    costs 4x the time of the image's own resolution for keypoints finer than localization
+    needs. With ``first_octave=0`` (the default) the image is halved first, so the doubled
+    image is the input's resolution (as COLMAP's first_octave 0), about 4x faster.
+    """
+
+    name = "sift-opencv"
+
+    def __init__(self, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, first_octave: int = 0) -> None:
+        if first_octave not in (-1, 0):
+            raise ValueError(f"first_octave must be -1 or 0, got {first_octave}")
+        self.max_keypoints = int(max_keypoints)
+        self.first_octave = first_octave
+        # positional: only this overload takes descriptorType (8-bit descriptors, the stored form)
+        self._sift = cv2.SIFT_create(self.max_keypoints, 3, 0.04, 10.0, 1.6, cv2.CV_8U)  # type: ignore[attr-defined]
+
+    def extract(self, image_rgb: NDArray[np.uint8]) -> LocalFeatures:
+        grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if image_rgb.ndim == 3 else image_rgb
+        scale_xy = None
+        if self.first_octave == 0 and min(grey.shape[:2]) >= 32:
+            h, w = grey.shape[:2]
+            grey = cv2.resize(grey, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+            scale_xy = np.array([w / (w // 2), h / (h // 2)], np.float32)
+        kps, desc = self._sift.detectAndCompute(grey, None)
+        if desc is None or not kps:
+            return LocalFeatures.empty()
+        xy = np.array([k.pt for k in kps], dtype=np.float32)
+        if scale_xy is not None:
+            xy = (xy + 0.5) * scale_xy - 0.5  # pixel centres of the halved image in the input's pixels
+        resp = np.array([k.response for k in kps], dtype=np.float32)
+        # nfeatures keeps the strongest but may return a few more (ties, orientations).
+        order = np.argsort(-resp, kind="stable")[: self.max_keypoints]
+        return LocalFeatures(xy[order], np.ascontiguousarray(desc[order], dtype=np.uint8), resp[order])
+
+
+def root_sift(desc: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """RootSIFT (Arandjelović & Zisserman 2012): L1-normalise, square root; unit L2 norm."""
+    d = desc.astype(np.float32)
+    d /= np.maximum(d.sum(axis=1, keepdims=True), 1e-6)
+    return np.sqrt(d, out=d)
+
+
+def match_mutual_ratio(
+    q: NDArray[np.float32], r: NDArray[np.float32], ratio: float = DEFAULT_RATIO
+) -> NDArray[np.intp]:
+    """Matches (M, 2) of rows of ``q`` to rows of ``r`` (unit-norm descriptors) that are each
+    other's nearest neighbour and pass Lowe's ratio test (best distance < ratio x second)."""
+    if q.shape[0] == 0 or r.shape[0] == 0:
+        return np.zeros((0, 2), np.intp)
+    sim = q @ r.T
+    nn12 = np.argmax(sim, axis=1)
+    nn21 = np.argmax(sim, axis=0)
+    rows = np.arange(q.shape[0])
+    mutual = nn21[nn12] == rows
+    if r.shape[0] >= 2:
+        top2 = -np.partition(-sim, 1, axis=1)[:, :2]
+        d1 = np.sqrt(np.maximum(2.0 - 2.0 * top2[:, 0], 0.0))
+        d2 = np.sqrt(np.maximum(2.0 - 2.0 * top2[:, 1], 0.0))
+        ok = mutual & (d1 < ratio * d2)
+    else:
+        ok = mutual
+    return np.stack([rows[ok], nn12[ok]], axis=1).astype(np.intp)
