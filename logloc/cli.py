@@ -97,6 +97,7 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
             method_options={"weights": args.weights} if args.weights else None,
             world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
             min_distance_m=args.min_distance, progress=progress, strict=args.strict,
+            local_features=args.local_features,
         )
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
@@ -116,9 +117,12 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
             sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
             pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
+            refine=args.refine,
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
-    print(f"{summary.out}: localized {counts}; poses in {', '.join(map(str, summary.poses))}"
+    refined = getattr(summary, "refined", None) or {}
+    note = f" ({sum(refined.values())} refined to 6-DoF)" if refined else ""
+    print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"
           f"{_damaged_note(summary.damaged)}")
     return EXIT_OK
 
@@ -326,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
     p.add_argument("--min-distance", type=float, default=0.0, help="skip frames closer than this (m)")
+    p.add_argument("--local-features", default="sift", choices=["sift", "none"],
+                   help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     _add_strict(p)
     p.set_defaults(func=_cmd_build_map)
@@ -350,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
     p.add_argument("--index", default="exact", choices=list(BACKENDS),
                    help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
+    p.add_argument("--refine", default="auto", choices=["auto", "pnp", "none"],
+                   help="6-DoF refinement by local features + PnP: auto (default) when the map has local "
+                        "features, pnp (say so when it has none), none: retrieval poses")
     p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
                    help="map descriptor storage of the exact backend")
     _add_strict(p)

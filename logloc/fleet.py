@@ -56,6 +56,8 @@ from logloc.io.log import NO_POSES, PoseSpec, log_files, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import pose_line_order, tum_paths
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
+from logloc.refine.camera import CameraModel
+from logloc.refine.store import LOCAL_FEATURES_LEAF, MAP_POINTS_LEAF, StructureBuilder
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +175,8 @@ def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
     info: dict[str, Any]
     if job.kind == BUILD_MAP:
         assert ctx.method is not None
-        s = pipeline.build_map([job.log], job.part, method=ctx.method, **job.options, **window, **empty_ok)
+        s = pipeline.build_map([job.log], job.part, method=ctx.method, **job.options, **window, **empty_ok,
+                               triangulate=False)
         written = [Path(job.part)]
         info = {"frames": dict(s.frames), "without_pose": s.without_pose, "count": sum(s.frames.values())}
     elif job.kind == DESCRIBE:
@@ -582,13 +585,34 @@ def _merge_map(
         "frames": str(sum(frames.values())),
         "without_pose": str(without_pose),
     })
+    # Triangulation needs the whole map: the parts' raw local features are collected here and
+    # given their structure once, as a single-process build_map does.
+    models = {ns: CameraModel.from_dict(c["intrinsics"]) for ns, c in cameras.items() if c.get("intrinsics")}
+    structure = StructureBuilder(models) if merged_meta.get("local_features", "none") != "none" else None
     with McapOut(out) as mo:
         for msg in _merged_messages(parts, scratch):
+            ns = _structure_namespace(msg[1]) if structure is not None else None
+            if structure is not None and ns is not None and msg[1].endswith(f"/{LOCAL_FEATURES_LEAF}"):
+                structure.add_features_message(ns, msg[0], msg[3])
+                continue
+            if structure is not None and ns is not None:
+                structure.add_pose_message(ns, msg[3])
             _write_raw(mo, msg)
+        if structure is not None:
+            structure.write(mo.write_raw)
         mo.add_metadata(MAP_METADATA, merged_meta)
         mo.add_attachment(METHOD_ATTACHMENT, state)
     method_id = merged_meta.get("method_id", "")
     return pipeline.BuildMapSummary(out, method_id, dict(frames), without_pose)
+
+
+def _structure_namespace(topic: str) -> str | None:
+    """The camera namespace of a map part's local-feature or map-pose topic, else None."""
+    for leaf in (LOCAL_FEATURES_LEAF, "map_pose"):
+        suffix = f"/logloc/{leaf}"
+        if topic.endswith(suffix):
+            return topic[: -len(suffix)] or "/"
+    return None
 
 
 def _merge_descriptors(
@@ -645,7 +669,7 @@ def _merge_localized(
         paths_seen: set[str] = set()
         for msg in _merged_messages(parts, scratch):
             # every part carries the map trajectory once; the merged log, like localize's, once
-            if msg[1].endswith("/logloc/map_path"):
+            if msg[1].endswith(("/logloc/map_path", f"/logloc/{MAP_POINTS_LEAF}")):
                 if msg[1] in paths_seen:
                     continue
                 paths_seen.add(msg[1])

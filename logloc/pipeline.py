@@ -31,6 +31,30 @@ from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
 from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
+from logloc.refine.localizer import (
+    REFINE_AUTO,
+    REFINE_CHOICES,
+    REFINE_NONE,
+    REFINE_PNP,
+    QueryRefiner,
+    RefineConfig,
+    RefineOutcome,
+)
+from logloc.refine.mapping import (
+    LOCAL_FEATURE_CHOICES,
+    LOCAL_FEATURES_NONE,
+    LOCAL_FEATURES_SIFT,
+    MapFeatureExtractor,
+)
+from logloc.refine.store import (
+    LOCAL_FEATURES,
+    LOCAL_FEATURES_LEAF,
+    MAP_POINTS_LEAF,
+    POINT_CLOUD2,
+    StructureBuilder,
+    encode_local_features,
+    encode_point_cloud,
+)
 from logloc.types import ImageFrame
 
 log = logging.getLogger(__name__)
@@ -150,6 +174,8 @@ def build_map(
     end_ns: int | None = None,
     allow_empty: bool = False,
     strict: bool = False,
+    local_features: str = LOCAL_FEATURES_SIFT,
+    triangulate: bool = True,
 ) -> BuildMapSummary:
     """Make a map log from logs whose images have poses (several logs = several traversals).
 
@@ -157,6 +183,10 @@ def build_map(
     method is still fitted on the whole logs). ``allow_empty`` writes a map with no image
     instead of failing when no image has a pose (a time segment of a fleet run). Damaged
     images are skipped and counted (``damaged``); ``strict`` fails on the first instead.
+    ``local_features`` ``sift`` (default) stores local features and 3-D points for
+    refinement (logloc.refine; from the depth stream where the log has one, else
+    triangulated from the map's poses), ``none`` a retrieval-only map. ``triangulate=False``
+    writes the raw features instead (a fleet part: the merge gives the map its structure).
 
     Raises:
         LogReadError: a log cannot be read or has no images.
@@ -169,6 +199,8 @@ def build_map(
     out = Path(out)
     check_outputs(logs, out)
     spec = PoseSpec(topic=pose_topic, world_frame=world_frame)
+    if local_features not in LOCAL_FEATURE_CHOICES:
+        raise UsageError(f"unknown --local-features '{local_features}'; choose one of: {', '.join(LOCAL_FEATURE_CHOICES)}")
     m = method if isinstance(method, DescriptorMethod) else create_method(method, **(method_options or {}))
     with open_log(logs) as lg:
         cams = lg.select_cameras(cameras)
@@ -177,6 +209,9 @@ def build_map(
         counts: dict[str, int] = defaultdict(int)
         total = _total(lg, cameras, every_n, start_ns, end_ns)
         done = 0
+        lf = (MapFeatureExtractor(lg, cams, start_ns=start_ns, end_ns=end_ns)
+              if local_features != LOCAL_FEATURES_NONE else None)
+        structure: StructureBuilder | None = None
         with McapOut(out) as mo:
             frames = lg.frames(cameras, select, poses=spec, with_labels=uses_labels(m), strict=strict)
             world_frames: dict[str, str] = {}
@@ -193,6 +228,15 @@ def build_map(
                     logloc_topic(frame.namespace, "map_pose"), log_time_ns=frame.log_time_ns,
                     stamp_ns=frame.stamp_ns, frame_id=wf, world_from_camera=frame.world_from_camera,
                 )
+                rec = lf.record(frame) if lf is not None else None
+                if rec is not None and triangulate:
+                    if structure is None:
+                        structure = StructureBuilder({})
+                    structure.add_features(frame.namespace, frame.log_time_ns, rec)
+                    structure.add_pose(frame.namespace, frame.stamp_ns, frame.world_from_camera, wf)
+                elif rec is not None:
+                    mo.write_raw(logloc_topic(frame.namespace, LOCAL_FEATURES_LEAF), LOCAL_FEATURES,
+                                 encode_local_features(rec), frame.log_time_ns)
                 counts[frame.camera] += 1
                 done += 1
                 progress(done, total)
@@ -204,6 +248,9 @@ def build_map(
                     path=lg.path, kind=KIND_EMPTY,
                 )
             sources = [{"path": str(Path(p).resolve()), "sha256": _file_sha256(Path(p))} for p in lg.paths]
+            if structure is not None and lf is not None:
+                structure.cameras = {c.namespace: mdl for c in cams if (mdl := lf.model_of(c.name)) is not None}
+                structure.write(mo.write_raw)
             mo.add_metadata(
                 MAP_METADATA,
                 {
@@ -216,8 +263,10 @@ def build_map(
                     "cameras": json.dumps(
                         [{"name": c.name, "namespace": c.namespace, "topic": c.topic, "frames": counts.get(c.name, 0),
                           "without_pose": stats.cameras[c.name].without_pose,
-                          "damaged": stats.cameras[c.name].damaged} for c in cams]
+                          "damaged": stats.cameras[c.name].damaged,
+                          **(lf.camera_meta(c.name) if lf is not None else {})} for c in cams]
                     ),
+                    "local_features": lf.extractor.name if lf is not None else LOCAL_FEATURES_NONE,
                     "sources": json.dumps(sources),
                     "frames": str(sum(counts.values())),
                     "without_pose": str(stats.without_pose),
@@ -309,6 +358,7 @@ class LocalizeSummary:
     poses: list[Path]
     queries: dict[str, int] = field(default_factory=dict)
     damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
+    refined: dict[str, int] = field(default_factory=dict)
 
 
 def localize(
@@ -334,6 +384,8 @@ def localize(
     allow_empty: bool = False,
     map_db: MapDB | None = None,
     strict: bool = False,
+    refine: str = REFINE_AUTO,
+    refine_config: RefineConfig | None = None,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -346,7 +398,10 @@ def localize(
     ``start_ns``/``end_ns`` localize only images of log time in [start_ns, end_ns);
     ``allow_empty`` writes empty outputs instead of failing when there is no image to
     localize (a time segment of a fleet run). ``map_db`` is the map already loaded from
-    ``map_path`` (fleet workers load it once for all their jobs).
+    ``map_path`` (fleet workers load it once for all their jobs). ``refine`` ``auto`` (the
+    default) refines each retrieved pose to 6-DoF with local features and PnP when the map
+    holds local features (logloc.refine), ``pnp`` asks for it (a map without says so once),
+    ``none`` keeps retrieval poses.
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -360,6 +415,8 @@ def localize(
         raise UsageError(f"unknown --pose-from '{pose_from}'; choose one of: {', '.join(POSE_METHODS)}")
     if pose_k < 1:
         raise UsageError(f"--pose-k must be >= 1, got {pose_k}")
+    if refine not in (REFINE_AUTO, *REFINE_CHOICES):
+        raise UsageError(f"unknown --refine '{refine}'; choose one of: {', '.join((REFINE_AUTO, *REFINE_CHOICES))}")
     seq_config = SequenceConfig(length=sequence, two_sided=two_sided)
     seq_config.validate()
     _check_window(start_ns, end_ns)
@@ -375,6 +432,12 @@ def localize(
     indexes: dict[str, NNIndex] = {}
     entries: list[PoseFileEntry] = []
     counts: dict[str, int] = defaultdict(int)
+    refined_counts: dict[str, int] = defaultdict(int)
+    has_local = any(c.local is not None for c in mp.cameras.values())
+    if refine == REFINE_PNP and not has_local:
+        log.warning("%s: map has no local features (built with --local-features none or before logloc "
+                    "stored them), so poses are retrieval-only; rebuild the map to refine", map_path)
+    querier = QueryRefiner(refine_config or RefineConfig()) if refine != REFINE_NONE and has_local else None
     with open_log(queries) as lg:
         cams = lg.select_cameras(cameras)
         for c in cams:
@@ -399,12 +462,20 @@ def localize(
                         stamp_ns=f.stamp_ns, frame_id=cam.world_frame, stamps_ns=cam.stamps_ns.tolist(),
                         positions=cam.positions, quats_wxyz=cam.quats_wxyz,
                     )
+                    if cam.local is not None:  # and the map's 3-D points, for Foxglove's 3D panel
+                        mo.write_raw(logloc_topic(f.namespace, MAP_POINTS_LEAF), POINT_CLOUD2,
+                                     encode_point_cloud(f.stamp_ns, cam.world_frame, cam.local.points,
+                                                        cam.local.observations()), f.log_time_ns)
                 if pose_from == POSE_TOP1:
                     world_from_camera = cam.world_from_camera(int(idx[0]))
                 else:
                     nb = idx[:pose_k]
                     world_from_camera = pose_from_neighbours(
                         pose_from, vec, cam.descriptors[nb], cam.positions[nb], cam.quats_wxyz[nb])
+                outcome = querier.refine(f, cam, idx) if querier is not None else RefineOutcome(None)
+                if outcome.world_from_camera is not None:
+                    world_from_camera = outcome.world_from_camera
+                    refined_counts[f.camera] += 1
                 mo.write_pose(
                     logloc_topic(f.namespace, "pose"), log_time_ns=f.log_time_ns,
                     stamp_ns=f.stamp_ns, frame_id=cam.world_frame, world_from_camera=world_from_camera,
@@ -414,13 +485,18 @@ def localize(
                     source_topic=f.topic, map_camera=cam.name,
                     matched_stamps_ns=[int(cam.stamps_ns[j]) for j in idx],
                     distances=d.astype(np.float32), matched_positions=cam.positions[idx],
-                    confidence=ratio_confidence(d), method=mp.method_id,
+                    confidence=ratio_confidence(d), method=mp.method_id, refined=outcome.refined,
+                    inliers=outcome.inliers, correspondences=outcome.correspondences,
+                    reprojection_error=outcome.reprojection_error_px,
                 )
                 entries.append(PoseFileEntry(f.camera, f.stamp_ns, world_from_camera))
                 counts[f.camera] += 1
 
             def flush() -> None:
                 vecs = describe_frames(m, pending)
+                if querier is not None:
+                    for f in pending:
+                        querier.add(f, _QueryRecord.of(f))
                 by_cam: dict[str, list[int]] = defaultdict(list)
                 for i, f in enumerate(pending):
                     by_cam[f.camera].append(i)
@@ -461,7 +537,10 @@ def localize(
             if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize", path=lg.path, kind=KIND_EMPTY)
             written = write_poses(poses_path, entries, fmt=pose_format)
-    return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera())
+    if querier is not None:
+        log.info("refined %d of %d query poses", sum(refined_counts.values()), sum(counts.values()))
+    return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera(),
+                           dict(refined_counts))
 
 
 def evaluate(

@@ -205,6 +205,7 @@ def encode_path(
 def encode_localization(
     stamp_ns: int, frame_id: str, source_topic: str, map_camera: str, matched_stamps_ns: list[int],
     distances: NDArray[np.float32], positions: NDArray[np.float64], confidence: float, method: str,
+    refined: bool = False, inliers: int = 0, correspondences: int = 0, reprojection_error: float = float("nan"),
 ) -> bytes:
     w = CdrWriter()
     w.header(stamp_ns, frame_id)
@@ -219,6 +220,10 @@ def encode_localization(
         w.f64s(float(p[0]), float(p[1]), float(p[2]))
     w.f32(float(confidence))
     w.string(method)
+    w.u8(1 if refined else 0)
+    w.u32(int(inliers))
+    w.u32(int(correspondences))
+    w.f32(float(reprojection_error))
     return w.bytes()
 
 

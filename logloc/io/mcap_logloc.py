@@ -145,6 +145,9 @@ class Localization:
     map_camera: str
     matched_stamps_ns: tuple[int, ...]
     matched_positions: NDArray[np.float64]
+    refined: bool | None = None  # None: written before refinement existed
+    inliers: int = 0
+    reprojection_error: float = float("nan")
 
 
 def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
@@ -165,7 +168,9 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
             ).reshape(-1, 3)
             stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
             out[QueryKey.of(camera_name(ns), stamp).name] = Localization(
-                str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions
+                str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions,
+                None if _msg.get(msg, "refined") is None else bool(_msg.get(msg, "refined")),
+                int(_msg.get(msg, "inliers") or 0), float(_msg.get(msg, "reprojection_error") or float("nan")),
             )
             found += 1
         if not found:

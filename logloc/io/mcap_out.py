@@ -65,6 +65,18 @@ _STANDARD_MSGDEFS: dict[str, str] = {
         "uint32 step\n"
         "uint8[] data\n"
     ),
+    "sensor_msgs/PointField": "string name\nuint32 offset\nuint8 datatype\nuint32 count\n",
+    "sensor_msgs/PointCloud2": (
+        "std_msgs/Header header\n"
+        "uint32 height\n"
+        "uint32 width\n"
+        "sensor_msgs/PointField[] fields\n"
+        "bool is_bigendian\n"
+        "uint32 point_step\n"
+        "uint32 row_step\n"
+        "uint8[] data\n"
+        "bool is_dense\n"
+    ),
 }
 _LOGLOC_PACKAGE = "logloc_msgs"
 _PRIMITIVES = frozenset(
@@ -366,8 +378,15 @@ class McapOut:
         matched_positions: ArrayLike,
         confidence: float,
         method: str,
+        refined: bool = False,
+        inliers: int = 0,
+        correspondences: int = 0,
+        reprojection_error: float = float("nan"),
     ) -> None:
         """Write a Localization to ``<namespace>/logloc/localization``.
+
+        ``refined``, ``inliers``, ``correspondences`` and ``reprojection_error`` (pixels)
+        are the 6-DoF refinement's outcome (logloc.refine).
 
         ``matched_positions`` is (k, 3), one world camera centre per matched stamp.
         See :func:`ratio_confidence` for the documented meaning of ``confidence``.
@@ -392,7 +411,7 @@ class McapOut:
         data = _cdr.encode_localization(
             _checked_stamp(stamp_ns, topic), str(frame_id), source_topic, map_camera,
             [_checked_stamp(s, topic) for s in matched_stamps_ns], dist, pos, float(confidence),
-            method,
+            method, refined, inliers, correspondences, reprojection_error,
         )
         self._write(topic, LOCALIZATION, data, log_time_ns)
 

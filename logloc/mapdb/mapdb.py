@@ -21,13 +21,45 @@ from logloc.errors import KIND_MISMATCH, LoglocError, MapError
 from logloc.geometry import quat_to_matrix
 from logloc.io._cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
-from logloc.types import Pose
+from logloc.refine.camera import CameraModel
+from logloc.refine.store import (
+    LOCAL_FEATURES_LEAF,
+    MAP_POINTS_LEAF,
+    parse_local_features,
+    parse_point_cloud_xyz,
+)
+from logloc.types import CameraInfo, Pose
 
 log = logging.getLogger(__name__)
 
 MAP_METADATA = "logloc.map"
 METHOD_ATTACHMENT = "logloc/method.npz"
-MAP_FORMAT_VERSION = "1"
+# 2: local features, map points and camera intrinsics (logloc.refine); version 1 maps (no
+# local features) still load, as retrieval-only maps.
+MAP_FORMAT_VERSION = "2"
+
+
+@dataclass
+class LocalMap:
+    """One camera's local features, row i of each list is map image i: keypoints (N_i, 2),
+    8-bit SIFT descriptors (N_i, 128), point ids (N_i,) into ``points`` (P, 3) world points."""
+
+    keypoints: list[NDArray[np.float32]]
+    descriptors: list[NDArray[np.uint8]]
+    point_ids: list[NDArray[np.int32]]
+    points: NDArray[np.float32]
+    extractor: str = ""
+
+    @property
+    def keypoint_count(self) -> int:
+        return sum(k.shape[0] for k in self.keypoints)
+
+    def observations(self) -> NDArray[np.int64]:
+        """Map images observing each point, (P,)."""
+        counts = np.zeros(self.points.shape[0], np.int64)
+        for ids in self.point_ids:
+            np.add.at(counts, ids[ids >= 0], 1)
+        return counts
 
 
 @dataclass
@@ -41,6 +73,9 @@ class MapCamera:
     quats_wxyz: NDArray[np.float64]  # (N, 4) world_from_camera rotations
     descriptors: NDArray[np.float32]  # (N, D)
     world_frame: str = "world"
+    model: CameraModel | None = None  # intrinsics + distortion at the map images' size
+    camera_info: CameraInfo | None = None  # as the map log's CameraInfo gave it
+    local: LocalMap | None = None  # local features and 3-D points (None: retrieval-only)
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])
@@ -111,6 +146,8 @@ def load_map(path: str | Path) -> MapDB:
                     state = bytes(a.data)
             desc: dict[str, dict[int, NDArray[np.float32]]] = {}
             poses: dict[str, dict[int, tuple[tuple[float, ...], tuple[float, ...], str]]] = {}
+            local_by_ns: dict[str, dict[int, Any]] = {}
+            points_by_ns: dict[str, NDArray[np.float32]] = {}
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 ns = _namespace_of(channel.topic, "descriptor")
                 if ns is not None:
@@ -121,6 +158,15 @@ def load_map(path: str | Path) -> MapDB:
                 if ns is not None:
                     p = parse_pose_stamped(message.data)
                     poses.setdefault(ns, {})[p.stamp_ns] = (p.t_xyz, p.q_xyzw, p.frame_id)
+                    continue
+                ns = _namespace_of(channel.topic, LOCAL_FEATURES_LEAF)
+                if ns is not None:
+                    feats = parse_local_features(message.data)
+                    local_by_ns.setdefault(ns, {})[feats.stamp_ns] = feats
+                    continue
+                ns = _namespace_of(channel.topic, MAP_POINTS_LEAF)
+                if ns is not None:
+                    points_by_ns[ns] = parse_point_cloud_xyz(message.data)
     except LoglocError:
         raise
     except (McapError, ValueError, OSError, EOFError) as err:
@@ -148,6 +194,8 @@ def load_map(path: str | Path) -> MapDB:
             quats_wxyz=q_xyzw[:, [3, 0, 1, 2]],
             descriptors=np.stack([by_stamp[s] for s in stamps]).astype(np.float32, copy=False),
             world_frame=pose_by_stamp[stamps[0]][2] or "world",
+            **_camera_intrinsics(path, cam_meta.get(ns, {})),
+            local=_local_map(path, ns, stamps, local_by_ns.get(ns), points_by_ns.get(ns)),
         )
     if not cameras:
         raise MapError(f"{path}: map holds no posed images", path=path)
@@ -167,3 +215,41 @@ def load_map(path: str | Path) -> MapDB:
         cameras=cameras,
         meta=meta,
     )
+
+
+def _camera_intrinsics(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    try:
+        if "intrinsics" in meta:
+            out["model"] = CameraModel.from_dict(meta["intrinsics"])
+        ci = meta.get("camera_info")
+        if ci:
+            out["camera_info"] = CameraInfo(int(ci["width"]), int(ci["height"]), tuple(map(float, ci["k"])),
+                                            tuple(map(float, ci["d"])), str(ci.get("distortion_model", "")))
+    except (KeyError, TypeError, ValueError, AssertionError) as err:
+        raise MapError(f"{path}: camera '{meta.get('name', '?')}' has unreadable intrinsics: {err}") from err
+    return out
+
+
+def _local_map(path: Path, ns: str, stamps: list[int], by_stamp: dict[int, Any] | None,
+               points: NDArray[np.float32] | None) -> LocalMap | None:
+    """A camera's LocalMap, aligned with its map images; None where the map has none."""
+    if not by_stamp or points is None:
+        return None
+    empty_kp, empty_desc, empty_ids = np.zeros((0, 2), np.float32), np.zeros((0, 128), np.uint8), np.zeros(0, np.int32)
+    kps, descs, ids = [], [], []
+    extractor = ""
+    for s in stamps:
+        rec = by_stamp.get(s)
+        if rec is None or rec.point_ids.size != len(rec.features):
+            kps.append(empty_kp)
+            descs.append(empty_desc)
+            ids.append(empty_ids)
+            continue
+        if rec.point_ids.size and (rec.point_ids.max() >= points.shape[0] or rec.point_ids.min() < -1):
+            raise MapError(f"{path}: {ns}: local features at stamp {s} name points the map does not hold")
+        extractor = extractor or rec.extractor
+        kps.append(rec.features.keypoints)
+        descs.append(rec.features.descriptors)
+        ids.append(rec.point_ids)
+    return LocalMap(kps, descs, ids, points, extractor)

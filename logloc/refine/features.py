@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 DEFAULT_MAX_KEYPOINTS = 1024
 DEFAULT_RATIO = 0.85
+DEFAULT_RESIZE_MAX = 512
 DESCRIPTOR_DIM = 128
 
 
@@ -38,35 +39,42 @@ class LocalFeatures:
 class SiftExtractor:
     """OpenCV SIFT on the grey image; the ``max_keypoints`` strongest are kept.
 
-    OpenCV's SIFT doubles the image before its first octave (Lowe's first_octave = -1); that
-    costs 4x the time of the image's own resolution for keypoints finer than localization
-    needs. With ``first_octave=0`` (the default) the image is halved first, so the doubled
-    image is the input's resolution (as COLMAP's first_octave 0), about 4x faster.
+    Images larger than ``resize_max`` pixels on their long side are shrunk to it first (as
+    hloc's ``resize_max``), which bounds the time per image. ``first_octave`` -1 is OpenCV's
+    (and Lowe's) default, the image doubled before the first octave; 0 skips the doubling
+    (the image is halved, then doubled back), ~3x faster with half the keypoints.
     """
 
     name = "sift-opencv"
 
-    def __init__(self, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, first_octave: int = 0) -> None:
+    def __init__(self, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, first_octave: int = -1,
+                 resize_max: int = DEFAULT_RESIZE_MAX) -> None:
         if first_octave not in (-1, 0):
             raise ValueError(f"first_octave must be -1 or 0, got {first_octave}")
         self.max_keypoints = int(max_keypoints)
         self.first_octave = first_octave
+        self.resize_max = int(resize_max)
         # positional: only this overload takes descriptorType (8-bit descriptors, the stored form)
         self._sift = cv2.SIFT_create(self.max_keypoints, 3, 0.04, 10.0, 1.6, cv2.CV_8U)  # type: ignore[attr-defined]
 
     def extract(self, image_rgb: NDArray[np.uint8]) -> LocalFeatures:
         grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if image_rgb.ndim == 3 else image_rgb
-        scale_xy = None
-        if self.first_octave == 0 and min(grey.shape[:2]) >= 32:
-            h, w = grey.shape[:2]
-            grey = cv2.resize(grey, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-            scale_xy = np.array([w / (w // 2), h / (h // 2)], np.float32)
+        h, w = grey.shape[:2]
+        if min(h, w) < 16:
+            return LocalFeatures.empty()
+        scale = min(1.0, self.resize_max / max(h, w))
+        if self.first_octave == 0:
+            scale *= 0.5
+        if scale < 1.0:
+            size = (max(8, round(w * scale)), max(8, round(h * scale)))
+            grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
         kps, desc = self._sift.detectAndCompute(grey, None)
         if desc is None or not kps:
             return LocalFeatures.empty()
         xy = np.array([k.pt for k in kps], dtype=np.float32)
-        if scale_xy is not None:
-            xy = (xy + 0.5) * scale_xy - 0.5  # pixel centres of the halved image in the input's pixels
+        if scale < 1.0:
+            # pixel centres of the shrunk image in the input's pixels
+            xy = (xy + 0.5) * np.array([w / grey.shape[1], h / grey.shape[0]], np.float32) - 0.5
         resp = np.array([k.response for k in kps], dtype=np.float32)
         # nfeatures keeps the strongest but may return a few more (ties, orientations).
         order = np.argsort(-resp, kind="stable")[: self.max_keypoints]
@@ -87,7 +95,10 @@ def match_mutual_ratio(
     other's nearest neighbour and pass Lowe's ratio test (best distance < ratio x second)."""
     if q.shape[0] == 0 or r.shape[0] == 0:
         return np.zeros((0, 2), np.intp)
-    sim = q @ r.T
+    # cv2.gemm, not numpy's matmul: OpenBLAS's thread pool on small products is ~100x slower
+    # on a busy machine (0.4 ms vs 45 ms for 300 x 300 x 128 here).
+    sim = np.asarray(cv2.gemm(np.ascontiguousarray(q, np.float32), np.ascontiguousarray(r, np.float32), 1.0,
+                              None, 0.0, flags=cv2.GEMM_2_T))  # type: ignore[call-overload]
     nn12 = np.argmax(sim, axis=1)
     nn21 = np.argmax(sim, axis=0)
     rows = np.arange(q.shape[0])

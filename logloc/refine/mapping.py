@@ -1,0 +1,130 @@
+"""build-map's side of refinement: per map frame its local features, lifted to 3-D where the
+log has the camera's depth stream; each map camera's model from its CameraInfo."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc.errors import LoglocError
+from logloc.refine.camera import CameraModel, CameraModelError, camera_model, scaled
+from logloc.refine.features import SiftExtractor
+from logloc.refine.store import FeatureRecord, camera_record
+from logloc.refine.triangulate import lift_depth
+from logloc.types import ImageFrame
+
+log = logging.getLogger(__name__)
+
+LOCAL_FEATURES_NONE = "none"
+LOCAL_FEATURES_SIFT = "sift"
+LOCAL_FEATURE_CHOICES = (LOCAL_FEATURES_SIFT, LOCAL_FEATURES_NONE)
+_DEPTH_WAIT_NS = 2_000_000_000  # how far a depth image may trail or lead its colour image
+_DEPTH_STAMP_TOL_NS = 5_000_000
+
+
+class _DepthStream:
+    """Depth images of one camera read alongside its colour frames (both in log-time order),
+    keeping only the few within the pairing wait in memory."""
+
+    def __init__(self, messages: Iterator[Any]) -> None:
+        self._it = messages
+        self._buf: dict[int, tuple[int, Any]] = {}  # stamp -> (log time, raw message)
+        self._last_log_ns = -(2**62)
+        self._done = False
+
+    def at(self, stamp_ns: int, log_time_ns: int) -> NDArray[np.float32] | None:
+        from logloc.io import _msg
+        from logloc.io.images import decode_depth
+
+        while not self._done and self._last_log_ns <= log_time_ns + _DEPTH_WAIT_NS:
+            raw = next(self._it, None)
+            if raw is None:
+                self._done = True
+                break
+            self._last_log_ns = raw.log_time_ns
+            st = _msg.header_stamp_ns(raw.decoded) or raw.log_time_ns
+            self._buf[int(st)] = (raw.log_time_ns, raw)
+        for s in [s for s, (t, _) in self._buf.items() if t < log_time_ns - _DEPTH_WAIT_NS]:
+            del self._buf[s]
+        if not self._buf:
+            return None
+        best = min(self._buf, key=lambda s: abs(s - stamp_ns))
+        if abs(best - stamp_ns) > _DEPTH_STAMP_TOL_NS:
+            return None
+        raw = self._buf[best][1]
+        try:
+            return decode_depth(raw.canonical_type, raw.decoded)
+        except LoglocError as err:
+            log.warning("%s: depth image at %d ns not used: %s", raw.topic, best, err)
+            return None
+
+
+class MapFeatureExtractor:
+    """Local features of map frames; a camera without usable CameraInfo is left out (its map
+    is retrieval-only), said once on stderr through the log."""
+
+    def __init__(self, lg: Any, cams: Sequence[Any], *, start_ns: int | None = None, end_ns: int | None = None,
+                 extractor: SiftExtractor | None = None, use_depth: bool = True) -> None:
+        self.extractor = extractor or SiftExtractor()
+        self._lg = lg
+        self._cams = {c.name: c for c in cams}
+        self._models: dict[str, CameraModel | None] = {}
+        self._infos: dict[str, Any] = {}
+        self._scaled: dict[str, CameraModel] = {}
+        self._depth: dict[str, _DepthStream] = {}
+        self._use_depth = use_depth
+        self._window = (None if start_ns is None else start_ns - _DEPTH_WAIT_NS,
+                        None if end_ns is None else end_ns + _DEPTH_WAIT_NS)
+
+    def _model(self, frame: ImageFrame) -> CameraModel | None:
+        if frame.camera not in self._models:
+            info = frame.camera_info
+            model: CameraModel | None = None
+            if info is None:
+                log.warning("%s: map camera '%s' has no CameraInfo, so its map is retrieval-only "
+                            "(no local features)", frame.source or self._lg.name, frame.camera)
+            else:
+                try:
+                    model = camera_model(info)
+                except CameraModelError as err:
+                    log.warning("%s: map camera '%s': %s; its map is retrieval-only", frame.source or self._lg.name,
+                                frame.camera, err)
+            self._models[frame.camera] = model
+            self._infos[frame.camera] = info
+            cam = self._cams.get(frame.camera)
+            if model is not None and self._use_depth and cam is not None and cam.depth_topic:
+                self._depth[frame.camera] = _DepthStream(
+                    iter(self._lg.messages([cam.depth_topic], *self._window)))
+        model = self._models[frame.camera]
+        if model is None:
+            return None
+        # the model at the image's own size, fixed by the camera's first frame
+        return self._scaled.setdefault(frame.camera, scaled(model, frame.width, frame.height))
+
+    def record(self, frame: ImageFrame) -> FeatureRecord | None:
+        """The frame's features (with depth points where its depth image has them), or None
+        when its camera has no usable CameraInfo."""
+        model = self._model(frame)
+        if model is None or frame.world_from_camera is None:
+            return None
+        feats = self.extractor.extract(frame.image)
+        depth_pts = np.zeros((0, 3), np.float32)
+        stream = self._depth.get(frame.camera)
+        if stream is not None and len(feats):
+            depth = stream.at(frame.stamp_ns, frame.log_time_ns)
+            if depth is not None:
+                depth_pts = lift_depth(model, frame.world_from_camera, feats.keypoints, depth)
+        return FeatureRecord(frame.stamp_ns, frame.frame_id, frame.topic, self.extractor.name, feats,
+                             np.zeros(0, np.int32), depth_pts)
+
+    def model_of(self, name: str) -> CameraModel | None:
+        """The camera's model at its images' size (None: retrieval-only or not seen)."""
+        return self._scaled.get(name)
+
+    def camera_meta(self, name: str) -> dict[str, Any]:
+        """Metadata of a camera's intrinsics for the map's ``cameras`` record."""
+        return camera_record(self._scaled.get(name), self._infos.get(name))

@@ -1,0 +1,78 @@
+#!/usr/bin/env python3
+"""Speed and size of 6-DoF refinement at 640x480 and the default --top-k: build-map images/s
+with and without local features (mono map: the depth stream removed, so the map is
+triangulated), localize query images/s with and without refinement, map bytes per image.
+
+Runs the public API in process on a synthetic map and query traversal (rendering is not
+timed). Timings on a shared machine are noisy: keep --frames small and run it twice.
+
+    python scripts/bench_refine.py [--frames 60] [--method densevlad] [--top-k 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from logloc.pipeline import build_map, localize
+from logloc.synth import SynthConfig, generate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_refine import strip_depth
+
+DEFAULT_TOP_K = 10  # the CLI's default
+
+
+def topic_bytes(path: Path) -> dict[str, int]:
+    sizes: dict[str, int] = {}
+    with path.open("rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            sizes[ch.topic] = sizes.get(ch.topic, 0) + len(m.data)
+    return sizes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--method", default="densevlad")
+    ap.add_argument("--top-k", type=int, default=DEFAULT_TOP_K)
+    ap.add_argument("--seed", type=int, default=5)
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_refine_") as tmp:
+        work = Path(tmp)
+        paths = generate(work / "logs", SynthConfig(frames=a.frames, width=640, height=480, seed=a.seed,
+                                                    query_conditions=("sunny",)))
+        mono = work / "map_mono.mcap"
+        strip_depth(paths[0], mono)
+        rows = []
+        maps = {}
+        for lf in ("none", "sift"):
+            out = work / f"map_{lf}.mcap"
+            t = time.perf_counter()
+            build_map([mono], out, method=a.method, local_features=lf)
+            dt = time.perf_counter() - t
+            maps[lf] = out
+            sizes = topic_bytes(out)
+            local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
+            rows.append((f"build-map, local features {lf}", a.frames / dt, out.stat().st_size / a.frames,
+                         local / a.frames))
+        for refine in ("none", "auto"):
+            t = time.perf_counter()
+            s = localize([paths[1]], maps["sift"], work / f"loc_{refine}.mcap", work / f"loc_{refine}.txt",
+                         top_k=a.top_k, refine=refine)
+            dt = time.perf_counter() - t
+            n = sum(s.queries.values())
+            rows.append((f"localize, refine {refine} ({sum(s.refined.values())}/{n} refined)", n / dt, None, None))
+    print(f"640x480, {a.frames} frames, method {a.method}, --top-k {a.top_k}")
+    print(f"{'run':46} {'images/s':>9} {'map B/img':>10} {'local B/img':>12}")
+    for name, ips, b, lb in rows:
+        print(f"{name:46} {ips:9.2f} {'' if b is None else f'{b:10.0f}':>10} {'' if lb is None else f'{lb:12.0f}':>12}")
+
+
+if __name__ == "__main__":
+    main()
