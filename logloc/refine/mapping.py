@@ -86,12 +86,12 @@ class MapFeatureExtractor:
             model: CameraModel | None = None
             if info is None:
                 log.warning("%s: map camera '%s' has no CameraInfo, so its map is retrieval-only "
-                            "(no local features)", frame.source or self._lg.name, frame.camera)
+                            "(no local features)", frame.source or frame.topic, frame.camera)
             else:
                 try:
                     model = camera_model(info)
                 except CameraModelError as err:
-                    log.warning("%s: map camera '%s': %s; its map is retrieval-only", frame.source or self._lg.name,
+                    log.warning("%s: map camera '%s': %s; its map is retrieval-only", frame.source or frame.topic,
                                 frame.camera, err)
             self._models[frame.camera] = model
             self._infos[frame.camera] = info

@@ -166,7 +166,7 @@ def test_all_zero_camera_info_is_said_once(caplog: pytest.LogCaptureFixture) -> 
 
 @pytest.mark.parametrize("fmt", ["ros1", "foxglove"])
 def test_refinement_on_ros1_and_foxglove_logs(fmt: str, tmp_path: Path) -> None:
-    paths = generate(tmp_path, SynthConfig(frames=16, width=224, height=168, seed=23, route_length_m=100.0,
+    paths = generate(tmp_path, SynthConfig(frames=24, width=224, height=168, seed=23, route_length_m=100.0,
                                            query_conditions=("rain",), dynamic=False, fmt=fmt))
     mp = tmp_path / "map.mcap"
     rc = main(["build-map", str(paths[0]), "-o", str(mp), "--method", METHOD])
@@ -177,6 +177,6 @@ def test_refinement_on_ros1_and_foxglove_logs(fmt: str, tmp_path: Path) -> None:
                "--poses", str(tmp_path / "l.txt")])
     assert rc == 0
     locs = read_localizations([tmp_path / "l.mcap"])
-    assert len(locs) == 16 and sum(bool(v.refined) for v in locs.values()) >= 8
+    assert len(locs) == 24 and sum(bool(v.refined) for v in locs.values()) >= 10
     meta = json.loads(json.dumps(load_map(mp).meta["cameras"]))
     assert meta[0]["intrinsics"]["model"] in ("pinhole", "plumb_bob")
