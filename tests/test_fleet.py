@@ -59,7 +59,7 @@ def test_fleet_map_equals_build_map_message_for_message(tmp_path: Path, logs: li
     s = fleet.build_map(logs, tmp_path / "fleet.mcap", method="thumbnail", executor=LocalExecutor())
     assert s.counts() == {"done": 3} and not s.partial
     ref, got = dump_mcap(tmp_path / "ref.mcap"), dump_mcap(tmp_path / "fleet.mcap")
-    assert len(ref["messages"]) == 2 * 24
+    assert len(ref["messages"]) == 2 * 24 + 24 + 1  # descriptor, pose, local features per image; map points
     assert got == ref
     assert s.result.frames == {"cam0": 24}
 

@@ -43,8 +43,10 @@ def test_output_channels_decode_with_both_libraries(tmp_path: Path, map_and_quer
     describe([q], tmp_path / "desc.mcap", method="thumbnail")
     src_stamps = sorted(f.stamp_ns for f in simple_spec(12).frames)
     expected = {
-        "map.mcap": {"/cam0/logloc/descriptor", "/cam0/logloc/map_pose"},
-        "loc.mcap": {"/cam0/logloc/pose", "/cam0/logloc/localization", "/cam0/logloc/map_path"},
+        "map.mcap": {"/cam0/logloc/descriptor", "/cam0/logloc/map_pose", "/cam0/logloc/local_features",
+                     "/cam0/logloc/map_points"},
+        "loc.mcap": {"/cam0/logloc/pose", "/cam0/logloc/localization", "/cam0/logloc/map_path",
+                     "/cam0/logloc/map_points"},
         "desc.mcap": {"/cam0/logloc/descriptor"},
     }
     for name, topics in expected.items():
@@ -61,7 +63,7 @@ def test_output_channels_decode_with_both_libraries(tmp_path: Path, map_and_quer
                 seen.setdefault(channel.topic, []).append(stamp)
         assert set(seen) == topics, name
         for topic, stamps in seen.items():
-            if topic.endswith("map_path"):  # the map's trajectory, once
+            if topic.endswith(("map_path", "map_points")):  # the map's trajectory and points, once
                 assert stamps == [src_stamps[0]]
             else:
                 assert sorted(stamps) == src_stamps

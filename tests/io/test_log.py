@@ -370,7 +370,8 @@ def test_info_describes_logloc_outputs(tmp_path: Path, capsys: pytest.CaptureFix
     info = json.loads(capsys.readouterr().out)
     assert info["cameras"] == []
     assert {c["topic"]: c["count"] for c in info["logloc_channels"]} == {
-        "/cam0/logloc/descriptor": 4, "/cam0/logloc/map_pose": 4}
+        "/cam0/logloc/descriptor": 4, "/cam0/logloc/map_pose": 4, "/cam0/logloc/local_features": 4,
+        "/cam0/logloc/map_points": 1}
     assert info["metadata"]["logloc.map"]["method"] == "thumbnail"
     assert main(["info", str(tmp_path / "map.mcap")]) == 0
     text = capsys.readouterr().out

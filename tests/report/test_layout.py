@@ -112,7 +112,8 @@ def test_gt_topic_names_the_ground_truth(tmp_path: Path, capsys: pytest.CaptureF
     out = tmp_path / "layout.json"
     assert main(["layout", "-o", str(out), "--namespace", "/front", "--gt-topic", "/odom"]) == 0
     three_d = next(v for k, v in json.loads(out.read_text())["configById"].items() if k.startswith("3D!"))
-    assert set(three_d["topics"]) == {"/front/logloc/pose", "/odom", "/front/logloc/map_pose", "/front/logloc/map_path"}
+    assert set(three_d["topics"]) == {"/front/logloc/pose", "/odom", "/front/logloc/map_pose", "/front/logloc/map_path",
+                                      "/front/logloc/map_points"}
     assert three_d["topics"]["/odom"]["color"] == "#009e73ff"
     assert main(["layout", "-o", str(out), "--gt-topic", "odom"]) == 2
     assert "ground-truth topic 'odom'" in capsys.readouterr().err
