@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
+import heapq
+import io
 import json
 import logging
+import mmap
+import os
 import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, ChunkIndex, Message, Metadata, Schema
 from mcap.summary import Summary
 
 from logloc.errors import LogReadError
@@ -68,46 +74,204 @@ def _type_name(channel: Channel, schema: Schema | None) -> str:
     return channel.metadata.get("type", "") if channel.metadata else ""
 
 
+# -- chunk-level reading -------------------------------------------------------------------
+#
+# logloc reads chunks itself rather than through mcap's readers so that one damaged chunk
+# (fails its CRC, does not decompress, garbled records) costs only that chunk: it is
+# skipped with a warning naming its log-time range and the messages lost, and reading goes
+# on with the next. Every length read from the file is checked against the file's size and
+# MAX_RECORD_BYTES before anything is allocated.
+
+# Largest record or decompressed chunk logloc reads: a length beyond it is damage, not data.
+MAX_RECORD_BYTES = 1 << 30
+
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_OP_MESSAGE_INDEX, _OP_DATA_END, _OP_FOOTER, _OP_METADATA = 0x07, 0x0F, 0x02, 0x0C
+
+
+class _DamageError(Exception):
+    """A piece of the file that cannot be used, with why."""
+
+
+_SUMMARY_DAMAGE: tuple[type[BaseException], ...] = (*_DAMAGE, _DamageError)
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if size > MAX_RECORD_BYTES:
+        raise _DamageError(f"claims {size} uncompressed bytes, more than the {MAX_RECORD_BYTES} logloc reads")
+    if compression == "":
+        out = data
+    elif compression in ("zstd", "lz4"):
+        try:
+            if compression == "zstd":
+                import zstandard
+
+                with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)) as r:
+                    out = r.read(size + 1)
+            else:
+                import lz4.frame
+
+                out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+        except Exception as err:  # the decompressors raise their own types on bad data
+            raise _DamageError(f"does not decompress ({compression}: {err})") from err
+    else:
+        raise _DamageError(f"unknown compression '{compression[:20]}'")
+    if len(out) != size:
+        raise _DamageError(f"decompresses to {len(out)} bytes, not the {size} it declares")
+    return bytes(out)
+
+
+def _record_stream(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
+    """(opcode, body) of each record in a buffer; a record running past its end is damage."""
+    view = memoryview(buf)
+    pos, n = 0, len(view)
+    while pos < n:
+        if pos + 9 > n:
+            raise _DamageError(f"record header cut at byte {pos}")
+        opcode = view[pos]
+        (length,) = struct.unpack_from("<Q", view, pos + 1)
+        if pos + 9 + length > n:
+            raise _DamageError(f"record at byte {pos} claims {length} bytes, more than remain")
+        yield opcode, view[pos + 9 : pos + 9 + length]
+        pos += 9 + length
+
+
+def _parse(opcode: int, body: memoryview) -> Schema | Channel | Message | None:
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == _OP_MESSAGE:
+        if len(body) < 22:
+            raise _DamageError("message record too short")
+        return Message.read(stream, len(body))
+    if opcode == _OP_CHANNEL:
+        return Channel.read(stream)
+    if opcode == _OP_SCHEMA:
+        return Schema.read(stream)
+    return None
+
+
+def _chunk_records(body: memoryview) -> tuple[Chunk, list[Schema | Channel | Message]]:
+    """The records inside one chunk record's body, after its CRC check."""
+    if len(body) < 8 + 8 + 8 + 4 + 4:
+        raise _DamageError("chunk header cut")
+    start, end, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
+    pos = 32
+    if pos + clen + 8 > len(body):
+        raise _DamageError("chunk header garbled")
+    compression = bytes(body[pos : pos + clen]).decode("utf-8", "replace")
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if pos + dlen > len(body):
+        raise _DamageError(f"chunk data claims {dlen} bytes, more than the record holds")
+    data = bytes(body[pos : pos + dlen])
+    chunk = Chunk(compression=compression, data=b"", message_end_time=end, message_start_time=start,
+                  uncompressed_crc=crc, uncompressed_size=size)
+    raw = _decompress(compression, data, size)
+    if crc and zlib.crc32(raw) != crc:
+        raise _DamageError("fails its CRC")
+    records: list[Schema | Channel | Message] = []
+    for opcode, rec in _record_stream(raw):
+        try:
+            parsed = _parse(opcode, rec)
+        except (struct.error, ValueError, UnicodeDecodeError, McapError, EndOfFile) as err:
+            raise _DamageError(f"garbled record inside ({err})") from err
+        if parsed is not None:
+            records.append(parsed)
+    return chunk, records
+
+
 class McapLog:
-    """One MCAP file. Reads through the index when the file is complete, and streams
-    record by record (recovering what is there) when the recording was cut off."""
+    """One MCAP file. Reads chunk by chunk through the index when the summary is intact, and
+    by a linear scan of the data section when the recording was cut off or its summary is
+    damaged; a damaged chunk is skipped with a warning either way."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         try:
-            self._stream: IO[bytes] = path.open("rb")
+            with path.open("rb") as f:
+                head = f.read(len(MCAP_MAGIC))
+                self._size = os.fstat(f.fileno()).st_size
+                f.seek(max(0, self._size - len(MCAP_MAGIC)))
+                tail = f.read(len(MCAP_MAGIC))
         except OSError as err:
-            raise LogReadError(f"{path}: cannot open: {err.strerror}") from err
-        head = self._stream.read(len(MCAP_MAGIC))
+            raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind="unreadable") from err
         if head != MCAP_MAGIC:
-            self._stream.close()
-            raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)")
+            raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)", path=path, kind="not-mcap")
         self._factories = _decoder_factories()
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._summary: Summary | None = None
-        self.truncated = False
         self._scan: dict[int, list[int]] | None = None  # channel id -> [count, start, end]
         self._channels: dict[int, Channel] = {}
         self._schemas: dict[int, Schema] = {}
         self._metadata: dict[str, dict[str, str]] | None = None
         self._recovered: int | None = None
-        try:
-            self._stream.seek(0)
-            self._summary = SeekingReader(self._stream, validate_crcs=True).get_summary()
-        except _DAMAGE as err:
-            # No valid footer: a recording cut off (power loss, crash). Read what is there.
-            self.truncated = True
-            log.debug("%s: no readable summary (%s); streaming", path, err)
+        self._warned: set[str] = set()
+        # chunk offset -> (start_ns, end_ns, messages lost or None, why): what was skipped
+        self.damaged_chunks: dict[int, tuple[int, int, int | None, str]] = {}
+        # A file that ends in the magic bytes was closed properly; one that does not was cut.
+        self.truncated = self._size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC
+        self._stream: IO[bytes] = path.open("rb")
+        if not self.truncated:
+            try:
+                self._summary = SeekingReader(self._stream, validate_crcs=True).get_summary()
+                why = self._summary_damage()
+                if why:
+                    raise _DamageError(why)
+            except _SUMMARY_DAMAGE as err:
+                self._summary = None
+                self._warn_once("summary", "%s: summary section is damaged (%s); reading the data "
+                                "section record by record", path, _describe(err))
         if self._summary is not None:
             self._channels = dict(self._summary.channels)
             self._schemas = dict(self._summary.schemas)
+
+    def _summary_damage(self) -> str:
+        """Why the summary cannot be trusted ('' when it can): its CRC (mcap's reader does not
+        check it), and each chunk index against the chunk record it points at."""
+        summary = self._summary
+        if summary is None:
+            return ""
+        view = self._map()
+        if view is None:
+            return ""
+        try:
+            footer_at = self._size - len(MCAP_MAGIC) - (1 + 8 + 20)
+            if footer_at < len(MCAP_MAGIC) or view[footer_at] != _OP_FOOTER:
+                return "no footer record before the closing magic"
+            start, _offsets, crc = struct.unpack_from("<QQI", view, footer_at + 9)
+            if crc and start and start <= footer_at:
+                got = zlib.crc32(view[footer_at : footer_at + 1 + 8 + 16], zlib.crc32(view[start:footer_at]))
+                if got != crc:
+                    return "fails its CRC"
+            for ci in summary.chunk_indexes:
+                pos = ci.chunk_start_offset
+                if pos + 9 + 16 > footer_at or view[pos] != _OP_CHUNK:
+                    return f"a chunk index points at offset {pos}, where no chunk is"
+                length, t0, t1 = struct.unpack_from("<QQQ", view, pos + 1)
+                if (9 + length, t0, t1) != (ci.chunk_length, ci.message_start_time, ci.message_end_time):
+                    return f"the chunk index of offset {pos} disagrees with its chunk"
+            return ""
+        finally:
+            view.close()
+
+    def _warn_once(self, key: str, fmt: str, *args: object) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(fmt, *args)
+
+    def _map(self) -> mmap.mmap | None:
+        """The file mapped read-only (no copy); None for an empty file."""
+        if self._size == 0:
+            return None
+        return mmap.mmap(self._stream.fileno(), 0, access=mmap.ACCESS_READ)
 
     # -- listing ---------------------------------------------------------------------------
 
     def _scan_index(self) -> dict[int, list[int]] | None:
         """Counts and log-time ranges per channel from the message index records, which sit
         uncompressed after each chunk: exact, and no chunk is decompressed. None when the
-        file has no message indexes (then the records are scanned)."""
+        file has no message indexes or they disagree with their chunks (then the records are
+        scanned)."""
         summary = self._summary
         if summary is None or not summary.chunk_indexes:
             return None
@@ -117,16 +281,21 @@ class McapLog:
                 if not ci.message_index_offsets:
                     return None
                 for cid, offset in ci.message_index_offsets.items():
-                    f.seek(offset)
-                    head = f.read(1 + 8 + 2 + 4)
-                    if len(head) < 15 or head[0] != 0x07:  # MessageIndex opcode
-                        raise LogReadError(f"{self.path}: message index at offset {offset} is damaged")
-                    (nbytes,) = struct.unpack_from("<I", head, 11)
-                    arr = np.frombuffer(f.read(nbytes), dtype="<u8")
-                    if arr.size == 0:
+                    times = self._index_times(f, offset)
+                    if times is None:
+                        self._warn_once("index", "%s: message index at offset %d is damaged; counting "
+                                        "messages from the chunks themselves", self.path, offset)
+                        return None
+                    if times.size == 0:
                         continue
-                    times = arr[0::2]
                     lo, hi = int(times.min()), int(times.max())
+                    if lo < ci.message_start_time or hi > ci.message_end_time:
+                        # A flipped index time would show a time range in another century.
+                        self._warn_once("index", "%s: message index at offset %d has times outside its "
+                                        "chunk's range %d..%d ns; counting messages from the chunks "
+                                        "themselves", self.path, offset, ci.message_start_time,
+                                        ci.message_end_time)
+                        return None
                     entry = stats.get(cid)
                     if entry is None:
                         stats[cid] = [int(times.size), lo, hi]
@@ -136,14 +305,25 @@ class McapLog:
                         entry[2] = max(entry[2], hi)
         return stats
 
+    def _index_times(self, f: IO[bytes], offset: int) -> np.ndarray | None:
+        """Log times of one message index record; None when it is not one."""
+        if offset + 15 > self._size:
+            return None
+        f.seek(offset)
+        head = f.read(1 + 8 + 2 + 4)
+        if len(head) < 15 or head[0] != _OP_MESSAGE_INDEX:
+            return None
+        (nbytes,) = struct.unpack_from("<I", head, 11)
+        if nbytes % 16 or offset + 15 + nbytes > self._size:
+            return None
+        arr = np.frombuffer(f.read(nbytes), dtype="<u8")
+        return arr[0::2]
+
     def _scan_records(self) -> dict[int, list[int]]:
         """Counts and ranges per channel: from the index when there is one, else one pass
         over the message records (no payload decoding)."""
-        if self._scan is None and not self.truncated:
-            try:
-                self._scan = self._scan_index()
-            except _DAMAGE as err:
-                raise LogReadError(f"{self.path}: message index is damaged: {_describe(err)}") from err
+        if self._scan is None:
+            self._scan = self._scan_index()
         if self._scan is None:
             stats: dict[int, list[int]] = {}
             for channel, message in self._iter_records(None, None, None):
@@ -182,24 +362,83 @@ class McapLog:
         return out
 
     def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name; a damaged one is skipped with a warning (one rule for
+        every command: what can be read is read)."""
         if self._metadata is None:
             meta: dict[str, dict[str, str]] = {}
-            try:
-                if self._summary is not None and self._summary.metadata_indexes:
-                    reader = SeekingReader(self._stream, validate_crcs=True)
-                    for record in reader.iter_metadata():
+            view = self._map()
+            if view is not None:
+                try:
+                    for opcode, _pos, body in self._top_level(view):
+                        if opcode != _OP_METADATA:
+                            continue
+                        try:
+                            record = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                        except _DAMAGE as err:
+                            self._warn_once("metadata", "%s: a metadata record is damaged (%s); skipping it",
+                                            self.path, _describe(err))
+                            continue
                         meta[record.name] = dict(record.metadata)
-                elif self._summary is None:
-                    self._stream.seek(0)
-                    for record in NonSeekingReader(self._stream, validate_crcs=True).iter_metadata():
-                        meta[record.name] = dict(record.metadata)
-            except _DAMAGE as err:
-                if not self.truncated:
-                    raise LogReadError(f"{self.path}: cannot read metadata: {err}") from err
+                finally:
+                    view.close()
             self._metadata = meta
         return self._metadata
 
     # -- messages --------------------------------------------------------------------------
+
+    def _top_level(self, view: mmap.mmap) -> Iterator[tuple[int, int, memoryview]]:
+        """(opcode, offset, body) of each record of the data section, in file order. Stops at
+        the data end record or where the file was cut. A record whose length cannot be
+        right (past the end of the file, beyond MAX_RECORD_BYTES) is damage: reading
+        resumes at the next chunk that parses."""
+        size = len(view)
+        pos = len(MCAP_MAGIC)
+        while pos + 9 <= size:
+            opcode = view[pos]
+            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            if length > MAX_RECORD_BYTES or pos + 9 + length > size:
+                nxt = self._resync(view, pos + 1)
+                if nxt is None:
+                    if not self.truncated:
+                        self._warn_once(f"len{pos}", "%s: record at offset %d claims %d bytes, more than "
+                                        "the file holds; nothing readable after it", self.path, pos, length)
+                    return
+                self._warn_once(f"len{pos}", "%s: record at offset %d claims %d bytes, more than the file "
+                                "holds; skipping %d bytes to the next chunk", self.path, pos, length, nxt - pos)
+                pos = nxt
+                continue
+            if opcode in (_OP_DATA_END, _OP_FOOTER):
+                return
+            yield opcode, pos, memoryview(view[pos + 9 : pos + 9 + length])
+            pos += 9 + length
+
+    def _resync(self, view: mmap.mmap, start: int) -> int | None:
+        """Offset of the next chunk record at or after ``start`` that parses, if any."""
+        size = len(view)
+        pos = start
+        while True:
+            pos = view.find(bytes([_OP_CHUNK]), pos)
+            if pos < 0 or pos + 9 + 36 > size:
+                return None
+            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            if length <= MAX_RECORD_BYTES and pos + 9 + length <= size:
+                (clen,) = struct.unpack_from("<I", view, pos + 9 + 28)
+                name = bytes(view[pos + 9 + 32 : pos + 9 + 32 + clen]) if clen <= 8 else b"?"
+                if name in (b"", b"zstd", b"lz4"):
+                    try:
+                        _chunk_records(memoryview(view[pos + 9 : pos + 9 + length]))
+                        return pos
+                    except _DamageError:
+                        pass
+            pos += 1
+
+    def _chunk_damaged(self, offset: int, start: int, end: int, lost: int | None, why: str) -> None:
+        if offset in self.damaged_chunks:
+            return
+        self.damaged_chunks[offset] = (start, end, lost, why)
+        what = f"{lost} messages" if lost is not None else "its messages"
+        log.warning("%s: chunk at offset %d (log time %d..%d ns) %s; skipping %s",
+                    self.path, offset, start, end, why, what)
 
     def _iter_records(
         self,
@@ -208,66 +447,137 @@ class McapLog:
         end_ns: int | None,
     ) -> Iterator[tuple[Channel, Message]]:
         topic_set = set(topics) if topics is not None else None
-        if not self.truncated and self._summary is not None and self._summary.chunk_indexes:
-            stream = self.path.open("rb")
-            reader = SeekingReader(stream, validate_crcs=True)
-            try:
-                for _schema, channel, message in reader.iter_messages(
-                    topics=sorted(topic_set) if topic_set is not None else None,
-                    starting_at=start_ns,
-                    ending_before=end_ns,
-                    # log_time_order=False makes mcap read every chunk before the first
-                    # message (its FIFO queue puts messages behind all chunk indexes).
-                    log_time_order=True,
-                ):
-                    yield channel, message
-            except _DAMAGE as err:
-                raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
-            finally:
-                stream.close()
-            return
-        yield from self._iter_stream(topic_set, start_ns, end_ns)
+        if self._summary is not None and self._summary.chunk_indexes:
+            yield from self._iter_indexed(topic_set, start_ns, end_ns)
+        else:
+            yield from self._iter_linear(topic_set, start_ns, end_ns)
 
-    def _iter_stream(
+    def _iter_indexed(
         self, topic_set: set[str] | None, start_ns: int | None, end_ns: int | None
     ) -> Iterator[tuple[Channel, Message]]:
-        """Record-by-record read; for a cut-off file, stop quietly at the cut."""
-        stream = self.path.open("rb")
+        """Messages in log-time order, chunk by chunk through the chunk indexes."""
+        assert self._summary is not None
+        wanted = None if topic_set is None else {c for c, ch in self._channels.items() if ch.topic in topic_set}
+        heap: list[tuple[int, int, int, int, Any]] = []
+        for i, ci in enumerate(self._summary.chunk_indexes):
+            if start_ns is not None and ci.message_end_time < start_ns:
+                continue
+            if end_ns is not None and ci.message_start_time >= end_ns:
+                continue
+            if wanted is not None and ci.message_index_offsets and not wanted & ci.message_index_offsets.keys():
+                continue
+            heap.append((ci.message_start_time, 0, ci.chunk_start_offset, i, ci))
+        heapq.heapify(heap)
+        view = self._map()
+        if view is None:
+            return
         try:
-            yield from self._iter_stream_from(stream, topic_set, start_ns, end_ns)
+            while heap:
+                _t, kind, offset, _i, item = heapq.heappop(heap)
+                if kind == 1:
+                    yield item
+                    continue
+                for j, record in enumerate(self._indexed_chunk(view, item)):
+                    if not isinstance(record, Message):
+                        continue
+                    channel = self._channels.get(record.channel_id)
+                    if channel is None or (wanted is not None and record.channel_id not in wanted):
+                        continue
+                    if (start_ns is not None and record.log_time < start_ns) or (
+                        end_ns is not None and record.log_time >= end_ns
+                    ):
+                        continue
+                    heapq.heappush(heap, (record.log_time, 1, offset, j, (channel, record)))
         finally:
-            stream.close()
+            view.close()
 
-    def _iter_stream_from(
-        self,
-        stream: IO[bytes],
-        topic_set: set[str] | None,
-        start_ns: int | None,
-        end_ns: int | None,
+    def _indexed_chunk(self, view: mmap.mmap, ci: ChunkIndex) -> list[Schema | Channel | Message]:
+        pos = ci.chunk_start_offset
+        try:
+            if pos + 9 > len(view) or view[pos] != _OP_CHUNK:
+                raise _DamageError("is not where the index says")
+            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            if length > MAX_RECORD_BYTES or pos + 9 + length > len(view):
+                raise _DamageError(f"claims {length} bytes, more than the file holds")
+            return _chunk_records(memoryview(view[pos + 9 : pos + 9 + length]))[1]
+        except _DamageError as err:
+            lost = 0
+            with self.path.open("rb") as f:
+                for off in ci.message_index_offsets.values():
+                    times = self._index_times(f, off)
+                    lost += 0 if times is None else int(times.size)
+            self._chunk_damaged(pos, ci.message_start_time, ci.message_end_time,
+                                lost if ci.message_index_offsets else None, str(err))
+            return []
+
+    def _iter_linear(
+        self, topic_set: set[str] | None, start_ns: int | None, end_ns: int | None
     ) -> Iterator[tuple[Channel, Message]]:
-        reader = NonSeekingReader(stream, validate_crcs=True)
+        """Record-by-record read of the data section in file order: a cut-off recording
+        gives what is there up to the cut, a damaged chunk is skipped."""
+        view = self._map()
+        if view is None:
+            return
         count = 0
-        it = reader.iter_messages(
-            topics=sorted(topic_set) if topic_set is not None else None, log_time_order=False
-        )
-        while True:
-            try:
-                schema, channel, message = next(it)
-            except StopIteration:
-                break
-            except _DAMAGE as err:
-                if not self.truncated:
-                    raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
-                break
-            if schema is not None:
-                self._schemas.setdefault(schema.id, schema)
-            self._channels.setdefault(channel.id, channel)
-            count += 1
-            if start_ns is not None and message.log_time < start_ns:
-                continue
-            if end_ns is not None and message.log_time >= end_ns:
-                continue
-            yield channel, message
+        damaged: list[Any] | None = None  # [offset, start, end, lost, why] awaiting its indexes
+
+        def settle() -> None:
+            nonlocal damaged
+            if damaged is not None:
+                self._chunk_damaged(damaged[0], damaged[1], damaged[2], damaged[3] or None, damaged[4])
+                damaged = None
+
+        def keep(record: Schema | Channel | Message | None) -> Message | None:
+            if isinstance(record, Schema):
+                self._schemas.setdefault(record.id, record)
+            elif isinstance(record, Channel):
+                self._channels.setdefault(record.id, record)
+            elif isinstance(record, Message):
+                return record
+            return None
+
+        try:
+            for opcode, pos, body in self._top_level(view):
+                if opcode == _OP_MESSAGE_INDEX and damaged is not None:
+                    if len(body) >= 6:
+                        damaged[3] += struct.unpack_from("<I", body, 2)[0] // 16
+                    continue
+                settle()
+                records: list[Schema | Channel | Message | None]
+                if opcode == _OP_CHUNK:
+                    try:
+                        records = list(_chunk_records(body)[1])
+                    except _DamageError as err:
+                        start, end = struct.unpack_from("<QQ", body, 0) if len(body) >= 16 else (0, 0)
+                        damaged = [pos, start, end, 0, str(err)]
+                        continue
+                elif opcode in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                    try:
+                        records = [_parse(opcode, body)]
+                    except (_DamageError, struct.error, ValueError, UnicodeDecodeError, McapError, EndOfFile) as err:
+                        self._warn_once(f"rec{pos}", "%s: record at offset %d is damaged (%s); skipping it",
+                                        self.path, pos, err)
+                        continue
+                else:
+                    continue
+                for record in records:
+                    message = keep(record)
+                    if message is None:
+                        continue
+                    channel = self._channels.get(message.channel_id)
+                    if channel is None:
+                        continue
+                    count += 1
+                    if topic_set is not None and channel.topic not in topic_set:
+                        continue
+                    if (start_ns is not None and message.log_time < start_ns) or (
+                        end_ns is not None and message.log_time >= end_ns
+                    ):
+                        continue
+                    yield channel, message
+            settle()
+        finally:
+            view.close()
         if self.truncated and topic_set is None and self._recovered is None:
             self._recovered = count
             log.warning(
@@ -276,7 +586,8 @@ class McapLog:
                 count,
             )
         if self.truncated and not self._channels:
-            raise LogReadError(f"{self.path}: cut off before any channel was written")
+            raise LogReadError(f"{self.path}: cut off before any channel was written",
+                               path=self.path, kind="no-channels")
 
     def _decoder(self, channel: Channel) -> Callable[[bytes], Any]:
         dec = self._decoders.get(channel.id)

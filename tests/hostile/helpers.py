@@ -64,3 +64,30 @@ def spec_with(n: int, bad: dict[int, bytes], **kw: object) -> LogSpec:
     spec.frames = [FrameSpec(f.stamp_ns, f.image, f.world_from_camera, payload=bad.get(i))
                    for i, f in enumerate(spec.frames)]
     return spec
+
+
+def chunk_times(original: Path, offset: int, topic: str) -> set[int]:
+    """Log times of ``topic``'s messages in the chunk at ``offset`` of an intact MCAP file,
+    read with mcap's own reader: what damaging that chunk may cost, and nothing more."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import SeekingReader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    with original.open("rb") as f:
+        summary = SeekingReader(f).get_summary()
+        assert summary is not None
+        ids = {c.id for c in summary.channels.values() if c.topic == topic}
+        f.seek(offset + 9)
+        chunk = Chunk.read(ReadDataStream(f))
+    return {r.log_time for r in breakup_chunk(chunk) if isinstance(r, Message) and r.channel_id in ids}
+
+
+def mcap_chunks(path: Path) -> list[tuple[int, int]]:
+    """(offset, length) of every chunk record of an intact MCAP file, in file order."""
+    from mcap.reader import SeekingReader
+
+    with path.open("rb") as f:
+        summary = SeekingReader(f).get_summary()
+    assert summary is not None
+    return [(c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes]

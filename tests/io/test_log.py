@@ -297,7 +297,8 @@ def _chunked_log(tmp_path: Path, n: int = 40) -> Path:
     return p
 
 
-def test_crc_failure_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_crc_failure_skips_only_that_chunk(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           caplog: pytest.LogCaptureFixture) -> None:
     p = _chunked_log(tmp_path)
     data = bytearray(p.read_bytes())
     # flip bytes in the middle of the data section (inside a compressed chunk)
@@ -305,11 +306,24 @@ def test_crc_failure_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     data[mid : mid + 8] = bytes(b ^ 0xFF for b in data[mid : mid + 8])
     bad = tmp_path / "crc.mcap"
     bad.write_bytes(bytes(data))
-    with open_log(bad) as lg, pytest.raises(LogReadError, match=r"crc\.mcap: corrupt data: a chunk fails its CRC"):
-        list(lg.frames())
-    line = _cli_error(capsys, "describe", str(bad), "-o", str(tmp_path / "d.mcap"), "--method", "thumbnail")
-    assert line.startswith("logloc: error: ") and "crc.mcap" in line and "CRC" in line
-    assert not (tmp_path / "d.mcap").exists()
+    with caplog.at_level(logging.WARNING, logger="logloc"), open_log(bad) as lg:
+        frames = list(lg.frames())
+        (backend,) = lg._backends
+        damaged = backend.damaged_chunks  # type: ignore[attr-defined]
+    assert len(damaged) == 1
+    ((start, end, lost, _why),) = damaged.values()
+    from tests.hostile.helpers import chunk_times
+
+    ((offset, _),) = damaged.items()
+    lost_images = chunk_times(p, offset, "/cam0/image_raw/compressed")
+    want = [f.stamp_ns for f in simple_spec(40).frames if f.stamp_ns not in lost_images]
+    assert [f.stamp_ns for f in frames] == want  # every other chunk read, in order
+    assert len(want) < 40 and lost is not None and lost >= 40 - len(want)
+    assert any(f"log time {start}..{end} ns" in r.getMessage() and "skipping" in r.getMessage()
+               for r in caplog.records)
+    out = tmp_path / "d.mcap"
+    assert main(["-q", "describe", str(bad), "-o", str(out), "--method", "thumbnail"]) == 0
+    assert out.exists()
 
 
 def test_cut_off_recording_is_recovered(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
