@@ -464,6 +464,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return EXIT_OK
+    except OSError as err:  # the machine, not logloc: a full disk, a folder that cannot be written
+        from logloc.io.atomic import os_error_line
+
+        sys.stderr.write(f"logloc: error: {os_error_line(err)}\n")
+        return EXIT_BAD_INPUT
     except Exception:
         sys.stderr.write("logloc: internal error (a bug in logloc; please report it):\n")
         traceback.print_exc(file=sys.stderr)

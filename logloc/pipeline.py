@@ -21,6 +21,7 @@ from logloc.evaluation.ground_truth import (
     Estimates,
     read_ground_truth,
 )
+from logloc.io.atomic import check_output, output_group
 from logloc.io.log import NO_POSES, FrameFilter, Log, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
@@ -118,11 +119,26 @@ def _file_sha256(path: Path) -> str:
 
 
 def check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> None:
-    """Refuse an output that would overwrite an input: inputs are never modified."""
-    ins = {Path(p).resolve() for p in inputs}
+    """Refuse, before any work, a log given twice, an output that would overwrite an input
+    (inputs are never modified) or another output, and an output path that cannot be
+    written (logloc.io.atomic.check_output)."""
+    ins: dict[Path, str | Path] = {}
+    for p in inputs:
+        r = Path(p).resolve()
+        if r in ins:
+            raise UsageError(f"{p}: given twice as input ({ins[r]} and {p}); its frames would count twice")
+        ins[r] = p
+    outs: dict[Path, str | Path] = {}
     for o in outputs:
-        if o is not None and Path(o).resolve() in ins:
+        if o is None:
+            continue
+        r = Path(o).resolve()
+        if r in ins:
             raise UsageError(f"{o}: output would overwrite an input log; choose another name")
+        if r in outs:
+            raise UsageError(f"{o}: given as two outputs ({outs[r]} and {o}); choose different names")
+        outs[r] = o
+        check_output(o)
 
 
 def _total(lg: Log, cameras: Sequence[str] | None, every_n: int = 1, start_ns: int | None = None,
@@ -447,7 +463,9 @@ def localize(
         # two-sided matching waits for the whole log: per camera (frame, descriptor, distances)
         offline: dict[str, list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
         total = _total(lg, cameras, 1, start_ns, end_ns)
-        with McapOut(out) as mo:
+        # The pose files are renamed into place only with the complete MCAP (and neither
+        # is left behind on a failure).
+        with output_group(), McapOut(out) as mo:
             pending: list[ImageFrame] = []
 
             paths_written: set[str] = set()

@@ -1,34 +1,200 @@
-"""Atomic file output: write to a temporary name beside the target, rename when complete."""
+"""Atomic file output: write to a temporary name beside the target, rename when complete.
+
+Every output logloc writes goes through ``atomic_path``: it checks the target can be
+written before any work (one clear error naming the path, not a traceback at the end),
+writes to ``.<name>.<random>.part`` in the target's folder, and renames it onto the target
+only when complete. On any failure the temporary file, and any folder created for it, is
+removed. A temporary file is held under an advisory lock while it is written, so the next
+run of the same output can tell the parts a killed run left (unlocked) from those of a run
+still writing, and removes only the former.
+
+Outputs that belong together (localize's MCAP and its pose files) are written inside one
+``output_group()``: each is renamed only when all of them are complete, and a failure of any
+removes the temporaries of all.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import errno
+import fcntl
+import logging
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+from logloc.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+# A name longer than this many bytes cannot be a file name on Linux/macOS file systems.
+_NAME_MAX = 255
+# Room the temporary name takes around the target's name (".", ".<8 random>.part").
+_TMP_EXTRA = 1 + 1 + 8 + 5
+
+
+class _Group:
+    def __init__(self) -> None:
+        self.pending: list[tuple[Path, Path]] = []  # (temporary, target) in the order opened
+
+
+_GROUP: contextvars.ContextVar[_Group | None] = contextvars.ContextVar("logloc_output_group", default=None)
+
+
+def check_output(target: str | os.PathLike[str]) -> Path:
+    """Refuse, before any work, an output path that cannot be written.
+
+    Raises:
+        UsageError: the path is a folder, its name is too long, its parent is a file, or the
+            folder (or the nearest existing folder above a missing one) is not writable.
+    """
+    target = Path(target)
+    name_bytes = len(os.fsencode(target.name))
+    if name_bytes + _TMP_EXTRA > _NAME_MAX:
+        raise UsageError(f"{target}: file name too long ({name_bytes} bytes; at most {_NAME_MAX - _TMP_EXTRA})",
+                         path=target, kind="name-too-long")
+    if target.is_dir():
+        raise UsageError(f"{target}: is a folder; give a file name for the output", path=target, kind="is-folder")
+    parent = target.parent
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{target}: {parent} is a file, not a folder", path=target, kind="parent-is-file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{target}: folder {parent} is not writable", path=target, kind="not-writable")
+    return target
+
+
+def remove_stale_parts(target: Path) -> None:
+    """Delete ``.<name>.*.part`` files beside ``target`` that no live run holds."""
+    folder = target.parent
+    if not folder.is_dir():
+        return
+    for p in folder.glob(f".{target.name}.*.part"):
+        try:
+            fd = os.open(p, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)  # a run still writing it
+            continue
+        try:
+            p.unlink()
+            log.info("removed %s, left by an interrupted run", p)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Create ``folder`` and missing parents; the ones created, deepest first."""
+    missing: list[Path] = []
+    p = folder
+    while not p.exists():
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    for m in reversed(missing):
+        try:
+            m.mkdir()
+        except FileExistsError:
+            if not m.is_dir():
+                raise
+    return missing
 
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto ``target`` on success.
 
-    On any exception the temporary file is removed and ``target`` is left untouched, so a
-    failed run never leaves a half-written output behind.
+    On any exception the temporary file (and any folder created for it) is removed and
+    ``target`` is left untouched, so a failed run never leaves a half-written output behind.
+    Inside ``output_group()`` the rename waits for the group to complete.
+
+    Raises:
+        UsageError: the target cannot be written (see ``check_output``).
+        OSError: the disk fills up or another system error while writing.
     """
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    # mkstemp makes the file private (0600); give the output the usual umask-based mode.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    target = check_output(target)
+    created = _make_parents(target.parent)
+    remove_stale_parts(target)
+    tmp: Path | None = None
+    fd = -1
     try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        tmp = Path(tmp_name)
+        group = _GROUP.get()
+        if group is not None:
+            group.pending.append((tmp, target))
+        # mkstemp makes the file private (0600); give the output the usual umask-based mode.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         yield tmp
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        if group is not None:
+            tmp = None  # the group renames it with the others
+        else:
+            os.replace(tmp, target)
+            tmp = None
+    except BaseException as err:
+        if isinstance(err, OSError) and err.filename is None:
+            err.filename = str(target)  # a failed write() names no file: say which output
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        for folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         raise
+    finally:
+        if fd >= 0:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def output_group() -> Iterator[None]:
+    """Outputs written inside appear together: renamed in the order they were opened once
+    all are complete; on any failure every temporary of the group is removed and no target
+    is touched."""
+    if _GROUP.get() is not None:  # already inside a group: it is the outer one's
+        yield
+        return
+    group = _Group()
+    token = _GROUP.set(group)
+    try:
+        yield
+    except BaseException:
+        for tmp, _ in group.pending:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        raise
+    finally:
+        _GROUP.reset(token)
+    for i, (tmp, target) in enumerate(group.pending):
+        try:
+            os.replace(tmp, target)
+        except OSError:
+            for rest, _ in group.pending[i:]:
+                with contextlib.suppress(FileNotFoundError):
+                    rest.unlink()
+            raise
+
+
+def os_error_line(err: OSError) -> str:
+    """One line for an environment error: the path and what is wrong with it."""
+    what = err.strerror or str(err)
+    if err.errno == errno.ENOSPC:
+        what = "no space left on the device"
+    where = err.filename if err.filename is not None else ""
+    if err.filename2 is not None:
+        where = f"{where} -> {err.filename2}"
+    return f"{where}: {what}" if where else what

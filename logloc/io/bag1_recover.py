@@ -28,6 +28,8 @@ OP_MSG_DATA = 0x02
 OP_BAG_HEADER = 0x03
 OP_CHUNK = 0x05
 OP_CONNECTION = 0x07
+# Largest record logloc reads (as for MCAP): a longer one is damage, not data.
+MAX_RECORD_BYTES = 1 << 30
 
 
 def _fields(buf: bytes) -> dict[str, bytes]:
@@ -70,12 +72,20 @@ def _file_records(f: Any) -> Iterator[tuple[dict[str, bytes], bytes]]:
         if len(raw) < 4:
             return
         (hlen,) = struct.unpack("<I", raw)
+        if hlen > MAX_RECORD_BYTES:
+            log.warning("%s: record header at offset %d claims %d bytes; reading stops there",
+                        getattr(f, "name", "bag"), f.tell() - 4, hlen)
+            return
         hbuf = f.read(hlen)
         dl = f.read(4)
         if len(hbuf) < hlen or len(dl) < 4:
             return
         header = _fields(hbuf)
         (dlen,) = struct.unpack("<I", dl)
+        if dlen > MAX_RECORD_BYTES:
+            log.warning("%s: record at offset %d claims %d bytes of data; reading stops there",
+                        getattr(f, "name", "bag"), f.tell() - 4, dlen)
+            return
         data = f.read(dlen)
         yield header, data
         if len(data) < dlen:
@@ -125,7 +135,8 @@ class RecoveredBag:
         self._types_ready: set[str] = set()
         self._typestore: Any = get_typestore(Stores.ROS1_NOETIC)
         log.warning(
-            "%s: recording was cut off (no index); recovered %d messages up to the cut", path, count
+            "%s: bag index unreadable (recording cut off or index damaged); recovered %d messages "
+            "by reading it record by record up to the cut", path, count
         )
         if not self._conns:
             raise LogReadError(f"{path}: cut off before any connection was written")

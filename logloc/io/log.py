@@ -189,14 +189,32 @@ def _sniff(path: Path) -> bytes:
 def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
     from ruamel.yaml import YAML  # rosbags' own YAML library, so always installed
 
-    text = (folder / "metadata.yaml").read_text()
+    where = folder / "metadata.yaml"
+    try:
+        text = where.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
+        raise LogReadError(f"{where}: cannot read: {why}", path=where, kind="unreadable") from err
     try:
         meta = YAML(typ="safe").load(text)
     except Exception as err:
-        raise LogReadError(f"{folder}/metadata.yaml: not valid YAML: {err}") from err
-    info = (meta or {}).get("rosbag2_bagfile_information", {})
-    storage = str(info.get("storage_identifier", ""))
-    files = [folder / p for p in info.get("relative_file_paths", [])]
+        raise LogReadError(f"{where}: not valid YAML: {str(err).splitlines()[0] if str(err) else err}",
+                           path=where, kind="bad-metadata") from err
+    info = meta.get("rosbag2_bagfile_information") if isinstance(meta, dict) else None
+    if not isinstance(info, dict):
+        got = type(meta).__name__ if not isinstance(meta, dict) else "a mapping without it"
+        raise LogReadError(f"{where}: not rosbag2 metadata (expected a mapping with "
+                           f"rosbag2_bagfile_information, got {got})", path=where, kind="bad-metadata")
+    storage = str(info.get("storage_identifier", "") or "")
+    rel = info.get("relative_file_paths") or []
+    if not isinstance(rel, list) or not all(isinstance(p, str) for p in rel):
+        raise LogReadError(f"{where}: relative_file_paths is not a list of file names",
+                           path=where, kind="bad-metadata")
+    files = [folder / p for p in rel]
+    missing = [f for f in files if not f.exists()]
+    if missing:
+        raise LogReadError(f"{missing[0]}: storage file listed in {where} is missing",
+                           path=missing[0], kind="missing")
     return storage, files
 
 
@@ -212,7 +230,7 @@ def _open_backends(path: Path) -> list[LogBackend]:
             if storage == "mcap" or (not storage and any(path.glob("*.mcap"))):
                 # rosbags reads only ros2-profile MCAP; the mcap library reads every profile.
                 files = files or sorted(path.glob("*.mcap"))
-                return [McapLog(f) for f in files if f.exists()]
+                return [McapLog(f) for f in files]
             return [BagLog(path)]
         inner = sorted(p for p in path.iterdir() if p.suffix in LOG_SUFFIXES)
         if not inner:
@@ -230,12 +248,15 @@ def _open_backends(path: Path) -> list[LogBackend]:
         try:
             return [BagLog(path)]
         except LogReadError as err:
-            if "index" not in str(err).lower() and "header" not in str(err).lower():
-                raise
-            # No readable index: a recording cut off before rosbag wrote it.
+            # rosbags needs the index a bag gets when recording stops cleanly; a bag with
+            # the right magic whose index cannot be read (cut off, damaged) is read record
+            # by record instead. Only when that finds nothing is the bag unreadable.
             from logloc.io.bag1_recover import RecoveredBag
 
-            return [RecoveredBag(path)]
+            try:
+                return [RecoveredBag(path)]
+            except LogReadError:
+                raise err from None
     if head.startswith(_SQLITE_MAGIC):
         if path.suffix != ".db3":
             raise LogReadError(f"{path}: a rosbag2 sqlite3 file must have the .db3 suffix")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import io
 import json
@@ -602,13 +603,24 @@ class McapLog:
                 self._decoders[channel.id] = dec
                 return dec
             for factory in self._factories:
+                # The decoder libraries print what they dislike in a schema ("Error with:
+                # ...") to stdout or stderr, where `logloc info --json` writes its JSON: keep
+                # it off the terminal and say it once, as a warning naming the topic.
+                said = io.StringIO()
                 try:
-                    dec = factory.decoder_for(channel.message_encoding, schema)
+                    with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+                        dec = factory.decoder_for(channel.message_encoding, schema)
                 except Exception as err:  # a schema the decoder library cannot parse
                     raise LogReadError(
                         f"{self.path}: topic {channel.topic}: cannot parse schema "
-                        f"{schema.name if schema else '?'}: {err}"
+                        f"{schema.name if schema else '?'}: {err}",
+                        path=self.path, kind="bad-schema",
                     ) from err
+                finally:
+                    text = " ".join(said.getvalue().split())
+                    if text:
+                        log.warning("%s: topic %s: the %s decoder said: %s", self.path, channel.topic,
+                                    type(factory).__module__.split(".")[0], text[:300])
                 if dec is not None:
                     break
             if dec is None:

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
-from logloc.io.atomic import atomic_path
+from logloc.io.atomic import atomic_path, output_group
 from logloc.synth.conditions import REFERENCE_CONDITION, parse_condition
 from logloc.synth.render import CAMERA_FRAME, build_scene, camera_info, render_frame
 from logloc.synth.traversal import (
@@ -193,8 +193,10 @@ def generate(
             progress(done, total)
 
     paths = []
-    for spec, path in jobs:
-        logger.info("rendering %s traversal (%s) -> %s", spec.name, spec.condition.name, path)
-        _write_traversal(world, spec, config, path, tick)
-        paths.append(path)
+    # The logs of one world appear together or not at all (a full disk leaves none).
+    with output_group():
+        for spec, path in jobs:
+            logger.info("rendering %s traversal (%s) -> %s", spec.name, spec.condition.name, path)
+            _write_traversal(world, spec, config, path, tick)
+            paths.append(path)
     return paths
