@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -204,6 +205,26 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 # -- fleet runs (logloc.fleet): --executor, --address, --resume, --run-dir ------------------
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _distance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite distance >= 0 (m), got {text}")
+    return value
+
+
 def _add_strict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict", action="store_true",
                    help="fail on the first damaged image instead of skipping and counting it")
@@ -315,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
     _add_strict(p)
     p.set_defaults(func=_cmd_describe)
     _add_fleet_options(p)
@@ -328,8 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--pose-topic", default=None, help="topic giving camera poses")
     src.add_argument("--world-frame", default=None, help="chain /tf from this frame to each image frame")
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
-    p.add_argument("--min-distance", type=float, default=0.0, help="skip frames closer than this (m)")
+    p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
+    p.add_argument("--min-distance", type=_distance, default=0.0, help="skip frames closer than this (m)")
     p.add_argument("--local-features", default="sift", choices=["sift", "none"],
                    help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
@@ -417,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clusters", type=int, default=0, help="k-means classes instead of labels (FGSN)")
     p.add_argument("--init", default=None, help="start from this checkpoint")
     p.add_argument("--camera", default=None, help="camera name, namespace or topic")
-    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.set_defaults(func=_cmd_train_seg)
@@ -427,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
     p.add_argument("--checkpoint", default=None, help="segmentation checkpoint (default: the shipped one)")
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
     p.add_argument("--no-colour", action="store_true", help="write only the class-id channel")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     p.set_defaults(func=_cmd_segment)

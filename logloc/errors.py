@@ -73,7 +73,18 @@ class LogReadError(LoglocError):
 
 
 class ImageDecodeError(LogReadError):
-    """An image message cannot be decoded (unknown encoding, wrong size, bad bytes)."""
+    """An image message cannot be decoded (unknown encoding, wrong size, bad bytes).
+
+    ``reason`` says why in one word (``logloc.io.images.DAMAGE_*``): what a skipped frame is
+    counted under.
+    """
+
+    reason: str | None = None
+
+    def __init__(self, message: str = "", *, path: str | os.PathLike[str] | None = None,
+                 kind: str | None = KIND_CORRUPT, reason: str | None = None) -> None:
+        super().__init__(message, path=path, kind=kind)
+        self.reason = reason
 
 
 class PoseError(LoglocError):

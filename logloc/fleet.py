@@ -52,7 +52,7 @@ from logloc.descriptors import (
 from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, resolve_executor
 from logloc.errors import EXIT_PARTIAL, KIND_EMPTY, LoglocError, LogReadError, UsageError
 from logloc.io.atomic import atomic_path
-from logloc.io.log import NO_POSES, PoseSpec, log_files, open_log
+from logloc.io.log import NO_POSES, PoseSpec, content_fingerprint, log_files, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import pose_line_order, tum_paths
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
@@ -375,11 +375,12 @@ def _run(
                  (plan.segment_ns or 0) / 1e9)
 
     done: dict[int, dict[str, Any]] = {}
+    fingerprints: dict[str, str] = {}
     reports: dict[int, JobReport] = {}
     todo: list[int] = []
     for i, job in enumerate(jobs):
         rec = old_jobs.get(job.key)
-        if rec is not None and _still_valid(rec, job, stats[i]):
+        if rec is not None and _still_valid(rec, job, stats[i], fingerprints):
             done[i] = rec["result"]
             reports[i] = JobReport(Path(job.log), "skipped", segment=job.segment, segments=job.segments)
             manifest["jobs"][job.key] = rec
@@ -400,7 +401,8 @@ def _run(
             reports[i] = JobReport(Path(job.log), "done", segment=job.segment, segments=job.segments)
             manifest["jobs"][job.key] = {
                 "log": job.log, "segment": [job.start_ns, job.end_ns],
-                "input": {**stats[i], "sha256": outcome.result["input_sha256"]},
+                "input": {**stats[i], "sha256": outcome.result["input_sha256"],
+                          "fingerprint": _fingerprint(Path(job.log), fingerprints)},
                 "config_hash": config_hash, "outputs": outcome.result["outputs"],
                 "result": outcome.result, "status": "done",
             }
@@ -446,12 +448,24 @@ def _fail_empty_logs(kind: str, jobs: Sequence[Job], done: dict[int, dict[str, A
                                    error_kind=KIND_EMPTY)
 
 
-def _still_valid(rec: dict[str, Any], job: Job, stat: dict[str, Any]) -> bool:
+def _fingerprint(path: Path, cache: dict[str, str]) -> str:
+    """logloc.io.log.content_fingerprint, once per log of a run (its segments share it)."""
+    key = str(path)
+    if key not in cache:
+        cache[key] = content_fingerprint(path)
+    return cache[key]
+
+
+def _still_valid(rec: dict[str, Any], job: Job, stat: dict[str, Any], fingerprints: dict[str, str]) -> bool:
     """A recorded job counts as done when its input is unchanged and its parts are intact."""
     if rec.get("status") != "done" or not stat:
         return False
     recorded = rec.get("input", {})
     if any(recorded.get(k) != v for k, v in stat.items()):
+        return False
+    # Size and mtime can survive a rewrite: the content must match too (CRCs where the log
+    # has them, else its bytes).
+    if recorded.get("fingerprint") != _fingerprint(Path(job.log), fingerprints):
         return False
     outputs: dict[str, str] = rec.get("outputs", {})
     if str(job.part) not in outputs:

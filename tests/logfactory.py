@@ -160,10 +160,11 @@ def ros_messages(spec: LogSpec, ros1: bool) -> list[tuple[str, str, int, Any]]:
     return out
 
 
-def _write_mcap_ros(path: Path, spec: LogSpec, ros1: bool, chunk_size: int = 64 * 1024) -> None:
+def _write_mcap_ros(path: Path, spec: LogSpec, ros1: bool, chunk_size: int = 64 * 1024,
+                    compression: CompressionType = CompressionType.ZSTD) -> None:
     ts = TS1 if ros1 else TS2
     with path.open("wb") as f:
-        w = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w = Writer(f, chunk_size=chunk_size, compression=compression)
         w.start(profile="ros1" if ros1 else "ros2", library="logloc-tests")
         channels: dict[str, int] = {}
         for topic, typ, log_time, msg in ros_messages(spec, ros1):

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, Self
 
-from logloc.errors import LoglocError
+from logloc.errors import KIND_NOT_FOUND, LoglocError
 
 # setup(payload) -> context, run once per worker (e.g. rebuild a descriptor model from bytes);
 # task(context, job) -> result, run once per job. Both must be importable module-level
@@ -47,6 +47,12 @@ def run_guarded(task: TaskFn, context: Any, index: int, job: Any) -> Outcome:
     except LoglocError as err:
         return Outcome(index, error=str(err), error_type=type(err).__name__, bad_input=True,
                        error_path=str(err.path) if err.path is not None else None, error_kind=err.kind)
+    except OSError as err:
+        if err.filename is not None:  # a file of that job cannot be read or written: bad input
+            return Outcome(index, error=f"{err.filename}: {err.strerror or err}", error_type=type(err).__name__,
+                           bad_input=True, error_path=str(err.filename), error_kind=KIND_NOT_FOUND)
+        return Outcome(index, error=f"{type(err).__name__}: {err}", error_type=type(err).__name__,
+                       traceback=traceback.format_exc())
     except Exception as err:
         return Outcome(
             index, error=f"{type(err).__name__}: {err}", error_type=type(err).__name__,

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.errors import ImageDecodeError, UsageError
+from logloc.errors import KIND_UNSUPPORTED, ImageDecodeError, UsageError
 from logloc.io._msg import (
     COMPRESSED_IMAGE,
     FOXGLOVE_COMPRESSED_IMAGE,
@@ -150,7 +150,7 @@ def _encoding(encoding: str) -> _Encoding:
     if enc is None:
         raise ImageDecodeError(
             f"unsupported raw image encoding {encoding!r}; supported: {', '.join(RAW_ENCODINGS)}",
-            kind=DAMAGE_UNSUPPORTED,
+            kind=KIND_UNSUPPORTED, reason=DAMAGE_UNSUPPORTED,
         )
     return enc
 
@@ -161,7 +161,7 @@ def _byte_view(data: Any) -> NDArray[np.uint8]:
         return data
     if not isinstance(data, (bytes, memoryview)):
         if data is None:
-            raise ImageDecodeError("image message has no data field", kind=DAMAGE_EMPTY)
+            raise ImageDecodeError("image message has no data field", reason=DAMAGE_EMPTY)
         data = as_bytes(data)
     try:
         return np.frombuffer(data, dtype=np.uint8)
@@ -199,22 +199,22 @@ def decode_raw(
     row_bytes = width * enc.bytes_per_pixel
     what = f"{enc.name} image {width}x{height} (step {step}, {flat.size} bytes)"
     if width <= 0 or height <= 0:
-        raise ImageDecodeError(f"{what}: width and height must be positive", kind=DAMAGE_SIZE)
+        raise ImageDecodeError(f"{what}: width and height must be positive", reason=DAMAGE_SIZE)
     if width * height > MAX_IMAGE_PIXELS:
         raise ImageDecodeError(f"{what}: larger than the {MAX_IMAGE_PIXELS} pixels logloc decodes",
-                               kind=DAMAGE_TOO_LARGE)
+                               reason=DAMAGE_TOO_LARGE)
     if step == 0:
         step = row_bytes
     if step < row_bytes:
         raise ImageDecodeError(
             f"{what}: step is smaller than width x {enc.bytes_per_pixel} bytes = {row_bytes}",
-            kind=DAMAGE_SIZE,
+            reason=DAMAGE_SIZE,
         )
     needed = step * (height - 1) + row_bytes
     if flat.size < needed:
-        raise ImageDecodeError(f"{what}: data too short, need at least {needed} bytes", kind=DAMAGE_SIZE)
+        raise ImageDecodeError(f"{what}: data too short, need at least {needed} bytes", reason=DAMAGE_SIZE)
     if enc.kind == "yuv" and width % 2:
-        raise ImageDecodeError(f"{what}: 4:2:2 images need an even width", kind=DAMAGE_SIZE)
+        raise ImageDecodeError(f"{what}: 4:2:2 images need an even width", reason=DAMAGE_SIZE)
 
     if flat.size >= step * height:
         rows = flat[: step * height].reshape(height, step)[:, :row_bytes]
@@ -388,7 +388,7 @@ _NATIVE_STDERR = _NativeStderr()
 
 def _imdecode(flat: NDArray[np.uint8], flags: int, fmt: str) -> NDArray[Any]:
     if flat.size == 0:
-        raise ImageDecodeError(f"compressed image (format {fmt!r}) has no data", kind=DAMAGE_EMPTY)
+        raise ImageDecodeError(f"compressed image (format {fmt!r}) has no data", reason=DAMAGE_EMPTY)
     kind = _sniff(flat)
     parser = _SIZE_PARSERS.get(kind)
     size = parser(flat[:_SIZE_PROBE].tobytes()) if parser is not None else None
@@ -396,7 +396,7 @@ def _imdecode(flat: NDArray[np.uint8], flags: int, fmt: str) -> NDArray[Any]:
         raise ImageDecodeError(
             f"compressed image (format {fmt!r}) claims {size[0]}x{size[1]} pixels, more than "
             f"the {MAX_IMAGE_PIXELS} logloc decodes",
-            kind=DAMAGE_TOO_LARGE,
+            reason=DAMAGE_TOO_LARGE,
         )
     warnings: list[str] = []
     try:
@@ -412,12 +412,12 @@ def _imdecode(flat: NDArray[np.uint8], flags: int, fmt: str) -> NDArray[Any]:
         raise ImageDecodeError(
             f"cannot decode compressed image (format {fmt!r}, {flat.size} bytes, "
             f"starting {flat[:8].tobytes().hex()})",
-            kind=DAMAGE_UNDECODABLE,
+            reason=DAMAGE_UNDECODABLE,
         )
     if warnings:
         raise ImageDecodeError(
             f"damaged compressed image (format {fmt!r}, {flat.size} bytes): {warnings[0]}",
-            kind=DAMAGE_CORRUPT,
+            reason=DAMAGE_CORRUPT,
         )
     return np.asarray(img)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import heapq
 import logging
 import math
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from logloc.errors import (
+    KIND_CORRUPT,
     KIND_EMPTY,
     KIND_NOT_A_LOG,
     KIND_NOT_FOUND,
@@ -194,27 +196,27 @@ def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
         text = where.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
-        raise LogReadError(f"{where}: cannot read: {why}", path=where, kind="unreadable") from err
+        raise LogReadError(f"{where}: cannot read: {why}", path=where, kind=KIND_NOT_FOUND) from err
     try:
         meta = YAML(typ="safe").load(text)
     except Exception as err:
         raise LogReadError(f"{where}: not valid YAML: {str(err).splitlines()[0] if str(err) else err}",
-                           path=where, kind="bad-metadata") from err
+                           path=where, kind=KIND_CORRUPT) from err
     info = meta.get("rosbag2_bagfile_information") if isinstance(meta, dict) else None
     if not isinstance(info, dict):
         got = type(meta).__name__ if not isinstance(meta, dict) else "a mapping without it"
         raise LogReadError(f"{where}: not rosbag2 metadata (expected a mapping with "
-                           f"rosbag2_bagfile_information, got {got})", path=where, kind="bad-metadata")
+                           f"rosbag2_bagfile_information, got {got})", path=where, kind=KIND_CORRUPT)
     storage = str(info.get("storage_identifier", "") or "")
     rel = info.get("relative_file_paths") or []
     if not isinstance(rel, list) or not all(isinstance(p, str) for p in rel):
         raise LogReadError(f"{where}: relative_file_paths is not a list of file names",
-                           path=where, kind="bad-metadata")
+                           path=where, kind=KIND_CORRUPT)
     files = [folder / p for p in rel]
     missing = [f for f in files if not f.exists()]
     if missing:
         raise LogReadError(f"{missing[0]}: storage file listed in {where} is missing",
-                           path=missing[0], kind="missing")
+                           path=missing[0], kind=KIND_NOT_FOUND)
     return storage, files
 
 
@@ -523,14 +525,16 @@ class Log:
         start_ns, end_ns = select.start_ns, select.end_ns
 
         def damaged(cam: CameraStream, raw: RawMessage, index: int, stamp: int | None, err: LogReadError) -> None:
-            kind = err.kind or ("message" if not isinstance(err, ImageDecodeError) else "undecodable")
+            reason = (err.reason or "undecodable") if isinstance(err, ImageDecodeError) else "message"
             where = f"{raw.source}: topic {raw.topic}: image {index}" + (f" (stamp {stamp} ns)" if stamp else "")
+            if strict and isinstance(err, ImageDecodeError):
+                raise ImageDecodeError(f"{where}: {err}", path=raw.source, kind=err.kind, reason=reason) from err
             if strict:
-                raise type(err)(f"{where}: {err}", path=raw.source, kind=kind) from err
+                raise LogReadError(f"{where}: {err}", path=raw.source, kind=err.kind) from err
             counts = stats.cameras[cam.name].damaged
-            if kind not in counts:
+            if reason not in counts:
                 log.warning("%s: %s; skipping it and counting such frames", where, err)
-            counts[kind] = counts.get(kind, 0) + 1
+            counts[reason] = counts.get(reason, 0) + 1
 
         def accept(cam: CameraStream, raw: RawMessage) -> ImageFrame | None:
             st = stats.cameras[cam.name]
@@ -708,6 +712,28 @@ _resolver_cache: dict[tuple[Any, ...], _PoseResolver] = {}
 def log_files(path: Path) -> list[Path]:
     """The files a log consists of: itself, or every file of a folder (rosbag2), sorted."""
     return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+
+
+def content_fingerprint(path: Path) -> str:
+    """A digest that changes when a log's content does, cheap where the format allows.
+
+    An indexed MCAP file: its data section CRC (from the data end record) or else every
+    chunk's CRC, plus its summary section, read in a few small reads. Otherwise (ROS 1
+    bags, rosbag2 sqlite3, MCAP files without CRCs): the sha256 of every byte. Used to
+    tell a log rewritten with its size and mtime kept from the one a part was made from.
+    """
+    from logloc.io.mcap_reader import mcap_fingerprint
+
+    h = hashlib.sha256()
+    for f in log_files(path):
+        fast = mcap_fingerprint(f) if f.suffix == ".mcap" else None
+        if fast is not None:
+            h.update(b"mcap-crc:" + fast)
+            continue
+        with f.open("rb") as stream:
+            while block := stream.read(1 << 20):
+                h.update(block)
+    return h.hexdigest()
 
 
 def _file_stamps(paths: Sequence[str | Path]) -> tuple[tuple[str, int, int], ...] | None:

@@ -23,7 +23,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, ChunkIndex, Message, Metadata, Schema
 from mcap.summary import Summary
 
-from logloc.errors import LogReadError
+from logloc.errors import KIND_CORRUPT, KIND_NOT_A_LOG, KIND_NOT_FOUND, KIND_TRUNCATED, LogReadError
 from logloc.io import _cdr
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
@@ -195,9 +195,9 @@ class McapLog:
                 f.seek(max(0, self._size - len(MCAP_MAGIC)))
                 tail = f.read(len(MCAP_MAGIC))
         except OSError as err:
-            raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind="unreadable") from err
+            raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind=KIND_NOT_FOUND) from err
         if head != MCAP_MAGIC:
-            raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)", path=path, kind="not-mcap")
+            raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)", path=path, kind=KIND_NOT_A_LOG)
         self._factories = _decoder_factories()
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._summary: Summary | None = None
@@ -588,7 +588,7 @@ class McapLog:
             )
         if self.truncated and not self._channels:
             raise LogReadError(f"{self.path}: cut off before any channel was written",
-                               path=self.path, kind="no-channels")
+                               path=self.path, kind=KIND_TRUNCATED)
 
     def _decoder(self, channel: Channel) -> Callable[[bytes], Any]:
         dec = self._decoders.get(channel.id)
@@ -614,7 +614,7 @@ class McapLog:
                     raise LogReadError(
                         f"{self.path}: topic {channel.topic}: cannot parse schema "
                         f"{schema.name if schema else '?'}: {err}",
-                        path=self.path, kind="bad-schema",
+                        path=self.path, kind=KIND_CORRUPT,
                     ) from err
                 finally:
                     text = " ".join(said.getvalue().split())
@@ -673,3 +673,44 @@ def _describe(err: BaseException) -> str:
     if "crc" in text.lower():
         return f"a chunk fails its CRC ({text})"
     return text
+
+
+def mcap_fingerprint(path: Path) -> bytes | None:
+    """CRC-based content digest of a complete, indexed MCAP file (see
+    logloc.io.log.content_fingerprint); None when the file does not carry the CRCs."""
+    try:
+        with path.open("rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            footer_len = 1 + 8 + 20
+            if size < 2 * len(MCAP_MAGIC) + footer_len:
+                return None
+            f.seek(size - len(MCAP_MAGIC) - footer_len)
+            footer = f.read(footer_len + len(MCAP_MAGIC))
+            if footer[0] != _OP_FOOTER or footer[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+                return None
+            summary_start, _, summary_crc = struct.unpack_from("<QQI", footer, 9)
+            if not summary_start or not summary_crc or summary_start > size:
+                return None
+            f.seek(summary_start)
+            summary = f.read(size - summary_start)
+            f.seek(0)
+            summary_obj = SeekingReader(f).get_summary()
+            # The data end record sits just before the summary: opcode, length 4, crc.
+            f.seek(summary_start - 13)
+            data_end = f.read(13)
+            if len(data_end) == 13 and data_end[0] == _OP_DATA_END:
+                (data_crc,) = struct.unpack_from("<I", data_end, 9)
+                if data_crc:
+                    return b"data:" + data_crc.to_bytes(4, "little") + summary
+            if summary_obj is None or not summary_obj.chunk_indexes:
+                return None
+            crcs = []
+            for ci in summary_obj.chunk_indexes:
+                f.seek(ci.chunk_start_offset + 9 + 24)
+                (crc,) = struct.unpack("<I", f.read(4))
+                if not crc:
+                    return None  # a chunk without its CRC: only the bytes tell
+                crcs.append(crc.to_bytes(4, "little"))
+            return b"chunks:" + b"".join(crcs) + summary
+    except _SUMMARY_DAMAGE:
+        return None
