@@ -6,7 +6,7 @@ import hashlib
 import heapq
 import logging
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -806,10 +806,21 @@ class _PoseResolver:
         self.world_frame_of_topic: dict[str, str] = {}
         self.tf = TfBuffer()
         edges: dict[tuple[str, str], list[tuple[bool, PoseSample]]] = defaultdict(list)
+        # Unusable samples (zero or non-finite quaternions, messages that do not decode) are
+        # counted per file and topic and reported in one line each, not one per sample.
+        dropped: dict[tuple[str, str], Counter[str]] = defaultdict(Counter)
+        undecodable: Counter[tuple[str, str]] = Counter()
         for raw in log_._merged(read):
             static = is_static_tf_topic(raw.topic)
             is_tf = raw.topic in tf_topics and raw.topic not in wanted_pose_topics
-            for sample in pose_samples(raw.canonical_type, raw.decoded):
+            try:
+                msg = raw.decoded
+            except LogReadError as err:
+                if not undecodable[(raw.source, raw.topic)]:
+                    log.debug("%s", err)
+                undecodable[(raw.source, raw.topic)] += 1
+                continue
+            for sample in pose_samples(raw.canonical_type, msg, dropped[(raw.source, raw.topic)]):
                 if is_tf:
                     edges[(sample.parent_frame, sample.child_frame)].append((static, sample))
                 else:
@@ -818,6 +829,13 @@ class _PoseResolver:
                         self.body_frame.setdefault(raw.topic, sample.child_frame)
                     if sample.parent_frame:
                         self.world_frame_of_topic.setdefault(raw.topic, sample.parent_frame)
+        for (source, topic), counts in sorted(dropped.items()):
+            if counts:
+                log.warning("%s: topic %s: %d pose samples dropped (zero or non-finite values; %s)",
+                            source, topic, sum(counts.values()),
+                            ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())))
+        for (source, topic), n in sorted(undecodable.items()):
+            log.warning("%s: topic %s: %d pose messages do not decode; skipped", source, topic, n)
         for samples in edges.values():
             # Foxglove logs have no /tf_static: an edge sent once is taken as static.
             single = len(samples) == 1

@@ -23,7 +23,14 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, ChunkIndex, Message, Metadata, Schema
 from mcap.summary import Summary
 
-from logloc.errors import KIND_CORRUPT, KIND_NOT_A_LOG, KIND_NOT_FOUND, KIND_TRUNCATED, LogReadError
+from logloc.errors import (
+    KIND_CORRUPT,
+    KIND_NOT_A_LOG,
+    KIND_NOT_FOUND,
+    KIND_TRUNCATED,
+    KIND_UNSUPPORTED,
+    LogReadError,
+)
 from logloc.io import _cdr
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
@@ -200,6 +207,7 @@ class McapLog:
             raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)", path=path, kind=KIND_NOT_A_LOG)
         self._factories = _decoder_factories()
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self._decoder_errors: dict[int, LogReadError] = {}
         self._summary: Summary | None = None
         self._scan: dict[int, list[int]] | None = None  # channel id -> [count, start, end]
         self._channels: dict[int, Channel] = {}
@@ -593,44 +601,55 @@ class McapLog:
     def _decoder(self, channel: Channel) -> Callable[[bytes], Any]:
         dec = self._decoders.get(channel.id)
         if dec is None:
-            schema = self._schemas.get(channel.schema_id)
-            if (
-                channel.message_encoding == "cdr"
-                and schema is not None
-                and schema.name in _FAST_CDR
-            ):
-                dec = _FAST_CDR[schema.name]
-                self._decoders[channel.id] = dec
-                return dec
-            for factory in self._factories:
-                # The decoder libraries print what they dislike in a schema ("Error with:
-                # ...") to stdout or stderr, where `logloc info --json` writes its JSON: keep
-                # it off the terminal and say it once, as a warning naming the topic.
-                said = io.StringIO()
-                try:
-                    with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-                        dec = factory.decoder_for(channel.message_encoding, schema)
-                except Exception as err:  # a schema the decoder library cannot parse
-                    raise LogReadError(
-                        f"{self.path}: topic {channel.topic}: cannot parse schema "
-                        f"{schema.name if schema else '?'}: {err}",
-                        path=self.path, kind=KIND_CORRUPT,
-                    ) from err
-                finally:
-                    text = " ".join(said.getvalue().split())
-                    if text:
-                        log.warning("%s: topic %s: the %s decoder said: %s", self.path, channel.topic,
-                                    type(factory).__module__.split(".")[0], text[:300])
-                if dec is not None:
-                    break
-            if dec is None:
-                enc = channel.message_encoding
-                sname = f"{schema.name} ({schema.encoding})" if schema else "no schema"
-                raise LogReadError(
-                    f"{self.path}: topic {channel.topic}: no decoder for message encoding "
-                    f"'{enc}' with {sname}"
-                )
+            failed = self._decoder_errors.get(channel.id)
+            if failed is not None:  # the schema was tried once; every message says the same
+                raise LogReadError(failed.message, path=failed.path, kind=failed.kind)
+            try:
+                dec = self._make_decoder(channel)
+            except LogReadError as err:
+                self._decoder_errors[channel.id] = err
+                raise
             self._decoders[channel.id] = dec
+        return dec
+
+    def _make_decoder(self, channel: Channel) -> Callable[[bytes], Any]:
+        schema = self._schemas.get(channel.schema_id)
+        if (
+            channel.message_encoding == "cdr"
+            and schema is not None
+            and schema.name in _FAST_CDR
+        ):
+            return _FAST_CDR[schema.name]
+        dec: Callable[[bytes], Any] | None = None
+        for factory in self._factories:
+            # The decoder libraries print what they dislike in a schema ("Error with:
+            # ...") to stdout or stderr, where `logloc info --json` writes its JSON: keep
+            # it off the terminal and say it once, as a warning naming the topic.
+            said = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+                    dec = factory.decoder_for(channel.message_encoding, schema)
+            except Exception as err:  # a schema the decoder library cannot parse
+                raise LogReadError(
+                    f"{self.path}: topic {channel.topic}: cannot parse schema "
+                    f"{schema.name if schema else '?'}: {err}",
+                    path=self.path, kind=KIND_CORRUPT,
+                ) from err
+            finally:
+                text = " ".join(said.getvalue().split())
+                if text:
+                    self._warn_once(f"said{channel.id}", "%s: topic %s: the %s decoder said: %s",
+                                    self.path, channel.topic, type(factory).__module__.split(".")[0],
+                                    text[:300])
+            if dec is not None:
+                break
+        if dec is None:
+            enc = channel.message_encoding
+            sname = f"{schema.name} ({schema.encoding})" if schema else "no schema"
+            raise LogReadError(
+                f"{self.path}: topic {channel.topic}: no decoder for message encoding "
+                f"'{enc}' with {sname}", path=self.path, kind=KIND_UNSUPPORTED,
+            )
         return dec
 
     def messages(

@@ -29,7 +29,10 @@ class Run:
 def run_cli(capfd: pytest.CaptureFixture[str], *argv: str | Path) -> Run:
     """Run ``logloc -q ARGV`` in process; both Python and C-level output are captured."""
     capfd.readouterr()
-    code = main(["-q", *map(str, argv)])
+    try:
+        code = main(["-q", *map(str, argv)])
+    except SystemExit as exit_:  # argparse's usage errors
+        code = int(exit_.code or 0)
     out, err = capfd.readouterr()
     assert "Traceback" not in err, err
     return Run(code, out, err)
@@ -91,3 +94,24 @@ def mcap_chunks(path: Path) -> list[tuple[int, int]]:
         summary = SeekingReader(f).get_summary()
     assert summary is not None
     return [(c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes]
+
+
+def write_ros2_mcap(path: Path, messages: list[tuple[str, str, int, object]]) -> Path:
+    """(topic, type, log_time_ns, rosbags message) written as ROS 2 MCAP by mcap's Writer."""
+    from mcap.writer import Writer
+
+    from tests.logfactory import TS2
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="logloc-tests")
+        channels: dict[str, int] = {}
+        for topic, typ, log_time, msg in messages:
+            if topic not in channels:
+                sid = w.register_schema(name=typ, encoding="ros2msg",
+                                        data=TS2.generate_msgdef(typ, ros_version=2)[0].encode())
+                channels[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+            w.add_message(channels[topic], log_time=log_time, data=bytes(TS2.serialize_cdr(msg, typ)),
+                          publish_time=log_time)
+        w.finish()
+    return path

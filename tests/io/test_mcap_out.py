@@ -301,7 +301,7 @@ def test_exception_inside_leaves_no_output_and_no_temp_file(tmp_path: Path) -> N
 
     with pytest.raises(RuntimeError, match="boom"):
         write_then_fail()
-    assert list(path.parent.iterdir()) == []
+    assert not path.parent.exists()  # neither the file, a temporary, nor the folder made for it
 
 
 def test_failed_run_leaves_existing_output_untouched(tmp_path: Path) -> None:
