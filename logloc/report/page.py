@@ -222,28 +222,63 @@ def _num(v: float | None, digits: int) -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
 
 
-def table_html(table: pl.DataFrame) -> str:
-    """The per-condition table: the three thresholds (benchmark style), recall@N, medians."""
-    data = to_json(table)
-    thresholds = [(float(m), float(d)) for m, d in data["thresholds"]]
-    rows = data["groups"]
-    recall_cols = [c for c in table.columns if c.startswith("recall@")]
-    has_recall = any(r.get(c) is not None for r in rows for c in recall_cols)
-    head = ["condition", "queries", "localized", *(f"{m:g} m, {d:g}° %" for m, d in thresholds)]
-    if has_recall:
-        head += [c.replace("recall@", "R@") + " %" for c in recall_cols]
+def _columns(tables: Sequence[pl.DataFrame]) -> tuple[list[tuple[float, float]], list[str], list[str]]:
+    """Thresholds, the recall columns worth showing (some run has them) and the header cells."""
+    thresholds = [(float(m), float(d)) for m, d in to_json(tables[0])["thresholds"]]
+    recall_cols = [c for c in tables[0].columns if c.startswith("recall@")]
+    has_recall = any(v is not None for t in tables for c in recall_cols if c in t.columns for v in t[c])
+    shown_recall = recall_cols if has_recall else []
+    head = ["queries", "localized", *(f"{m:g} m, {d:g}° %" for m, d in thresholds)]
+    head += [c.replace("recall@", "R@") + " %" for c in shown_recall]
     head += ["median m", "median °"]
-    parts = ['<table class="eval">', "<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead>", "<tbody>"]
-    for r in rows:
-        cls = ' class="all"' if r.get("condition") == ALL else ""
-        cells = [_e(r.get("condition")), str(r["queries"]), str(r["localized"])]
-        cells += [_pct(r[threshold_column(m, d)]) for m, d in thresholds]
-        if has_recall:
-            cells += [_pct(r.get(c)) for c in recall_cols]
-        cells += [_num(r.get("median_pos_err_m"), 2), _num(r.get("median_rot_err_deg"), 1)]
-        parts.append(f"<tr{cls}>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    parts.append("</tbody></table>")
+    return thresholds, shown_recall, head
+
+
+def _number_cells(r: dict[str, Any], thresholds: Sequence[tuple[float, float]], recall_cols: Sequence[str]) -> list[str]:
+    cells = [str(r["queries"]), str(r["localized"])]
+    cells += [_pct(r.get(threshold_column(m, d))) for m, d in thresholds]
+    cells += [_pct(r.get(c)) for c in recall_cols]
+    cells += [_num(r.get("median_pos_err_m"), 2), _num(r.get("median_rot_err_deg"), 1)]
+    return cells
+
+
+def _table(head: Sequence[str], rows: Sequence[tuple[str, Sequence[str]]]) -> str:
+    """A table in a box of its own width that scrolls rather than spill over its neighbours."""
+    parts = ['<div class="table-box"><table class="eval">',
+             "<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead>", "<tbody>"]
+    for cls, cells in rows:
+        attr = f' class="{cls}"' if cls else ""
+        parts.append(f"<tr{attr}>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    parts.append("</tbody></table></div>")
     return "\n".join(parts)
+
+
+def table_html(table: pl.DataFrame, group: str = "condition") -> str:
+    """One run's table per ``group`` (condition or log): thresholds (benchmark style), recall@N, medians."""
+    thresholds, recall_cols, head = _columns([table])
+    rows = []
+    for r in to_json(table)["groups"]:
+        cells = [_e(r.get(group)), *_number_cells(r, thresholds, recall_cols)]
+        rows.append(("all" if r.get(group) == ALL else "", cells))
+    return _table([group, *head], rows)
+
+
+def comparison_table_html(runs: Sequence[RunData], group: str = "condition", tables: Sequence[pl.DataFrame] | None = None) -> str:
+    """Several runs in one table: per ``group`` value, one row per run (a run column), so the
+    runs' numbers sit one under the other and the table stays as narrow as one run's."""
+    tables = list(tables) if tables is not None else [r.table for r in runs]
+    thresholds, recall_cols, head = _columns(tables)
+    per_run = [{r.get(group): r for r in to_json(t)["groups"]} for t in tables]
+    values = [v for v in dict.fromkeys(v for g in per_run for v in g) if v != ALL]
+    rows = []
+    for v in [*values, ALL]:
+        for i, (run, groups) in enumerate(zip(runs, per_run, strict=True)):
+            r = groups.get(v)
+            if r is None:
+                continue
+            cls = " ".join(c for c in ("all" if v == ALL else "", "first" if i == 0 else "") if c)
+            rows.append((cls, [_e(v) if i == 0 else "", _e(run.label), *_number_cells(r, thresholds, recall_cols)]))
+    return _table([group, "run", *head], rows)
 
 
 def _img(f: FigureFile) -> str:
@@ -259,14 +294,19 @@ h1 { font-size: 1.5em; margin-bottom: 0.2em; }
 h2 { font-size: 1.2em; border-bottom: 1px solid #ccc; margin-top: 1.6em; }
 h3 { font-size: 1.05em; margin: 0.4em 0; }
 .meta { color: #555; font-size: 0.9em; }
-.meta code, .run code { font-size: 0.95em; }
-.runs { display: grid; gap: 1.2em; grid-template-columns: repeat(var(--runs), minmax(0, 1fr)); }
-img.figure { max-width: 100%; height: auto; border: 1px solid #ddd; }
-table.eval { border-collapse: collapse; font-size: 0.9em; margin: 0.5em 0 1em 0; }
-table.eval th, table.eval td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
-table.eval th { white-space: nowrap; background: #fafafa; }
-table.eval th:first-child, table.eval td:first-child { text-align: left; }
+code { font-size: 0.95em; overflow-wrap: anywhere; }
+.figs { display: grid; gap: 1.2em; grid-template-columns: repeat(auto-fit, minmax(min(100%, 560px), 1fr)); }
+.figs > section { min-width: 0; }
+img.figure { display: block; max-width: 100%; height: auto; border: 1px solid #ddd; }
+.table-box { max-width: 100%; overflow-x: auto; margin: 0.5em 0 1em 0; }
+table.eval { border-collapse: collapse; font-size: 0.9em; }
+table.eval th, table.eval td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; white-space: nowrap; }
+table.eval th { background: #fafafa; }
+table.eval th:first-child, table.eval td:first-child,
+table.eval td:nth-child(2) { text-align: left; }
+table.eval tr.first td { border-top: 2px solid #999; }
 table.eval tr.all td { font-weight: bold; background: #f4f4f4; }
+ul.runs { margin: 0.3em 0; padding-left: 1.2em; }
 .notes { color: #555; font-size: 0.85em; margin-top: 2em; }
 """
 
@@ -293,35 +333,31 @@ def render_page(
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{_e(title)}</title>",
         f"<style>{_CSS}</style>",
-        f'</head><body style="--runs: {n}">',
+        f'</head><body data-runs="{n}">',
         f"<h1>{_e(title)}</h1>",
         '<p class="meta">',
         f"map <code>{_e(mp.path)}</code> ({_e(mp.method_id)}, {mp.size} images; images from {sources})<br>",
         f"queries: {logs} — conditions {_e(', '.join(conditions))}, {len(runs[0].records)} images<br>",
         f"written by logloc {_e(__version__)} on {when}",
         "</p>",
-        "<h2>Results per condition</h2>",
-        '<div class="runs">',
+        '<ul class="runs meta">',
     ]
-    for run, f in zip(runs, figs, strict=True):
+    for run in runs:
         loc = ", ".join(f"<code>{_e(p)}</code>" for p in run.localized) or "none (no recall@N)"
-        out += [
-            '<section class="run">',
-            f"<h3>{_e(run.label)}</h3>",
-            f'<p class="meta">poses <code>{_e(run.poses_path)}</code>; localized log {loc}</p>',
-            table_html(run.table),
-            _img(f.curves),
-            "</section>",
-        ]
-    out += ["</div>", "<h2>Where on the route</h2>", '<div class="runs">']
-    out += [f"<section>{_img(f.trajectory)}</section>" for f in figs]
-    out += ["</div>", "<h2>Worst failures</h2>", '<div class="runs">']
+        out.append(f"<li><b>{_e(run.label)}</b>: poses <code>{_e(run.poses_path)}</code>; localized log {loc}</li>")
+    out += ["</ul>", "<h2>Results per condition</h2>"]
+    out.append(table_html(runs[0].table) if n == 1 else comparison_table_html(runs))
+    out += ["<h2>Cumulative position error</h2>", '<div class="figs">']
+    out += [f"<section><h3>{_e(f.label)}</h3>{_img(f.curves)}</section>" for f in figs]
+    out += ["</div>", "<h2>Where on the route</h2>", '<div class="figs">']
+    out += [f"<section><h3>{_e(f.label)}</h3>{_img(f.trajectory)}</section>" for f in figs]
+    out += ["</div>", "<h2>Worst failures</h2>", '<div class="figs">']
     for f in figs:
         caption = (
             f"the {f.shown} worst of {f.failed} queries outside the loosest threshold"
             if f.failed else "every query is within the loosest threshold"
         )
-        out.append(f'<section><p class="meta">{_e(f.label)}: {_e(caption)}</p>{_img(f.failures)}</section>')
+        out.append(f'<section><h3>{_e(f.label)}</h3><p class="meta">{_e(caption)}</p>{_img(f.failures)}</section>')
     out += [
         "</div>",
         '<p class="notes">Shares are of all query images with a ground-truth pose; one missing '

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from logloc.report import ReportSummary
+from tests.report.browser import chromium
 
 # Written into a copy of the page: after load, lists each image's load state and size.
 _PROBE = """<script>
@@ -25,17 +26,9 @@ window.addEventListener("load", () => {
 </script>"""
 
 
-def _chromium() -> str:
-    for name in ("chromium", "chromium-browser"):
-        found = shutil.which(name)
-        if found:
-            return found
-    pytest.skip("chromium is not installed (Debian package 'chromium')")
-
-
 @pytest.mark.slow
 def test_every_figure_renders_in_headless_chromium(report: ReportSummary, tmp_path: Path) -> None:
-    browser = _chromium()
+    browser = chromium()
     folder = tmp_path / "rep"
     shutil.copytree(report.folder, folder)
     page = (folder / "index.html").read_text()

@@ -50,8 +50,8 @@ def test_several_runs_side_by_side(run: Run, tmp_path: Path) -> None:
     )
     page = summary.path.read_text()
     assert summary.runs == ["full", "half <b>"]
-    assert len(_srcs(page)) == 6 and page.count('<table class="eval">') == 2
-    assert "--runs: 2" in page
+    assert len(_srcs(page)) == 6 and page.count('<table class="eval">') == 1
+    assert "<td>half &lt;b&gt;</td>" in page  # one combined table, a row per run
     assert "half &lt;b&gt;" in page and "half <b>" not in page  # labels are escaped
     groups = [r["evaluation"]["groups"][-1] for r in json.loads((out / "report.json").read_text())["runs"]]
     assert groups[0]["localized"] == 12 and groups[1]["localized"] == 6
