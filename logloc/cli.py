@@ -363,7 +363,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", required=True)
     p.add_argument("-o", "--output", required=True, help="output MCAP with pose and localization channels")
     p.add_argument("--poses", required=True, help="pose file to write")
-    p.add_argument("--pose-format", default="vl", choices=["vl", "tum"])
+    p.add_argument("--pose-format", default="vl", choices=["vl", "tum", "kapture"],
+                   help="vl (benchmark lines, default), tum (evo), kapture (--poses names a folder)")
     p.add_argument("--top-k", type=int, default=DEFAULT_TOP_K,
                    help=f"map matches kept per query (default {DEFAULT_TOP_K}, as in the Python API)")
     p.add_argument("--method", default=None, help="check the map was built with this method")

@@ -25,6 +25,7 @@ from logloc.io.atomic import check_output, output_group
 from logloc.io.log import NO_POSES, FrameFilter, Log, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
+from logloc.io.posefile import FORMATS as POSE_FORMATS
 from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
 from logloc.io.topics import logloc_topic
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
@@ -56,7 +57,7 @@ from logloc.refine.store import (
     encode_local_features,
     encode_point_cloud,
 )
-from logloc.types import ImageFrame
+from logloc.types import CameraInfo, ImageFrame
 
 log = logging.getLogger(__name__)
 
@@ -425,8 +426,8 @@ def localize(
     """
     if top_k < 1:
         raise UsageError(f"--top-k must be >= 1, got {top_k}")
-    if pose_format not in ("vl", "tum"):
-        raise UsageError(f"unknown pose format '{pose_format}'; choose one of: vl, tum")
+    if pose_format not in POSE_FORMATS:
+        raise UsageError(f"unknown pose format '{pose_format}'; choose one of: {', '.join(POSE_FORMATS)}")
     if pose_from not in POSE_METHODS:
         raise UsageError(f"unknown --pose-from '{pose_from}'; choose one of: {', '.join(POSE_METHODS)}")
     if pose_k < 1:
@@ -454,6 +455,7 @@ def localize(
         log.warning("%s: map has no local features (built with --local-features none or before logloc "
                     "stored them), so poses are retrieval-only; rebuild the map to refine", map_path)
     querier = QueryRefiner(refine_config or RefineConfig()) if refine != REFINE_NONE and has_local else None
+    intrinsics: dict[str, CameraInfo] = {}
     with open_log(queries) as lg:
         cams = lg.select_cameras(cameras)
         for c in cams:
@@ -542,6 +544,8 @@ def localize(
             frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=NO_POSES,
                                with_labels=uses_labels(m), strict=strict)
             for frame in frames:
+                if frame.camera not in intrinsics:  # for pose formats that record the camera
+                    intrinsics[frame.camera] = frame.camera_info or CameraInfo(frame.width, frame.height, ())
                 pending.append(frame)
                 if len(pending) >= batch_size:
                     flush()
@@ -554,7 +558,7 @@ def localize(
                     emit(rec, vec, full[idx], idx)
             if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize", path=lg.path, kind=KIND_EMPTY)
-            written = write_poses(poses_path, entries, fmt=pose_format)
+            written = write_poses(poses_path, entries, fmt=pose_format, cameras=intrinsics)
     if querier is not None:
         log.info("refined %d of %d query poses", sum(refined_counts.values()), sum(counts.values()))
     return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera(),

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -22,11 +22,11 @@ import numpy as np
 
 from logloc.errors import KIND_CORRUPT, KIND_NOT_FOUND, LoglocError, UsageError
 from logloc.io.atomic import atomic_path
-from logloc.types import Pose, QueryKey
+from logloc.types import CameraInfo, Pose, QueryKey
 
 log = logging.getLogger(__name__)
 
-FORMATS = ("vl", "tum")
+FORMATS = ("vl", "tum", "kapture")
 
 __all__ = ["FORMATS", "PoseFileEntry", "PoseFileError", "pose_line_order", "read_poses", "tum_paths", "write_poses"]
 
@@ -105,13 +105,16 @@ def _write_lines(path: Path, lines: list[str]) -> None:
 
 
 def write_poses(
-    path: str | os.PathLike[str], entries: Iterable[PoseFileEntry], fmt: str = "vl"
+    path: str | os.PathLike[str], entries: Iterable[PoseFileEntry], fmt: str = "vl",
+    cameras: Mapping[str, CameraInfo] | None = None,
 ) -> list[Path]:
     """Write a pose file (atomically) and return the paths written.
 
     ``fmt="vl"`` writes one file, lines sorted by (camera, stamp). ``fmt="tum"`` writes
     ``path`` when all entries share one camera, else one file per camera named
     ``<stem>.<camera><suffix>`` ('/' in a camera name becomes '_') and no file at ``path``.
+    ``fmt="kapture"`` writes the folder ``path`` (logloc.io.posefile_kapture), with each
+    camera's size and intrinsics from ``cameras`` (by the name's part before its last '/').
     Numbers are written at full double precision.
 
     Raises:
@@ -124,6 +127,11 @@ def write_poses(
     items = sorted(entries, key=lambda e: (e.camera, e.stamp_ns))
     for camera in {e.camera for e in items}:
         _check_camera(camera)
+    if fmt == "kapture":
+        from logloc.io.posefile_kapture import write_kapture
+
+        records = [(e.name, e.stamp_ns, e.world_from_camera) for e in items]
+        return [write_kapture(path, records, cameras or {})]
     if fmt == "vl":
         names = [e.name for e in items]
         if len(set(names)) != len(names):
@@ -236,11 +244,29 @@ def _camera_from_file_name(path: Path) -> str:
     return stem.rsplit(".", 1)[1] if "." in stem else ""
 
 
+def _read_kapture(path: Path) -> list[PoseFileEntry]:
+    from logloc.io.posefile_kapture import KaptureError, is_kapture, read_kapture
+
+    if not is_kapture(path):
+        raise PoseFileError(f"{path}: a folder, but not a kapture export (no sensors/trajectories.txt)")
+    try:
+        records = read_kapture(path)
+    except KaptureError as err:
+        raise PoseFileError(str(err)) from err
+    out = []
+    for name, stamp_ns, world_from_camera in records:
+        camera = name.rpartition("/")[0]
+        # the image path names the query (<camera>/<stamp_us>.jpg); its stamp is the record's
+        out.append(PoseFileEntry(camera, stamp_ns, world_from_camera))
+    return out
+
+
 def read_poses(
     path: str | os.PathLike[str], fmt: str | None = None, camera: str | None = None
 ) -> list[PoseFileEntry]:
     """Read a pose file, in file order.
 
+    A folder is read as kapture (``sensors/trajectories.txt`` + ``records_camera.txt``).
     ``fmt`` None detects it from the first data line (a first field ending in .jpg, .jpeg or
     .png is vl, anything else tum). Blank lines and '#' comments are skipped. vl names may
     hold extra path parts: the camera is everything before the last '/', the stamp the stem.
@@ -256,6 +282,8 @@ def read_poses(
     if fmt is not None and fmt not in FORMATS:
         raise UsageError(f"unknown pose format {fmt!r}; choose one of {', '.join(FORMATS)}")
     path = Path(path)
+    if fmt == "kapture" or (fmt is None and path.is_dir()):
+        return _read_kapture(path)
     if not path.exists() and fmt in (None, "tum"):
         siblings = sorted(path.parent.glob(f"{path.stem}.*{path.suffix}"))
         if siblings:
