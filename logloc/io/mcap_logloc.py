@@ -99,6 +99,38 @@ def read_logloc_channels(
             raise _fail(path, err) from err
 
 
+_MCAP_MAGIC = b"\x89MCAP"
+
+
+def read_logloc_messages(
+    path: str | os.PathLike[str], leaf: str
+) -> Iterator[tuple[str, int, Any]]:
+    """:func:`read_logloc_channels` for a logloc output in any format the readers support:
+    an MCAP file as written, or one converted (``rosbags-convert`` to a ROS 1 bag or rosbag2).
+
+    Raises:
+        LogReadError: if the file cannot be read as a log.
+    """
+    path = Path(path)
+    is_mcap = False
+    if not path.is_dir():  # a rosbag2 folder is opened by open_log
+        with _open(path) as stream:
+            is_mcap = stream.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+    if is_mcap:
+        yield from read_logloc_channels(path, leaf)
+        return
+    from logloc.io.log import open_log
+
+    with open_log([path]) as lg:
+        topics = [t.topic for t in lg.topics() if _namespace(t.topic, leaf)]
+        if not topics:
+            return
+        for raw in lg.messages(topics):
+            ns = _namespace(raw.topic, leaf)
+            assert ns is not None
+            yield ns, raw.log_time_ns, raw.decoded
+
+
 def read_metadata(path: str | os.PathLike[str], name: str) -> dict[str, str] | None:
     """The metadata record called ``name`` (the last one if repeated), or None.
 
@@ -160,7 +192,7 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
     out: dict[str, Localization] = {}
     for p in paths:
         found = 0
-        for ns, _t, msg in read_logloc_channels(p, "localization"):
+        for ns, _t, msg in read_logloc_messages(p, "localization"):
             stamp = _msg.header_stamp_ns(msg) or 0
             pts = _msg.get(msg, "matched_positions") or []
             positions = np.array(

@@ -37,6 +37,9 @@ METHOD_ATTACHMENT = "logloc/method.npz"
 # 2: local features, map points and camera intrinsics (logloc.refine); version 1 maps (no
 # local features) still load, as retrieval-only maps.
 MAP_FORMAT_VERSION = "2"
+_CONVERTED = (f"a map is the MCAP file build-map wrote, and converting it (rosbags-convert) drops "
+              f"the '{MAP_METADATA}' metadata and the '{METHOD_ATTACHMENT}' attachment it needs: "
+              "give the original map")
 
 
 @dataclass
@@ -129,8 +132,15 @@ def load_map(path: str | Path) -> MapDB:
     from mcap.reader import make_reader
 
     path = Path(path)
+    if path.is_dir():
+        raise MapError(f"{path}: a folder (a rosbag2 bag?), not a logloc map; {_CONVERTED}", path=path)
     if not path.is_file():
         raise MapError(f"{path}: no such map file", path=path)
+    with path.open("rb") as f:
+        head = f.read(16)
+    if head.startswith((b"#ROSBAG", b"SQLite format 3")):
+        kind = "a ROS 1 bag" if head.startswith(b"#ROSBAG") else "a rosbag2 sqlite3 file"
+        raise MapError(f"{path}: {kind}, not a logloc map; {_CONVERTED}", path=path)
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
@@ -140,6 +150,11 @@ def load_map(path: str | Path) -> MapDB:
                 if m.name == MAP_METADATA:
                     meta_rec = dict(m.metadata)
             if meta_rec is None:
+                summary = reader.get_summary()
+                ours = summary is not None and any(
+                    _namespace_of(c.topic, "descriptor") for c in summary.channels.values())
+                if ours:  # map channels without the map's records: a converted or rewritten map
+                    raise MapError(f"{path}: has map channels but no '{MAP_METADATA}' metadata record; {_CONVERTED}", path=path)
                 raise MapError(f"{path}: not a logloc map (no '{MAP_METADATA}' metadata record)", path=path)
             for a in reader.iter_attachments():
                 if a.name == METHOD_ATTACHMENT:
