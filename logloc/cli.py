@@ -9,7 +9,7 @@ import math
 import sys
 import traceback
 from collections.abc import Callable, Sequence
-from typing import TypeVar, cast
+from typing import Any, TypeVar, cast
 
 from logloc import __version__
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL, LoglocError
@@ -99,6 +99,7 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
             world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
             min_distance_m=args.min_distance, progress=progress, strict=args.strict,
             local_features=args.local_features,
+            **_camera_map_kw(args, args.logs),
         )
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
@@ -119,6 +120,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
             pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
             refine=args.refine,
+            **_camera_map_kw(args, args.queries),
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
     refined = getattr(summary, "refined", None) or {}
@@ -126,6 +128,20 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"
           f"{_damaged_note(summary.damaged)}")
     return EXIT_OK
+
+
+def _camera_map_kw(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, Any]:
+    """``camera_map`` for the pipeline when --camera-map is given (fleet configs stay as they
+    were without it), checked against all the logs before a fleet run splits them."""
+    from logloc.cameramap import check_logs, parse_camera_map
+
+    pairs = parse_camera_map(args.camera_map)
+    check_logs(logs, pairs)
+    return {"camera_map": pairs} if pairs else {}
+
+
+def _add_camera_map(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--camera-map", action="append", metavar="CAMERA=MAP_CAMERA", help=what + " (repeatable)")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -355,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     _add_strict(p)
+    _add_camera_map(p, "write this log camera's images into the map camera of another name, e.g. front=cam0")
     p.set_defaults(func=_cmd_build_map)
     _add_fleet_options(p)
 
@@ -384,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
                    help="map descriptor storage of the exact backend")
     _add_strict(p)
+    _add_camera_map(p, "match this query camera against the map camera of another name, e.g. front=cam0")
     p.set_defaults(func=_cmd_localize)
     _add_fleet_options(p)
 

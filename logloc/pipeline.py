@@ -6,7 +6,7 @@ import hashlib
 import json
 import logging
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,6 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc import __version__
+from logloc.cameramap import check_sources as check_camera_map_sources
+from logloc.cameramap import map_camera_for_queries, merged_camera
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, save_state
 from logloc.errors import KIND_EMPTY, LogReadError, MapError, UsageError
 from logloc.evaluation.ground_truth import (
@@ -193,6 +195,7 @@ def build_map(
     strict: bool = False,
     local_features: str = LOCAL_FEATURES_SIFT,
     triangulate: bool = True,
+    camera_map: Mapping[str, str] | None = None,
 ) -> BuildMapSummary:
     """Make a map log from logs whose images have poses (several logs = several traversals).
 
@@ -204,6 +207,9 @@ def build_map(
     refinement (logloc.refine; from the depth stream where the log has one, else
     triangulated from the map's poses), ``none`` a retrieval-only map. ``triangulate=False``
     writes the raw features instead (a fleet part: the merge gives the map its structure).
+    ``camera_map`` writes a log camera's images into a map camera of another name
+    (``{"front": "cam0"}``: robots that name one kind of camera differently make one map camera;
+    ``logloc.cameramap.check_logs`` refuses a pairing of no camera of the logs).
 
     Raises:
         LogReadError: a log cannot be read or has no images.
@@ -221,6 +227,14 @@ def build_map(
     m = method if isinstance(method, DescriptorMethod) else create_method(method, **(method_options or {}))
     with open_log(logs) as lg:
         cams = lg.select_cameras(cameras)
+        pairs = camera_map or {}
+        # a fleet job sees one log of several: logloc.cameramap.check_logs checks them all
+        check_camera_map_sources(pairs, [(c.name, c.namespace, c.topic) for c in cams], lg.name, strict=False)
+        into = {c.name: merged_camera(pairs, (c.name, c.namespace, c.topic)) for c in cams}
+        own_ns = {c.name: c.namespace for c in cams}
+        map_ns = {t: own_ns.get(t, "/" + t) for t in into.values()}  # a map camera's channels
+        written: set[tuple[str, int]] = set()
+        doubled = 0
         if m.needs_fit and not m.fitted:
             fit_method(m, lg, cameras, fit_images, spec)
         counts: dict[str, int] = defaultdict(int)
@@ -234,27 +248,33 @@ def build_map(
             world_frames: dict[str, str] = {}
             for frame, vec in _batched(frames, m, batch_size):
                 assert frame.world_from_camera is not None
+                target = into.get(frame.camera, frame.camera)
+                if (target, frame.stamp_ns) in written:  # two merged cameras, one instant
+                    doubled += 1
+                    continue
+                written.add((target, frame.stamp_ns))
+                ns = map_ns.get(target, frame.namespace)
                 wf = world_frame or "world"
-                world_frames.setdefault(frame.camera, wf)
+                world_frames.setdefault(target, wf)
                 mo.write_descriptor(
-                    frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
+                    ns, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
                     frame_id=frame.frame_id, source_topic=frame.topic, method=m.method_id,
                     metric=m.metric, vector=vec,
                 )
                 mo.write_pose(
-                    logloc_topic(frame.namespace, "map_pose"), log_time_ns=frame.log_time_ns,
+                    logloc_topic(ns, "map_pose"), log_time_ns=frame.log_time_ns,
                     stamp_ns=frame.stamp_ns, frame_id=wf, world_from_camera=frame.world_from_camera,
                 )
                 rec = lf.record(frame) if lf is not None else None
                 if rec is not None and triangulate:
                     if structure is None:
                         structure = StructureBuilder({})
-                    structure.add_features(frame.namespace, frame.log_time_ns, rec)
-                    structure.add_pose(frame.namespace, frame.stamp_ns, frame.world_from_camera, wf)
+                    structure.add_features(ns, frame.log_time_ns, rec)
+                    structure.add_pose(ns, frame.stamp_ns, frame.world_from_camera, wf)
                 elif rec is not None:
-                    mo.write_raw(logloc_topic(frame.namespace, LOCAL_FEATURES_LEAF), LOCAL_FEATURES,
+                    mo.write_raw(logloc_topic(ns, LOCAL_FEATURES_LEAF), LOCAL_FEATURES,
                                  encode_local_features(rec), frame.log_time_ns)
-                counts[frame.camera] += 1
+                counts[target] += 1
                 done += 1
                 progress(done, total)
             stats = frames.stats
@@ -277,12 +297,8 @@ def build_map(
                     "method_id": m.method_id,
                     "metric": m.metric,
                     "dim": str(m.dim),
-                    "cameras": json.dumps(
-                        [{"name": c.name, "namespace": c.namespace, "topic": c.topic, "frames": counts.get(c.name, 0),
-                          "without_pose": stats.cameras[c.name].without_pose,
-                          "damaged": stats.cameras[c.name].damaged,
-                          **(lf.camera_meta(c.name) if lf is not None else {})} for c in cams]
-                    ),
+                    "cameras": json.dumps(_map_cameras_meta(cams, into, map_ns, counts, stats,
+                                                            lf.camera_meta if lf is not None else None)),
                     "local_features": lf.extractor.name if lf is not None else LOCAL_FEATURES_NONE,
                     "sources": json.dumps(sources),
                     "frames": str(sum(counts.values())),
@@ -290,8 +306,33 @@ def build_map(
                 },
             )
             mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
+    if doubled:
+        log.warning("%s: %d images of merged cameras share a map camera and stamp with another; "
+                    "the first of each was kept", out, doubled)
     log.info("map %s: %s", out, ", ".join(f"{k}: {v} images" for k, v in sorted(counts.items())))
     return BuildMapSummary(out, m.method_id, dict(counts), stats.without_pose, stats.damaged_by_camera())
+
+
+def _map_cameras_meta(cams: Sequence[Any], into: Mapping[str, str], map_ns: Mapping[str, str],
+                      counts: Mapping[str, int], stats: Any,
+                      camera_meta: Callable[[str], dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """The map's ``cameras`` record: one entry per map camera, naming the log cameras merged in.
+    A merged map camera's intrinsics (``camera_meta``) are those of the log camera of its own
+    name, else of the first one merged into it."""
+    out: dict[str, dict[str, Any]] = {}
+    for c in cams:
+        target = into.get(c.name, c.name)
+        first = target not in out
+        entry = out.setdefault(target, {"name": target, "namespace": map_ns.get(target, c.namespace),
+                                        "topic": c.topic, "frames": counts.get(target, 0), "without_pose": 0,
+                                        "damaged": 0})
+        if camera_meta is not None and (first or c.name == target):
+            entry.update(camera_meta(c.name))
+        entry["without_pose"] += stats.cameras[c.name].without_pose
+        entry["damaged"] += stats.cameras[c.name].damaged
+        if list(into.values()).count(target) > 1 or target != c.name:
+            entry.setdefault("merged", []).append({"name": c.name, "namespace": c.namespace, "topic": c.topic})
+    return list(out.values())
 
 
 @dataclass
@@ -403,6 +444,7 @@ def localize(
     strict: bool = False,
     refine: str = REFINE_AUTO,
     refine_config: RefineConfig | None = None,
+    camera_map: Mapping[str, str] | None = None,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -419,6 +461,9 @@ def localize(
     default) refines each retrieved pose to 6-DoF with local features and PnP when the map
     holds local features (logloc.refine), ``pnp`` asks for it (a map without says so once),
     ``none`` keeps retrieval poses.
+    ``map_path`` (fleet workers load it once for all their jobs). ``camera_map`` pairs a
+    query camera with a map camera of another name (logloc.cameramap: ``{"front": "cam0"}``);
+    a map of one camera serves every query camera.
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -458,9 +503,16 @@ def localize(
     intrinsics: dict[str, CameraInfo] = {}
     with open_log(queries) as lg:
         cams = lg.select_cameras(cameras)
+        # MapError names a query camera without a map camera before any work
+        pairing = map_camera_for_queries([(c.name, c.namespace, c.topic) for c in cams], list(mp.cameras),
+                                         camera_map or {}, map_path)
+        by_map_camera: dict[str, NNIndex] = {}
         for c in cams:
-            cam = mp.camera(c.name)  # MapError names the missing camera before any work
-            indexes[c.name] = NNIndex(cam.descriptors, mp.metric, backend=index, storage=index_storage)
+            target = pairing[c.name]
+            if target not in by_map_camera:
+                by_map_camera[target] = NNIndex(mp.cameras[target].descriptors, mp.metric, backend=index,
+                                                storage=index_storage)
+            indexes[c.name] = by_map_camera[target]
         matchers = {name: CausalSequenceMatcher(seq_config) for name in indexes} if use_sequence and not two_sided else {}
         # two-sided matching waits for the whole log: per camera (frame, descriptor, distances)
         offline: dict[str, list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
@@ -473,7 +525,7 @@ def localize(
             paths_written: set[str] = set()
 
             def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64]) -> None:
-                cam = mp.cameras[f.camera]
+                cam = mp.cameras[pairing[f.camera]]
                 if f.camera not in paths_written:
                     # the map's whole trajectory, once, at the camera's first query time
                     paths_written.add(f.camera)
