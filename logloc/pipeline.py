@@ -325,11 +325,12 @@ def _map_cameras_meta(cams: Sequence[Any], into: Mapping[str, str], map_ns: Mapp
         first = target not in out
         entry = out.setdefault(target, {"name": target, "namespace": map_ns.get(target, c.namespace),
                                         "topic": c.topic, "frames": counts.get(target, 0), "without_pose": 0,
-                                        "damaged": 0})
+                                        "damaged": {}})
         if camera_meta is not None and (first or c.name == target):
             entry.update(camera_meta(c.name))
         entry["without_pose"] += stats.cameras[c.name].without_pose
-        entry["damaged"] += stats.cameras[c.name].damaged
+        for reason, n in stats.cameras[c.name].damaged.items():  # per reason, as the io layer counts
+            entry["damaged"][reason] = entry["damaged"].get(reason, 0) + n
         if list(into.values()).count(target) > 1 or target != c.name:
             entry.setdefault("merged", []).append({"name": c.name, "namespace": c.namespace, "topic": c.topic})
     return list(out.values())
