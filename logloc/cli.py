@@ -120,7 +120,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
             pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
             refine=args.refine,
-            **_camera_map_kw(args, args.queries),
+            **_camera_map_kw(args, args.queries), **_name_by_kw(args, args.queries),
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
     refined = getattr(summary, "refined", None) or {}
@@ -140,6 +140,15 @@ def _camera_map_kw(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, A
     return {"camera_map": pairs} if pairs else {}
 
 
+def _name_by_kw(args: argparse.Namespace, queries: Sequence[str]) -> dict[str, Any]:
+    """``name_by`` for localize, with the log ids of all query logs (a fleet job sees one)."""
+    if args.name_by != "log":
+        return {}
+    from logloc.io.posefile import log_ids
+
+    return {"name_by": "log", "log_names": log_ids(queries)}
+
+
 def _add_camera_map(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--camera-map", action="append", metavar="CAMERA=MAP_CAMERA", help=what + " (repeatable)")
 
@@ -149,14 +158,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from logloc.pipeline import evaluate
 
     by = ("condition", "region") if args.by_region else ("condition",)
-    table = evaluate(
-        args.poses, args.gt, gt_topic=args.gt_topic, gt_world_frame=args.gt_world_frame,
-        localized=args.localized or (), by=by,
-    )
+    name_by = None if args.name_by == "auto" else args.name_by
+    kw = {"gt_topic": args.gt_topic, "gt_world_frame": args.gt_world_frame,
+          "localized": args.localized or (), "name_by": name_by}
+    table = evaluate(args.poses, args.gt, by=by, **kw)
+    # several query logs (robots): the same scores per log too
+    per_log = evaluate(args.poses, args.gt, by=("log",), **kw) if len(set(args.gt)) > 1 else None
     if args.json:
-        print(json.dumps(to_json(table), indent=2))
+        out = to_json(table)
+        if per_log is not None:
+            out["per_log"] = to_json(per_log)["groups"]
+        print(json.dumps(out, indent=2))
     else:
         print(format_table(table))
+        if per_log is not None:
+            print("\nper query log:\n" + format_table(per_log))
     return EXIT_OK
 
 
@@ -167,6 +183,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         args.poses, args.gt, args.map, args.output, localized=args.localized or (),
         map_logs=args.map_log, labels=args.label, gt_topic=args.gt_topic,
         gt_world_frame=args.gt_world_frame, worst=args.worst, title=args.title,
+        name_by=None if args.name_by == "auto" else args.name_by,
     )
     print(summary.path)
     return EXIT_OK
@@ -402,6 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="map descriptor storage of the exact backend")
     _add_strict(p)
     _add_camera_map(p, "match this query camera against the map camera of another name, e.g. front=cam0")
+    p.add_argument("--name-by", default="camera", choices=["camera", "log"],
+                   help="pose-file names <camera>/<stamp_us>.jpg (default; two logs giving one name is refused) "
+                        "or <log>/<camera>/<stamp_us>.jpg, which cannot collide")
     p.set_defaults(func=_cmd_localize)
     _add_fleet_options(p)
 
@@ -412,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
     p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N)")
     p.add_argument("--by-region", action="store_true", help="also group by region (synthetic logs)")
+    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
+                   help="how the pose file names images (localize --name-by); default: detected")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
@@ -425,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label", action="append", help="run label, one per pose file (default: file stems)")
     p.add_argument("--worst", type=int, default=6, help="failures shown per run (default 6)")
     p.add_argument("--title", default=None, help="page title")
+    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
+                   help="how the pose files name images (localize --name-by); default: detected")
     p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
     p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
     p.set_defaults(func=_cmd_report)

@@ -21,6 +21,7 @@ from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, create_method, 
 from logloc.errors import KIND_EMPTY, LogReadError, MapError, UsageError
 from logloc.evaluation.ground_truth import (
     Estimates,
+    detect_name_by,
     read_ground_truth,
 )
 from logloc.io.atomic import check_output, output_group
@@ -28,7 +29,7 @@ from logloc.io.log import NO_POSES, FrameFilter, Log, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import FORMATS as POSE_FORMATS
-from logloc.io.posefile import PoseFileEntry, read_poses, write_poses
+from logloc.io.posefile import NAME_BY, PoseFileEntry, log_ids, read_poses, write_poses
 from logloc.io.topics import logloc_topic
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
 from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
@@ -59,7 +60,7 @@ from logloc.refine.store import (
     encode_local_features,
     encode_point_cloud,
 )
-from logloc.types import CameraInfo, ImageFrame
+from logloc.types import CameraInfo, ImageFrame, Pose
 
 log = logging.getLogger(__name__)
 
@@ -233,8 +234,6 @@ def build_map(
         into = {c.name: merged_camera(pairs, (c.name, c.namespace, c.topic)) for c in cams}
         own_ns = {c.name: c.namespace for c in cams}
         map_ns = {t: own_ns.get(t, "/" + t) for t in into.values()}  # a map camera's channels
-        written: set[tuple[str, int]] = set()
-        doubled = 0
         if m.needs_fit and not m.fitted:
             fit_method(m, lg, cameras, fit_images, spec)
         counts: dict[str, int] = defaultdict(int)
@@ -249,10 +248,6 @@ def build_map(
             for frame, vec in _batched(frames, m, batch_size):
                 assert frame.world_from_camera is not None
                 target = into.get(frame.camera, frame.camera)
-                if (target, frame.stamp_ns) in written:  # two merged cameras, one instant
-                    doubled += 1
-                    continue
-                written.add((target, frame.stamp_ns))
                 ns = map_ns.get(target, frame.namespace)
                 wf = world_frame or "world"
                 world_frames.setdefault(target, wf)
@@ -306,9 +301,6 @@ def build_map(
                 },
             )
             mo.add_attachment(METHOD_ATTACHMENT, save_state(m))
-    if doubled:
-        log.warning("%s: %d images of merged cameras share a map camera and stamp with another; "
-                    "the first of each was kept", out, doubled)
     log.info("map %s: %s", out, ", ".join(f"{k}: {v} images" for k, v in sorted(counts.items())))
     return BuildMapSummary(out, m.method_id, dict(counts), stats.without_pose, stats.damaged_by_camera())
 
@@ -405,10 +397,33 @@ class _QueryRecord:
     frame_id: str
     log_time_ns: int
     stamp_ns: int
+    log: str = ""  # the query log (as given) the frame came from
+    key_camera: str = ""  # the pose file's camera part: the camera, or <log id>/<camera>
+    out_namespace: str = ""  # where its channels go: the namespace, or /<log id><namespace>
 
     @staticmethod
-    def of(f: ImageFrame) -> _QueryRecord:
-        return _QueryRecord(f.camera, f.namespace, f.topic, f.frame_id, f.log_time_ns, f.stamp_ns)
+    def of(f: ImageFrame, log: str = "", log_id: str = "") -> _QueryRecord:
+        return _QueryRecord(f.camera, f.namespace, f.topic, f.frame_id, f.log_time_ns, f.stamp_ns, log,
+                            f"{log_id}/{f.camera}" if log_id else f.camera,
+                            f"/{log_id}{f.namespace}" if log_id else f.namespace)
+
+
+LOCALIZED_METADATA = "logloc.localized"
+
+
+def _query_log_of(queries: Sequence[str | Path]) -> Callable[[str], str]:
+    """The query log (as given) a frame's source file belongs to (a file, or in a folder)."""
+    given = [(str(q), Path(q).resolve()) for q in queries]
+    cache: dict[str, str] = {}
+
+    def find(source: str) -> str:
+        if source not in cache:
+            src = Path(source).resolve() if source else None
+            cache[source] = next((q for q, r in given if src is not None and (src == r or r in src.parents)),
+                                 given[0][0] if len(given) == 1 else source)
+        return cache[source]
+
+    return find
 
 
 @dataclass
@@ -446,6 +461,8 @@ def localize(
     refine: str = REFINE_AUTO,
     refine_config: RefineConfig | None = None,
     camera_map: Mapping[str, str] | None = None,
+    name_by: str = "camera",
+    log_names: Mapping[str, str] | None = None,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -464,7 +481,11 @@ def localize(
     ``none`` keeps retrieval poses.
     ``map_path`` (fleet workers load it once for all their jobs). ``camera_map`` pairs a
     query camera with a map camera of another name (logloc.cameramap: ``{"front": "cam0"}``);
-    a map of one camera serves every query camera.
+    a map of one camera serves every query camera. ``name_by="log"`` names images
+    ``<log id>/<camera>/<stamp_us>.jpg`` (``log_names``: query path -> id, default
+    ``logloc.io.posefile.log_ids(queries)``) and writes each log's channels under
+    ``/<log id><namespace>``; with the default ``"camera"``, two query logs giving one name
+    (same camera name and microsecond) is refused. Sequence matching runs per log and camera.
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -480,6 +501,11 @@ def localize(
         raise UsageError(f"--pose-k must be >= 1, got {pose_k}")
     if refine not in (REFINE_AUTO, *REFINE_CHOICES):
         raise UsageError(f"unknown --refine '{refine}'; choose one of: {', '.join((REFINE_AUTO, *REFINE_CHOICES))}")
+    if name_by not in NAME_BY:
+        raise UsageError(f"unknown --name-by '{name_by}'; choose one of: {', '.join(NAME_BY)}")
+    query_log_of = _query_log_of(queries)
+    ids = dict(log_names) if log_names else log_ids(queries)
+    named_from: dict[str, str] = {}  # pose-file name -> query log, to refuse collisions
     seq_config = SequenceConfig(length=sequence, two_sided=two_sided)
     seq_config.validate()
     _check_window(start_ns, end_ns)
@@ -514,9 +540,14 @@ def localize(
                 by_map_camera[target] = NNIndex(mp.cameras[target].descriptors, mp.metric, backend=index,
                                                 storage=index_storage)
             indexes[c.name] = by_map_camera[target]
-        matchers = {name: CausalSequenceMatcher(seq_config) for name in indexes} if use_sequence and not two_sided else {}
-        # two-sided matching waits for the whole log: per camera (frame, descriptor, distances)
-        offline: dict[str, list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
+        matchers: dict[tuple[str, str], CausalSequenceMatcher] = {}  # per (camera, query log)
+        # two-sided matching waits for the whole log: per stream (frame, descriptor, distances)
+        offline: dict[tuple[str, str], list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
+
+        def record(f: ImageFrame) -> _QueryRecord:
+            q = query_log_of(f.source)
+            log_id = ids.get(q) or ids.get(str(Path(q).resolve())) or Path(q).stem
+            return _QueryRecord.of(f, q, log_id if name_by == "log" else "")
         total = _total(lg, cameras, 1, start_ns, end_ns)
         # The pose files are renamed into place only with the complete MCAP (and neither
         # is left behind on a failure).
@@ -527,16 +558,22 @@ def localize(
 
             def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64]) -> None:
                 cam = mp.cameras[pairing[f.camera]]
-                if f.camera not in paths_written:
+                entry_name = PoseFileEntry(f.key_camera, f.stamp_ns, Pose.identity()).name
+                first = named_from.setdefault(entry_name, f.log)
+                if first != f.log:
+                    raise UsageError(
+                        f"{f.log}: image {entry_name} has the name of one in {first} (same camera name and "
+                        "microsecond): pose-file names would collide; give --name-by log")
+                if f.out_namespace not in paths_written:
                     # the map's whole trajectory, once, at the camera's first query time
-                    paths_written.add(f.camera)
+                    paths_written.add(f.out_namespace)
                     mo.write_path(
-                        logloc_topic(f.namespace, "map_path"), log_time_ns=f.log_time_ns,
+                        logloc_topic(f.out_namespace, "map_path"), log_time_ns=f.log_time_ns,
                         stamp_ns=f.stamp_ns, frame_id=cam.world_frame, stamps_ns=cam.stamps_ns.tolist(),
                         positions=cam.positions, quats_wxyz=cam.quats_wxyz,
                     )
                     if cam.local is not None:  # and the map's 3-D points, for Foxglove's 3D panel
-                        mo.write_raw(logloc_topic(f.namespace, MAP_POINTS_LEAF), POINT_CLOUD2,
+                        mo.write_raw(logloc_topic(f.out_namespace, MAP_POINTS_LEAF), POINT_CLOUD2,
                                      encode_point_cloud(f.stamp_ns, cam.world_frame, cam.local.points,
                                                         cam.local.observations()), f.log_time_ns)
                 if pose_from == POSE_TOP1:
@@ -550,11 +587,11 @@ def localize(
                     world_from_camera = outcome.world_from_camera
                     refined_counts[f.camera] += 1
                 mo.write_pose(
-                    logloc_topic(f.namespace, "pose"), log_time_ns=f.log_time_ns,
+                    logloc_topic(f.out_namespace, "pose"), log_time_ns=f.log_time_ns,
                     stamp_ns=f.stamp_ns, frame_id=cam.world_frame, world_from_camera=world_from_camera,
                 )
                 mo.write_localization(
-                    f.namespace, log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns, frame_id=f.frame_id,
+                    f.out_namespace, log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns, frame_id=f.frame_id,
                     source_topic=f.topic, map_camera=cam.name,
                     matched_stamps_ns=[int(cam.stamps_ns[j]) for j in idx],
                     distances=d.astype(np.float32), matched_positions=cam.positions[idx],
@@ -562,19 +599,22 @@ def localize(
                     inliers=outcome.inliers, correspondences=outcome.correspondences,
                     reprojection_error=outcome.reprojection_error_px,
                 )
-                entries.append(PoseFileEntry(f.camera, f.stamp_ns, world_from_camera))
+                entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
                 counts[f.camera] += 1
 
             def flush() -> None:
                 vecs = describe_frames(m, pending)
+                recs = [record(f) for f in pending]
                 if querier is not None:
-                    for f in pending:
-                        querier.add(f, _QueryRecord.of(f))
-                by_cam: dict[str, list[int]] = defaultdict(list)
-                for i, f in enumerate(pending):
-                    by_cam[f.camera].append(i)
+                    for f, rec in zip(pending, recs, strict=True):
+                        querier.add(f, rec)
+                # one stream per query log and camera: two robots' frames never share a sequence
+                by_cam: dict[tuple[str, str], list[int]] = defaultdict(list)
+                for i, rec in enumerate(recs):
+                    by_cam[(rec.camera, rec.log)].append(i)
                 results: dict[int, tuple[NDArray[np.float32], NDArray[np.int64]]] = {}
-                for name, rows in by_cam.items():
+                for stream, rows in by_cam.items():
+                    name = stream[0]
                     if not use_sequence:
                         d, idx = indexes[name].search(vecs[rows], top_k)
                     else:
@@ -582,23 +622,26 @@ def localize(
                         full = indexes[name].distances(vecs[rows])
                         if two_sided:
                             for j, r in enumerate(rows):
-                                offline[name].append((_QueryRecord.of(pending[r]), vecs[r], full[j]))
+                                offline[stream].append((recs[r], vecs[r], full[j]))
                             continue
-                        _, idx = matchers[name].push(full, top_k)
+                        if stream not in matchers:
+                            matchers[stream] = CausalSequenceMatcher(seq_config)
+                        _, idx = matchers[stream].push(full, top_k)
                         d = np.take_along_axis(full, idx, axis=1)
                     for j, r in enumerate(rows):
                         results[r] = (d[j], idx[j])
-                for i, f in enumerate(pending):
+                for i, rec in enumerate(recs):
                     if i in results:
-                        emit(_QueryRecord.of(f), vecs[i], *results[i])
+                        emit(rec, vecs[i], *results[i])
                 progress(len(entries) + sum(map(len, offline.values())), total)
                 pending.clear()
 
             frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=NO_POSES,
                                with_labels=uses_labels(m), strict=strict)
             for frame in frames:
-                if frame.camera not in intrinsics:  # for pose formats that record the camera
-                    intrinsics[frame.camera] = frame.camera_info or CameraInfo(frame.width, frame.height, ())
+                key_camera = record(frame).key_camera
+                if key_camera not in intrinsics:  # for pose formats that record the camera
+                    intrinsics[key_camera] = frame.camera_info or CameraInfo(frame.width, frame.height, ())
                 pending.append(frame)
                 if len(pending) >= batch_size:
                     flush()
@@ -611,6 +654,9 @@ def localize(
                     emit(rec, vec, full[idx], idx)
             if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize", path=lg.path, kind=KIND_EMPTY)
+            if name_by == "log":
+                mo.add_metadata(LOCALIZED_METADATA, {"name_by": name_by, "logs": json.dumps(
+                    {ids.get(q) or Path(q).stem: q for q in map(str, queries)}, sort_keys=True)})
             written = write_poses(poses_path, entries, fmt=pose_format, cameras=intrinsics)
     if querier is not None:
         log.info("refined %d of %d query poses", sum(refined_counts.values()), sum(counts.values()))
@@ -626,23 +672,35 @@ def evaluate(
     gt_world_frame: str | None = None,
     localized: Sequence[str | Path] = (),
     by: Sequence[str] = ("condition",),
+    name_by: str | None = None,
 ) -> Any:
     """Score a pose file against the ground-truth poses of the query logs.
 
     Every posed image of the query logs is a query; one missing from the pose file counts
     as a failure. Pose-file lines match queries by logloc.evaluation.ground_truth's rules
-    (the same as ``logloc report``'s). Returns the polars table of logloc.evaluation.evaluate.
+    (the same as ``logloc report``'s). Returns the polars table of logloc.evaluation.evaluate;
+    ``by`` may hold ``condition``, ``region`` and ``log`` (the query log's id,
+    logloc.io.posefile.log_ids). ``name_by`` says how the pose file names images: ``camera``
+    (``<camera>/<stamp_us>.jpg``), ``log`` (``<log id>/<camera>/<stamp_us>.jpg``, localize
+    ``--name-by log``; give the same query logs) or None: whichever names more of its lines.
     """
     from logloc.evaluation import QueryResult
     from logloc.evaluation import evaluate as score
 
-    est = Estimates(read_poses(poses_path))
+    if name_by is not None and name_by not in NAME_BY:
+        raise UsageError(f"unknown --name-by '{name_by}'; choose one of: {', '.join(NAME_BY)}")
+    entries = read_poses(poses_path)
+    est = Estimates(entries)
     retrieved = {k: v.matched_positions for k, v in read_localizations(localized).items()} if localized else {}
-    truth = read_ground_truth(gt_logs, gt_topic=gt_topic, gt_world_frame=gt_world_frame, regions="region" in by)
+    kw: dict[str, Any] = {"gt_topic": gt_topic, "gt_world_frame": gt_world_frame, "regions": "region" in by}
+    truth = read_ground_truth(gt_logs, name_by=name_by or "camera", **kw)
+    if name_by is None and detect_name_by(entries, truth) == "log":  # localize --name-by log
+        truth = read_ground_truth(gt_logs, name_by="log", **kw)
     results = [
         QueryResult(
             name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
             est_world_from_camera=est.get(g), retrieved_positions=retrieved.get(g.name), region=g.region,
+            log=g.log,
         )
         for g in truth
     ]

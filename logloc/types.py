@@ -153,8 +153,10 @@ class QueryKey:
     stamp_us: int
 
     @classmethod
-    def of(cls, camera: str, stamp_ns: int) -> QueryKey:
-        return cls(camera, int(stamp_ns) // 1000)
+    def of(cls, camera: str, stamp_ns: int, log: str = "") -> QueryKey:
+        """The key of a camera's image; with ``log`` (a query log's id, localize ``--name-by
+        log``) the camera part is ``<log>/<camera>``, so two robots' images never share a key."""
+        return cls(f"{log}/{camera}" if log else camera, int(stamp_ns) // 1000)
 
     @property
     def name(self) -> str:

@@ -100,10 +100,12 @@ def test_bad_input_leaves_no_output(tmp_path: Path, map_and_query: tuple[Path, P
     # a map built with one method queried with another
     code, err = _cli(capsys, "localize", str(q), "--map", str(tmp_path / "map.mcap"), "-o", str(out), "--poses", str(poses), "--method", "densevlad")
     _one_line_exit2(code, err, "map.mcap", "thumbnail", "densevlad")
-    # a query camera missing from the map
+    # a query camera paired with a camera the map lacks (a one-camera map serves any other:
+    # tests/test_cameramap.py)
     other = write_log(tmp_path / "o", "ros2-mcap", simple_spec(3, namespace="/cam7"), name="cam7")
-    code, err = _cli(capsys, "localize", str(other), "--map", str(tmp_path / "map.mcap"), "-o", str(out), "--poses", str(poses))
-    _one_line_exit2(code, err, "cam7", "missing from the map")
+    code, err = _cli(capsys, "localize", str(other), "--map", str(tmp_path / "map.mcap"), "-o", str(out), "--poses", str(poses),
+                     "--camera-map", "cam7=cam9")
+    _one_line_exit2(code, err, "cam7", "the map has no camera 'cam9'")
     # a map with no poses
     noposes = write_log(tmp_path / "np", "ros2-mcap", simple_spec(3, pose_topic=False), name="noposes")
     code, err = _cli(capsys, "build-map", str(noposes), "-o", str(tmp_path / "np.mcap"), "--method", "thumbnail")

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from logloc.errors import KIND_EMPTY, LogReadError
 from logloc.io.log import FrameFilter, Log, PoseSpec, open_log
-from logloc.io.posefile import PoseFileEntry
+from logloc.io.posefile import PoseFileEntry, log_ids
 from logloc.types import Pose, QueryKey
 
 log = logging.getLogger(__name__)
@@ -41,10 +41,12 @@ class GroundTruth:
     log_path: Path
     world_from_camera: Pose
     region: str | None = None  # the synthetic world's region, when asked for
+    log: str = ""  # the query log's id (logloc.io.posefile.log_ids): per-log tables, --name-by log
+    named_by_log: bool = False  # name and key are <log>/<camera>/<stamp_us>.jpg
 
     @property
     def key(self) -> QueryKey:
-        return QueryKey.of(self.camera, self.stamp_ns)
+        return QueryKey.of(self.camera, self.stamp_ns, self.log if self.named_by_log else "")
 
 
 def log_condition(lg: Log) -> str:
@@ -65,11 +67,13 @@ def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], s
 
 def read_ground_truth(
     gt_logs: Sequence[str | Path], *, gt_topic: str | None = None, gt_world_frame: str | None = None,
-    regions: bool = False,
+    regions: bool = False, name_by: str = "camera",
 ) -> list[GroundTruth]:
     """The posed images of the query logs, first log first; an image seen twice counts once.
 
     ``regions`` also names each image's region of the synthetic world (None for other logs).
+    ``name_by="log"`` keys them ``<log id>/<camera>/<stamp_us>.jpg`` (localize --name-by log),
+    so the same camera and microsecond in two logs are two queries.
 
     Raises:
         LogReadError: a log cannot be read, or no image of any log has a pose.
@@ -77,22 +81,35 @@ def read_ground_truth(
     out: list[GroundTruth] = []
     seen: set[QueryKey] = set()
     spec = PoseSpec(topic=gt_topic, world_frame=gt_world_frame)
+    ids = log_ids(gt_logs)
+    by_log = name_by == "log"
     for path in gt_logs:
+        lid = ids[str(path)]
         with open_log([path]) as lg:
             condition = log_condition(lg)
             region_of = _region_fn(lg.metadata().get(SYNTH_METADATA)) if regions else None
             for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
-                key = QueryKey.of(f.camera, f.stamp_ns)
+                key = QueryKey.of(f.camera, f.stamp_ns, lid if by_log else "")
                 if key in seen or f.world_from_camera is None:
                     continue
                 seen.add(key)
                 region = region_of(f.world_from_camera.t_xyz) if region_of is not None else None
                 out.append(GroundTruth(key.name, f.camera, f.stamp_ns, condition, Path(path),
-                                       f.world_from_camera, region))
+                                       f.world_from_camera, region, lid, by_log))
     if not out:
         raise LogReadError(f"{', '.join(map(str, gt_logs))}: no ground-truth poses in the query logs",
                            path=gt_logs[0] if len(gt_logs) == 1 else None, kind=KIND_EMPTY)
     return out
+
+
+def detect_name_by(entries: Iterable[PoseFileEntry], truth: Sequence[GroundTruth]) -> str:
+    """'log' when a pose file names images ``<log id>/<camera>/<stamp_us>.jpg`` (localize
+    --name-by log) rather than ``<camera>/<stamp_us>.jpg``: whichever names more of the
+    ground truth (read by camera)."""
+    keys = {e.key for e in entries if e.camera}
+    by_camera = sum(QueryKey.of(g.camera, g.stamp_ns) in keys for g in truth)
+    by_log = sum(QueryKey.of(g.camera, g.stamp_ns, g.log) in keys for g in truth)
+    return "log" if by_log > by_camera else "camera"
 
 
 class Estimates:
@@ -129,4 +146,4 @@ class Estimates:
             log.warning("%s: %d poses match no ground-truth image", poses_path, n)
 
 
-__all__ = ["SYNTH_METADATA", "Estimates", "GroundTruth", "log_condition", "read_ground_truth"]
+__all__ = ["SYNTH_METADATA", "Estimates", "GroundTruth", "detect_name_by", "log_condition", "read_ground_truth"]

@@ -25,7 +25,7 @@ DEFAULT_THRESHOLDS: Thresholds = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 DEFAULT_RECALL_AT: tuple[int, ...] = (1, 5, 10)
 DEFAULT_RECALL_RADIUS_M = 25.0
 ALL = "all"
-GROUP_FIELDS = ("condition", "region")
+GROUP_FIELDS = ("condition", "region", "log")
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +42,7 @@ class QueryResult:
     est_world_from_camera: Pose | None
     retrieved_positions: NDArray[np.float64] | None
     region: str | None = None
+    log: str | None = None  # the query log (robot) it came from, by id
 
     def __post_init__(self) -> None:
         if self.retrieved_positions is None:

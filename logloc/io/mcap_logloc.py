@@ -182,6 +182,19 @@ class Localization:
     reprojection_error: float = float("nan")
 
 
+def _names_by_log(path: str | os.PathLike[str]) -> bool:
+    """Whether a localized log was written with ``--name-by log`` (its ``logloc.localized``
+    metadata; a log converted to another format has lost it and is read by camera names)."""
+    p = Path(path)
+    if p.is_dir():
+        return False
+    with _open(p) as stream:
+        if stream.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            return False
+    meta = read_metadata(p, "logloc.localized") or {}
+    return meta.get("name_by") == "log"
+
+
 def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
     """The ``*/logloc/localization`` messages of localized logs, keyed by pose-file name
     (``<camera>/<stamp_us>.jpg``).
@@ -192,6 +205,7 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
     out: dict[str, Localization] = {}
     for p in paths:
         found = 0
+        by_log = _names_by_log(p)
         for ns, _t, msg in read_logloc_messages(p, "localization"):
             stamp = _msg.header_stamp_ns(msg) or 0
             pts = _msg.get(msg, "matched_positions") or []
@@ -199,7 +213,11 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
                 [[_msg.get(q, "x"), _msg.get(q, "y"), _msg.get(q, "z")] for q in pts], dtype=np.float64
             ).reshape(-1, 3)
             stamps = tuple(_msg.stamp_to_ns(s) or 0 for s in (_msg.get(msg, "matched_stamps") or []))
-            out[QueryKey.of(camera_name(ns), stamp).name] = Localization(
+            log_id = ""
+            if by_log:  # localize --name-by log: /<log id><namespace>, names <log id>/<camera>/...
+                log_id, _, rest = ns.lstrip("/").partition("/")
+                ns = "/" + rest
+            out[QueryKey.of(camera_name(ns), stamp, log_id).name] = Localization(
                 str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions,
                 None if _msg.get(msg, "refined") is None else bool(_msg.get(msg, "refined")),
                 int(_msg.get(msg, "inliers") or 0), float(_msg.get(msg, "reprojection_error") or float("nan")),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
@@ -28,7 +29,8 @@ log = logging.getLogger(__name__)
 
 FORMATS = ("vl", "tum", "kapture")
 
-__all__ = ["FORMATS", "PoseFileEntry", "PoseFileError", "pose_line_order", "read_poses", "tum_paths", "write_poses"]
+__all__ = ["FORMATS", "NAME_BY", "PoseFileEntry", "PoseFileError", "log_ids", "pose_line_order", "read_poses", "tum_paths",
+           "write_poses"]
 
 
 class PoseFileError(LoglocError):
@@ -55,6 +57,50 @@ class PoseFileEntry:
     def name(self) -> str:
         """'<camera>/<stamp_us>.jpg' (integer microseconds, floored), as the benchmark names it."""
         return self.key.name
+
+
+NAME_BY = ("camera", "log")
+_ID_UNSAFE = re.compile(r"[^A-Za-z0-9_.~-]+")
+
+
+def log_ids(paths: Iterable[str | os.PathLike[str]]) -> dict[str, str]:
+    """A short id per query log for ``--name-by log`` names (``<log>/<camera>/<stamp_us>.jpg``),
+    keyed by ``str(path)`` as given and resolved: the file stem (a rosbag2 folder's name), one topic-name segment
+    (other characters become '_'); logs whose stems collide take their parent folders too
+    (``robotA_run1``, ``robotB_run1``), so logs of the same stem in different folders never
+    share an id. The ids depend on the set of logs: give evaluate the same query logs.
+    """
+    given = list(dict.fromkeys(str(p) for p in paths))
+    resolved = {p: Path(p).resolve() for p in given}
+    depth = dict.fromkeys(given, 0)
+
+    def ident(p: str) -> str:
+        path = resolved[p]
+        parts = [*[a.name for a in list(path.parents)[: depth[p]][::-1]], path.stem if path.suffix else path.name]
+        return _ID_UNSAFE.sub("_", "_".join(x for x in parts if x)) or "log"
+
+    def keyed(ids: dict[str, str]) -> dict[str, str]:  # by the path as given and resolved
+        return {**{str(resolved[p]): i for p, i in ids.items()}, **ids}
+
+    for _ in range(64):
+        ids = {p: ident(p) for p in given}
+        clash = {p for p in given if list(ids.values()).count(ids[p]) > 1}
+        if not clash:
+            return keyed(ids)
+        grown = False
+        for p in clash:
+            if depth[p] < len(resolved[p].parents):
+                depth[p] += 1
+                grown = True
+        if not grown:
+            break
+    ids = {p: ident(p) for p in given}
+    seen: dict[str, int] = {}
+    for p in given:  # the same file twice, or paths alike to the root: number them
+        n = seen[ids[p]] = seen.get(ids[p], 0) + 1
+        if n > 1:
+            ids[p] = f"{ids[p]}_{n}"
+    return keyed(ids)
 
 
 def _num(v: float) -> str:

@@ -59,6 +59,7 @@ class RunData:
     table: pl.DataFrame
     records: list[QueryRecord]
     results: list[QueryResult] = field(repr=False, default_factory=list)
+    log_table: pl.DataFrame | None = None  # per query log, when there are several
 
 
 def _map_camera_for(mp: MapDB, camera: str) -> MapCamera:
@@ -103,11 +104,13 @@ def score_run(
             name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
             est_world_from_camera=est.get(g),
             retrieved_positions=locs[g.name].matched_positions if g.name in locs else None,
+            log=g.log,
         )
         for g in truth
     ]
     est.warn_unmatched(truth, poses_path)
     table = evaluate(results)
+    log_table = evaluate(results, by=("log",)) if len({g.log for g in truth}) > 1 else None
     errors = query_errors(results)
     records: list[QueryRecord] = []
     for g, r, row in zip(truth, results, errors.iter_rows(named=True), strict=True):
@@ -126,7 +129,7 @@ def score_run(
                 matched=matched, correct=nearest_map_image(mp, g.camera, g.world_from_camera),
             )
         )
-    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results)
+    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results, log_table)
 
 
 def worst_failures(

@@ -21,8 +21,9 @@ import polars as pl
 from logloc import __version__
 from logloc.errors import UsageError
 from logloc.evaluation import threshold_column, thresholds_of, to_json
-from logloc.evaluation.ground_truth import read_ground_truth
+from logloc.evaluation.ground_truth import detect_name_by, read_ground_truth
 from logloc.evaluation.metrics import ALL
+from logloc.io.posefile import read_poses
 from logloc.mapdb import load_map
 from logloc.mapdb.mapdb import MapDB
 from logloc.report.data import (
@@ -122,6 +123,7 @@ def write_report(
     gt_world_frame: str | None = None,
     worst: int = DEFAULT_WORST,
     title: str | None = None,
+    name_by: str | None = None,
 ) -> ReportSummary:
     """Score one or several pose files and write an HTML report with its figures to ``out_dir``.
 
@@ -133,6 +135,10 @@ def write_report(
     Map images for the failure strip come from ``map_logs`` when given, else from the
     logs recorded in the map's ``sources`` metadata (see ``map_source_logs``); an image
     that cannot be found is drawn as "not available" with a warning.
+
+    ``name_by`` says how the pose files name images (camera or log, localize --name-by);
+    None detects it from the first pose file. With several query logs the page also breaks
+    the results down per query log (robot).
 
     The folder is written under a temporary name and renamed when complete; an existing
     folder is replaced only when it is empty or an earlier logloc report.
@@ -155,6 +161,8 @@ def write_report(
 
     mp = load_map(map_path)
     truth = read_ground_truth(gt_logs, gt_topic=gt_topic, gt_world_frame=gt_world_frame)
+    if (name_by or detect_name_by(read_poses(poses[0]), truth)) == "log":  # localize --name-by log
+        truth = read_ground_truth(gt_logs, gt_topic=gt_topic, gt_world_frame=gt_world_frame, name_by="log")
     runs = [
         score_run(name, p, truth, mp, loc)
         for name, p, loc in zip(run_names, poses, per_run_localized, strict=True)
@@ -204,7 +212,8 @@ def _report_json(runs: Sequence[RunData], mp: MapDB) -> dict[str, Any]:
         "map": {"path": str(mp.path), "method_id": mp.method_id, "images": mp.size},
         "runs": [
             {"label": r.label, "poses": str(r.poses_path), "localized": [str(p) for p in r.localized],
-             "evaluation": to_json(r.table)}
+             "evaluation": to_json(r.table),
+             **({"per_log": to_json(r.log_table)["groups"]} if r.log_table is not None else {})}
             for r in runs
         ],
     }
@@ -347,6 +356,12 @@ def render_page(
         out.append(f"<li><b>{_e(run.label)}</b>: poses <code>{_e(run.poses_path)}</code>; localized log {loc}</li>")
     out += ["</ul>", "<h2>Results per condition</h2>"]
     out.append(table_html(runs[0].table) if n == 1 else comparison_table_html(runs))
+    log_tables = [r.log_table for r in runs]
+    if all(t is not None for t in log_tables):
+        out.append("<h2>Results per query log</h2>")
+        tables = [t for t in log_tables if t is not None]
+        out.append(table_html(tables[0], group="log") if n == 1 else
+                   comparison_table_html(runs, group="log", tables=tables))
     out += ["<h2>Cumulative position error</h2>", '<div class="figs">']
     out += [f"<section><h3>{_e(f.label)}</h3>{_img(f.curves)}</section>" for f in figs]
     out += ["</div>", "<h2>Where on the route</h2>", '<div class="figs">']
