@@ -53,6 +53,7 @@ from logloc.distributed import DEFAULT_EXECUTOR, Executor, Outcome, resolve_exec
 from logloc.errors import EXIT_PARTIAL, KIND_EMPTY, LoglocError, LogReadError, UsageError
 from logloc.io.atomic import atomic_path
 from logloc.io.log import NO_POSES, PoseSpec, content_fingerprint, log_files, open_log
+from logloc.io.mcap_logloc import read_metadata
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import pose_line_order, tum_paths
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
@@ -688,6 +689,11 @@ def _merge_localized(
                     continue
                 paths_seen.add(msg[1])
             _write_raw(mo, msg)
+        for part in parts:  # localize --name-by log marks its output; the merged log keeps the mark
+            marked = read_metadata(part, pipeline.LOCALIZED_METADATA)
+            if marked:
+                mo.add_metadata(pipeline.LOCALIZED_METADATA, marked)
+                break
     return pipeline.LocalizeSummary(out, written, dict(queries))
 
 

@@ -90,3 +90,11 @@ def test_name_by_log_as_kapture_keeps_robots_apart(fleet: dict[str, Path], tmp_p
     assert set(kd.sensors) == {"robotA_run/cam0", "robotB_run/cam0"}
     assert len(kd.trajectories.key_pairs()) == 12  # same stamps, two devices
     assert evaluate(tmp_path / "poses.txt", [fleet["a"], fleet["b"]])["0.25m_2deg"][-1] == 1.0
+
+
+def test_fleet_run_names_by_log_alike(fleet: dict[str, Path], tmp_path: Path) -> None:
+    """One job per log: the ids still come from all the query logs, and the merged log keeps its mark."""
+    assert _localize(fleet, tmp_path, "--name-by", "log", "--executor", "local") == 0
+    names = {e.name for e in read_poses(tmp_path / "poses.txt")}
+    assert {n.rsplit("/", 1)[0] for n in names} == {"robotA_run/cam0", "robotB_run/cam0"} and len(names) == 12
+    assert set(read_localizations([tmp_path / "loc.mcap"])) == names
