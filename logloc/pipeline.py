@@ -600,7 +600,7 @@ def localize(
                     reprojection_error=outcome.reprojection_error_px,
                 )
                 entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
-                counts[f.camera] += 1
+                counts[f.key_camera] += 1  # by pose-file camera: <log>/<camera> with --name-by log
 
             def flush() -> None:
                 vecs = describe_frames(m, pending)

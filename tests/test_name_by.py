@@ -98,3 +98,13 @@ def test_fleet_run_names_by_log_alike(fleet: dict[str, Path], tmp_path: Path) ->
     names = {e.name for e in read_poses(tmp_path / "poses.txt")}
     assert {n.rsplit("/", 1)[0] for n in names} == {"robotA_run/cam0", "robotB_run/cam0"} and len(names) == 12
     assert set(read_localizations([tmp_path / "loc.mcap"])) == names
+
+
+def test_name_by_log_as_tum_writes_a_file_per_robot_camera(fleet: dict[str, Path], tmp_path: Path) -> None:
+    """evo reads one trajectory per file: one per robot and camera, evaluated back by logloc."""
+    assert _localize(fleet, tmp_path, "--name-by", "log", "--pose-format", "tum") == 0
+    files = sorted(p.name for p in tmp_path.glob("poses.*.txt"))
+    assert files == ["poses.robotA_run_cam0.txt", "poses.robotB_run_cam0.txt"]
+    assert all(len(p.read_text().splitlines()) == 6 for p in tmp_path.glob("poses.*.txt"))
+    table = evaluate(tmp_path / "poses.txt", [fleet["a"], fleet["b"]], by=("log",))
+    assert table["0.25m_2deg"].to_list() == [1.0, 1.0, 1.0] and table["queries"][-1] == 12

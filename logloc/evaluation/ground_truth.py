@@ -108,8 +108,14 @@ def detect_name_by(entries: Iterable[PoseFileEntry], truth: Sequence[GroundTruth
     ground truth (read by camera)."""
     keys = {e.key for e in entries if e.camera}
     by_camera = sum(QueryKey.of(g.camera, g.stamp_ns) in keys for g in truth)
-    by_log = sum(QueryKey.of(g.camera, g.stamp_ns, g.log) in keys for g in truth)
+    by_log = sum(QueryKey.of(g.camera, g.stamp_ns, g.log) in keys
+                 or _flat(QueryKey.of(g.camera, g.stamp_ns, g.log)) in keys for g in truth)
     return "log" if by_log > by_camera else "camera"
+
+
+def _flat(key: QueryKey) -> QueryKey:
+    """The key a per-camera TUM file gives a ``<log>/<camera>`` image: file names hold '_' for '/'."""
+    return QueryKey(key.camera.replace("/", "_"), key.stamp_us)
 
 
 class Estimates:
@@ -132,11 +138,14 @@ class Estimates:
         camera-less line of its microsecond, else None."""
         key = gt.key
         est = self.by_key.get(key)
+        if est is None and "/" in key.camera:  # --name-by log in per-camera TUM files
+            est = self.by_key.get(_flat(key))
         return est if est is not None else self.by_stamp_us.get(key.stamp_us)
 
     def unmatched(self, truth: Iterable[GroundTruth]) -> int:
         """How many estimates match no ground-truth image."""
         keys = {g.key for g in truth}
+        keys |= {_flat(k) for k in keys if "/" in k.camera}
         stamps = {k.stamp_us for k in keys}
         return len(set(self.by_key) - keys) + len(set(self.by_stamp_us) - stamps)
 
