@@ -189,6 +189,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_export_map(args: argparse.Namespace) -> int:
+    from logloc.export import export_colmap
+
+    summary = export_colmap(args.map, args.output)
+    print(f"{summary.folder}: COLMAP text model of {summary.images} images, {summary.cameras} cameras")
+    return EXIT_OK
+
+
 def _cmd_layout(args: argparse.Namespace) -> int:
     from logloc.report.layout import write_layout
 
@@ -452,6 +460,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
     p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("export-map", help="write a map's poses and intrinsics as a COLMAP text model (hloc)")
+    p.add_argument("map", help="map file (MCAP) written by build-map")
+    p.add_argument("-o", "--output", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
+    p.set_defaults(func=_cmd_export_map)
 
     p = sub.add_parser("layout", help="write the Foxglove layout for localized logs")
     p.add_argument("-o", "--output", required=True, help="layout file to write (JSON)")
