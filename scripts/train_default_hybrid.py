@@ -1,21 +1,38 @@
 #!/usr/bin/env python3
-"""Reproduce the shipped hybrid checkpoint (logloc/data/hybrid_default.pt).
+"""Reproduce the shipped hybrid checkpoint (logloc/data/hybrid_default.pt) and its segmenter.
 
-Writes its training logs to a work folder (synthetic seasons logs, world seed 1, so the
-seed-0 world of the demo and of scripts/ablation_lambda.py stays unseen; and the first
-80% of nordland-train, summer and winter, as MCAP logs), then runs exactly:
+Training data (nothing of the evaluation split, nothing of the seed-0 synthetic world):
 
-    logloc train SYNTH_LOGS... --route NORDLAND_SUMMER NORDLAND_WINTER \
-        -o logloc/data/hybrid_default.pt --preset cpu --semantic-source labels \
-        --epochs 3 --tuples-per-epoch 96 --every-n 2 --seed 0 --threads 2
+- synthetic seasons logs, world seed 1 (``logloc synth``; the seed-0 world of the demo
+  and of scripts/ablation_lambda.py stays unseen);
+- nordland-train's training part, summer and winter, every frame (images-00010 ..
+  images-14300, as MCAP logs). The last 10% of each traversal (a contiguous block at the
+  end of that training part, images-12880 .. 14300 on Nordland) is the validation set of
+  the per-epoch recall and of early stopping; the evaluation split images-14310 ..
+  images-17880 is never written to the training logs.
 
-(--every-n 2: every other frame of each log, about 20 m spacing on Nordland; the run
-takes about 15 minutes on 2 shared cores.)
+Steps:
 
-Nordland frames have no label channel: with --semantic-source labels they get an
-all-"unlabeled" semantic map (the PSPNet of issue 5 is not used, so the run is the same
-whether or not it is installed). The held-out nordland part (the last 20% of frame
-indices, images-14310.png .. images-17880.png) is never written to the training logs.
+1. with a semantic branch (``--lambda1`` below 1), its classes: k-means (12 clusters,
+   the model's class count) of the shipped PSPNet's (seg_cpu.pt) features on
+   training-log frames, at the hybrid's input size, written as a segmenter checkpoint
+   (``--segmenter-out``, default logloc/data/seg_clusters.pt): self-supervised classes
+   for logs without a label channel (FGSN), used for every log, synthetic ones included;
+2. exactly this command (``--resume`` continues the run after an interruption):
+
+    logloc -v train SYNTH_LOGS... --route NORDLAND_SUMMER NORDLAND_WINTER \
+        -o logloc/data/hybrid_default.pt --preset cpu --semantic-source none \
+        --lambda1 1.0 --seed 0 --threads 1 --time-budget 70 --resume
+
+   (with ``--lambda1`` below 1: ``--semantic-source segmenter --segmenter seg_clusters.pt``).
+
+The shipped model is RGB-only (lambda1 = 1): on this machine the semantic branch halves
+the optimizer steps a fixed time buys, and the self-supervised segmenter it would take
+(trained with the correspondence loss) could not be made before this run had to start;
+scripts/ablation_lambda.py --real measures what the semantic branch adds at equal budgets.
+With one torch thread the run takes the whole time budget (70 minutes, log reading
+included) unless early stopping ends it first; the checkpoint is the epoch with the best
+validation recall.
 """
 
 from __future__ import annotations
@@ -37,41 +54,75 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", default="/tmp/logloc-hybrid-train", help="folder for the training logs")
     ap.add_argument("-o", "--output", default=str(REPO / "logloc" / "data" / "hybrid_default.pt"))
-    ap.add_argument("--epochs", type=int, default=3)
-    ap.add_argument("--tuples-per-epoch", type=int, default=96)
-    ap.add_argument("--synth-frames", type=int, default=120)
-    ap.add_argument("--lambda1", type=float, default=None,
-                    help="override the RGB weight (1 = the RGB-only baseline of eval_nordland.py)")
+    ap.add_argument("--segmenter-out", default=str(REPO / "logloc" / "data" / "seg_clusters.pt"))
+    ap.add_argument("--synth-frames", type=int, default=240)
+    ap.add_argument("--time-budget", type=float, default=70.0, help="minutes")
+    ap.add_argument("--lambda1", type=float, default=1.0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--extra", default="", help="further `logloc train` options (quoted)")
     args = ap.parse_args()
 
-    from logloc.synth import SynthConfig, generate
+    import numpy as np
+    import torch
 
+    from logloc.models.segmentation import default_segmenter
+    from logloc.models.segmentation.clusters import cluster_segmenter
+    from logloc.synth import SynthConfig, generate
+    from logloc.training.config import PRESETS
+
+    torch.set_num_threads(args.threads)
     work = Path(args.work)
-    synth_dir = work / "synth_seed1"
+    synth_dir = work / f"synth_seed1_f{args.synth_frames}"
     synth = sorted(synth_dir.glob("*.mcap"))
     if not synth:
         synth = generate(synth_dir, SynthConfig(frames=args.synth_frames, width=160, height=120, seed=1))
     train_names, held_out = _nordland.split()
     print(f"nordland: training on {train_names[0]} .. {train_names[-1]} ({len(train_names)} places); "
-          f"held out {held_out[0]} .. {held_out[-1]} ({len(held_out)} places)", file=sys.stderr)
+          f"held out {held_out[0]} .. {held_out[-1]} ({len(held_out)} places), never read here",
+          file=sys.stderr)
     nordland = []
     for season in _nordland.SEASONS:
-        path = work / f"nordland_{season}.mcap"
+        path = work / f"nordland_{season}_all.mcap"
         if not path.exists():
             _nordland.write_log(path, season, train_names)
         nordland.append(path)
-    cmd = ["logloc", "train", *map(str, synth), "--route", *map(str, nordland),
-           "-o", args.output, "--preset", "cpu", "--semantic-source", "labels",
-           "--epochs", str(args.epochs), "--tuples-per-epoch", str(args.tuples_per_epoch),
-           "--every-n", "2", "--seed", "0", "--threads", "2"]
-    if args.lambda1 is not None:
-        cmd += ["--lambda1", str(args.lambda1)]
-    print(shlex.join(cmd), file=sys.stderr)
+
+    seg_out = Path(args.segmenter_out)
+    model_cfg = PRESETS["cpu"].model
+    semantic = args.lambda1 < 1.0
+    if semantic and not seg_out.exists():
+        rng = np.random.default_rng(0)
+        sample_names = [train_names[i] for i in np.sort(rng.choice(len(train_names), 300, replace=False))]
+        images = [_nordland.read_rgb(_nordland.ROOT / s / n) for s in _nordland.SEASONS for n in sample_names]
+        from logloc.io.log import open_log
+
+        with open_log([synth[0]]) as lg:
+            images += [f.image for i, f in enumerate(lg.frames()) if i % 4 == 0]
+        seg = cluster_segmenter(default_segmenter(), images, model_cfg.num_classes,
+                                input_size=(model_cfg.width, model_cfg.height))
+        seg.save(seg_out)
+        print(f"{seg_out}: {model_cfg.num_classes} k-means classes of {len(images)} training images",
+              file=sys.stderr)
+
+    cmd = [sys.executable, "-m", "logloc", "-v", "train", *map(str, synth), "--route", *map(str, nordland),
+           "-o", args.output, "--preset", "cpu"]
+    if semantic:
+        cmd += ["--semantic-source", "segmenter", "--segmenter",
+                seg_out.name if seg_out.parent == REPO / "logloc" / "data" else str(seg_out)]
+    else:
+        cmd += ["--semantic-source", "none"]
+    cmd += ["--lambda1", str(args.lambda1), "--seed", "0", "--threads", str(args.threads),
+           "--time-budget", str(args.time_budget)]
+    if not args.no_resume:
+        cmd.append("--resume")
+    cmd += shlex.split(args.extra)
+    print(shlex.join(cmd), file=sys.stderr, flush=True)
     rc = subprocess.call(cmd)
     # The resume state (optimizer moments, 3x the model) must not ship inside the package.
     resume = Path(args.output + ".last")
-    if rc == 0 and resume.exists():
-        resume.unlink()
+    if rc == 0 and resume.exists() and resume.parent == REPO / "logloc" / "data":
+        resume.rename(work / resume.name)
     return rc
 
 

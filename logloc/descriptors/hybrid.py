@@ -27,6 +27,16 @@ _WEIGHT_PREFIX = "weight."
 Segmenter = Callable[[Sequence[NDArray[np.uint8]]], list[NDArray[np.uint8]]]
 
 
+def _named_segmenter(name: str) -> Segmenter:
+    from logloc.errors import UsageError
+    from logloc.training.loop import named_segmenter
+
+    try:
+        return named_segmenter(name)
+    except UsageError as err:
+        raise DescriptorError(f"hybrid: the model's segmenter {name!r}: {err}") from err
+
+
 def _load_segmenter() -> Segmenter | None:
     try:
         from logloc.models.segmentation import default_segmenter
@@ -217,6 +227,10 @@ class HybridDescriptor(DescriptorMethod):
         if not checked:
             return out
         uses_semantic = cfg.fusion != "sum" or cfg.lambda1 < 1.0
+        if uses_semantic and cfg.segmenter and self.semantic_source == "auto":
+            # The model's classes are its own segmenter's (e.g. self-supervised clusters),
+            # not a log's label channel: always predict them.
+            labels = None
         label_maps = self._labels(checked, labels, cfg.num_classes) if uses_semantic else None
         device = torch.device(self.device)
         with torch.no_grad():
@@ -272,7 +286,8 @@ class HybridDescriptor(DescriptorMethod):
 
     def _get_segmenter(self) -> Segmenter:
         if self._segmenter is None:
-            seg = _load_segmenter()
+            name = self._checkpoint().config.segmenter
+            seg = _named_segmenter(name) if name else _load_segmenter()
             if seg is None:
                 raise DescriptorError(
                     "hybrid: the image has no label channel and no segmentation model is "

@@ -1,6 +1,6 @@
 """Torch models (no I/O): trunks, NetVLAD pooling, fusion, the hybrid head and losses."""
 
-from .backbones import BACKBONES, Backbone, LightTrunk, VGG16Trunk, create_backbone
+from .backbones import BACKBONES, Backbone, FineTrunk, LightTrunk, VGG16Trunk, create_backbone
 from .fusion import DEFAULT_FUSION, FUSION_CONCAT, FUSION_SUM, FUSIONS, fuse
 from .head import HybridHead
 from .hybrid import RGB_MEAN, RGB_STD, HybridConfig, HybridNet, load_external_weights
@@ -17,6 +17,7 @@ __all__ = [
     "RGB_MEAN",
     "RGB_STD",
     "Backbone",
+    "FineTrunk",
     "HybridConfig",
     "HybridHead",
     "HybridNet",

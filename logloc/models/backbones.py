@@ -78,14 +78,45 @@ class LightTrunk(Backbone):
         return out
 
 
+class FineTrunk(Backbone):
+    """A small CNN for low-resolution input (e.g. 64x32 Nordland frames): total stride 8,
+    but the first layer keeps full resolution and every stride-2 layer follows a stride-1
+    one, so fine structure of a tiny image reaches the features instead of being dropped
+    by an early 5x5 stride-2 layer (LightTrunk). Seven 3x3 convs: ``width``, 2w, 2w, 4w,
+    4w, 8w, then ``out_channels`` without ReLU (the VGG16Trunk contract).
+    """
+
+    def __init__(self, in_channels: int = 3, out_channels: int = 256, width: int = 16) -> None:
+        super().__init__()
+        w = width
+        plan = ((in_channels, w, 1), (w, 2 * w, 2), (2 * w, 2 * w, 1), (2 * w, 4 * w, 2),
+                (4 * w, 4 * w, 1), (4 * w, 8 * w, 2), (8 * w, out_channels, 1))
+        layers: list[nn.Module] = []
+        for cin, cout, stride in plan:
+            layers += [nn.Conv2d(cin, cout, 3, stride=stride, padding=1), nn.ReLU(inplace=True)]
+        self.features = nn.Sequential(*layers[:-1])
+        for m in self.features:
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        self.in_channels = in_channels
+        self.out_channels = out_channels
+
+    def forward(self, x: Tensor) -> Tensor:
+        out: Tensor = self.features(x)
+        return out
+
+
 BACKBONES: dict[str, Callable[[int], Backbone]] = {
     "vgg16": lambda width: VGG16Trunk(),
     "light": lambda width: LightTrunk(width=width),
+    "fine": lambda width: FineTrunk(width=width),
 }
 
 
 def create_backbone(name: str, width: int = 16) -> Backbone:
-    """The trunk called ``name`` ("vgg16" or "light"); ``width`` sizes the light trunk.
+    """The trunk called ``name`` ("vgg16", "light" or "fine"); ``width`` sizes the small ones.
 
     Raises:
         ValueError: unknown name (the message lists the choices).

@@ -21,6 +21,7 @@ logger = logging.getLogger(__name__)
 # ImageNet statistics: the VGG16 weights users bring were trained with them.
 RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
+INPUT_NORMS = ("imagenet", "image")
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,14 @@ class HybridConfig:
     ``width`` x ``height`` is the input size images are resized to; ``num_classes`` the
     label ids the semantic branch accepts (one-hot, then a learned 1x1 embedding to 3
     channels so the semantic trunk is a standard RGB trunk that takes VGG16 weights).
+
+    ``input_norm``: ``imagenet`` feeds the RGB trunk ImageNet-normalised pixels (what VGG16
+    weights expect); ``image`` also standardises each image per channel (zero mean, unit
+    spread), which removes a global brightness, contrast or colour cast (day/dusk, snow)
+    before the trunk sees it. ``segmenter``: the segmentation checkpoint (a file name in
+    logloc/data, or a path) whose class ids the semantic branch was trained on, e.g. the
+    self-supervised cluster segmenter for logs without labels; empty: the log's labels or
+    the default segmenter, in the synthetic class set.
     """
 
     backbone: str = "light"
@@ -41,6 +50,8 @@ class HybridConfig:
     lambda1: float = 0.5
     out_dim: int = 1024
     trunk_width: int = 16  # first-layer channels of the light trunk (VGG16 ignores it)
+    input_norm: str = "imagenet"
+    segmenter: str = ""
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -48,8 +59,11 @@ class HybridConfig:
             raise ValueError(f"input size {self.width}x{self.height} is too small (min 16x16)")
         if self.num_classes < 1 or self.num_clusters < 1 or self.out_dim < 1:
             raise ValueError("num_classes, num_clusters and out_dim must be positive")
-        if self.backbone not in ("light", "vgg16"):
-            raise ValueError(f"unknown backbone '{self.backbone}'; choose one of: light, vgg16")
+        if self.backbone not in ("fine", "light", "vgg16"):
+            raise ValueError(f"unknown backbone '{self.backbone}'; choose one of: fine, light, vgg16")
+        if self.input_norm not in INPUT_NORMS:
+            raise ValueError(f"unknown input_norm '{self.input_norm}'; choose one of: "
+                             f"{', '.join(INPUT_NORMS)}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -102,6 +116,10 @@ class HybridNet(nn.Module):
         assert batch is not None
         zeros = torch.zeros(batch.shape[0], self.branch_dim, device=batch.device)
         if rgb is not None and not (sparse and lam == 0.0):
+            if self.config.input_norm == "image":
+                mean = rgb.mean(dim=(2, 3), keepdim=True)
+                std = rgb.std(dim=(2, 3), keepdim=True)
+                rgb = (rgb - mean) / (std + 0.05)
             v_rgb = self.rgb_pool(self.rgb_trunk(rgb))
         else:
             v_rgb = zeros

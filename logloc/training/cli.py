@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-PRESET_NAMES = ("paper", "cpu")
+PRESET_NAMES = ("paper", "cpu", "cpu-legacy")
 SEMANTIC_CHOICES = ("auto", "labels", "segmenter", "none")
 
 
@@ -33,6 +33,19 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--every-n", type=int, default=None, help="use every N-th frame")
     p.add_argument("--val-fraction", type=float, default=None, help="last share of each traversal held out")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
+                   help="stop cleanly after MINUTES (the epoch under way is validated and "
+                        "checkpointed); OUTPUT holds the best epoch so far")
+    p.add_argument("--patience", type=int, default=None,
+                   help="stop after N epochs without a better validation recall (0: never)")
+    p.add_argument("--augment", default=None, choices=["on", "off"],
+                   help="season/weather/light and small-viewpoint augmentation (cpu preset: on)")
+    p.add_argument("--amp", default=None, choices=["auto", "bf16", "off"],
+                   help="bfloat16 autocast for the optimizer steps (auto: where the CPU has "
+                        "AMX / AVX512-BF16 units)")
+    p.add_argument("--segmenter", default=None,
+                   help="segmentation checkpoint (file in logloc/data, or a path) whose class "
+                        "ids feed the semantic branch; stored in the model")
     p.add_argument("--init-weights", default=None,
                    help="start from a torchvision VGG16 / pytorch-NetVLAD / logloc checkpoint")
     p.add_argument("--resume", action="store_true", help="continue from OUTPUT.last")
@@ -53,10 +66,17 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     over: dict[str, Any] = {}
     for attr, key in (("epochs", "epochs"), ("tuples_per_epoch", "tuples_per_epoch"), ("lr", "lr"),
                       ("batch", "batch_tuples"), ("negatives", "num_negatives"), ("loss", "loss"),
-                      ("every_n", "every_n"), ("val_fraction", "val_fraction"), ("seed", "seed")):
+                      ("every_n", "every_n"), ("val_fraction", "val_fraction"), ("seed", "seed"),
+                      ("patience", "patience"), ("amp", "amp")):
         if getattr(args, attr) is not None:
             over[key] = getattr(args, attr)
+    if args.augment is not None:
+        over["augment"] = args.augment == "on"
+    if args.time_budget is not None and not args.time_budget > 0:
+        raise UsageError(f"--time-budget must be a positive number of minutes, got {args.time_budget}")
     model: dict[str, Any] = {}
+    if args.segmenter is not None:
+        model["segmenter"] = args.segmenter
     if args.lambda1 is not None:
         model["lambda1"] = args.lambda1
     if args.fusion is not None:
@@ -80,7 +100,10 @@ def run_train(args: argparse.Namespace) -> int:
     from logloc.training.loop import EpochStats, train
 
     if args.threads:
+        import cv2
+
         torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)  # augmentation and resizing
     config = preset(args.preset, **_overrides(args))
     routes = [list(args.logs), *[list(r) for r in args.route]]
 
@@ -94,7 +117,8 @@ def run_train(args: argparse.Namespace) -> int:
                        init_weights=args.init_weights, resume=args.resume, device=args.device,
                        progress=progress, on_epoch=on_epoch,
                        executor=args.executor or ("ray" if args.address else "local"),
-                       address=args.address)
+                       address=args.address,
+                       time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget)
     print(f"{result.path}: hybrid@{result.checkpoint.hash} ({result.frames} frames, "
           f"{result.anchors} anchors, epoch {result.checkpoint.epoch})")
     return 0

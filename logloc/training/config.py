@@ -11,6 +11,9 @@ from logloc.models.hybrid import HybridConfig
 from logloc.models.losses import LOSSES
 
 
+AMP_MODES = ("auto", "bf16", "off")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """How `logloc train` mines tuples and optimises (JSON-serialisable, kept in checkpoints).
@@ -21,6 +24,12 @@ class TrainConfig:
     embeddings among ``neg_pool`` random candidates. The cache is recomputed every
     ``refresh_every`` optimizer steps and at each epoch start. The last ``val_fraction`` of
     each traversal's frames are held out for the per-epoch validation recall.
+
+    ``augment``: photometric and geometric augmentation of every tuple image (see
+    ``augment.py``). ``amp``: ``bf16`` runs forward and backward under bfloat16 autocast
+    (fast on CPUs with AMX / AVX512-BF16), ``off`` in float32, ``auto`` bf16 where the CPU
+    has those units. ``patience``: stop after this many epochs without a better validation
+    recall (0: never stop early); the checkpoint written is always the best epoch's.
     """
 
     model: HybridConfig = field(default_factory=HybridConfig)
@@ -40,6 +49,9 @@ class TrainConfig:
     val_fraction: float = 0.1
     every_n: int = 1
     seed: int = 0
+    augment: bool = False
+    amp: str = "off"
+    patience: int = 0
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -50,6 +62,10 @@ class TrainConfig:
             raise UsageError(f"unknown distance '{self.distance}'; choose l1 or l2")
         if not 0.0 <= self.val_fraction < 1.0:
             raise UsageError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.amp not in AMP_MODES:
+            raise UsageError(f"unknown amp mode '{self.amp}'; choose one of: {', '.join(AMP_MODES)}")
+        if self.patience < 0:
+            raise UsageError(f"patience must be >= 0, got {self.patience}")
         if self.neg_radius_m <= self.pos_radius_m:
             raise UsageError("neg_radius_m must be larger than pos_radius_m")
 
@@ -70,8 +86,20 @@ PRESETS: dict[str, TrainConfig] = {
         lr=2e-4, batch_tuples=8, num_negatives=15, epochs=30, tuples_per_epoch=0,
         neg_pool=1000, refresh_every=250,
     ),
-    # Light trunks (64 clusters x 256 channels = the same 16K), 96x72: minutes on 2 cores.
-    "cpu": TrainConfig(),
+    # Small trunks (64 clusters x 256 channels = the same 16K) at 96x64, between the 2:1 of
+    # Nordland's 64x32 frames and the 4:3 of camera logs; the "fine" trunk keeps full
+    # resolution in its first layer so a 64x32 frame is not pooled away. Per-image input
+    # standardisation, augmentation, many tuples with hard negatives refreshed at every
+    # epoch (500 steps; the epoch-end embeddings serve validation and the next epoch's
+    # mining: one pass over the frames per epoch), bf16 where the CPU has matrix units,
+    # early stopping on validation recall.
+    "cpu": TrainConfig(
+        model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image"),
+        epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
+        patience=5,
+    ),
+    # The light trunk at 96x72 without augmentation: the recipe of the first shipped model.
+    "cpu-legacy": TrainConfig(),
 }
 
 

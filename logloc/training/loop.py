@@ -19,8 +19,10 @@ from logloc.errors import DescriptorError, UsageError
 from logloc.models.hybrid import HybridConfig, HybridNet, load_external_weights
 from logloc.models.losses import triplet_loss
 
+from .augment import AugmentConfig, augment_batch
 from .checkpoint import (
     Checkpoint,
+    load_checkpoint,
     make_checkpoint,
     read_payload,
     resume_path,
@@ -230,10 +232,20 @@ def validation_recall(pool: FramePool, embeddings: NDArray[np.float32],
                       radius_m: float = RECALL_RADIUS_M) -> tuple[float, int]:
     """Recall@1 (L1) of held-out frames of later traversals against each route's first
     traversal (all its frames); without held-out frames, of every later-traversal frame."""
-    hits = 0
-    total = 0
+    per_route = validation_recall_by_route(pool, embeddings, radius_m)
+    hits = sum(h for h, _ in per_route.values())
+    total = sum(n for _, n in per_route.values())
+    return (hits / total if total else float("nan")), total
+
+
+def validation_recall_by_route(pool: FramePool, embeddings: NDArray[np.float32],
+                               radius_m: float = RECALL_RADIUS_M) -> dict[int, tuple[int, int]]:
+    """(hits, queries) of ``validation_recall`` per route index."""
+    out: dict[int, tuple[int, int]] = {}
     use_val = bool(pool.val.any())
     for r in np.unique(pool.route):
+        hits = 0
+        total = 0
         travs = np.unique(pool.trav[pool.route == r])
         if travs.size < 2:
             continue
@@ -245,7 +257,9 @@ def validation_recall(pool: FramePool, embeddings: NDArray[np.float32],
             best = db[np.argmin(np.abs(embeddings[db] - embeddings[q]).sum(axis=1))]
             total += 1
             hits += int(np.linalg.norm(pool.centres[best] - pool.centres[q]) <= radius_m)
-    return (hits / total if total else float("nan")), total
+        if total:
+            out[int(r)] = (hits, total)
+    return out
 
 
 @torch.no_grad()
@@ -260,6 +274,41 @@ def init_netvlad(model: HybridNet, pool: FramePool, device: torch.device, seed: 
         flat = feats.permute(0, 2, 3, 1).reshape(-1, feats.shape[1])
         take = torch.from_numpy(rng.choice(flat.shape[0], min(20000, flat.shape[0]), replace=False))
         vlad.init_centroids(flat[take.to(flat.device)].cpu(), seed=seed)
+
+
+def cpu_has_bf16_units() -> bool:
+    """Whether this CPU has bfloat16 matrix units (AMX-BF16 or AVX512-BF16), from /proc/cpuinfo."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    except OSError:
+        return False
+    return False
+
+
+def amp_enabled(mode: str, device: torch.device) -> bool:
+    """bf16 autocast for ``mode`` (auto: on CUDA, or on a CPU with bf16 matrix units)."""
+    if mode == "off":
+        return False
+    if mode == "bf16":
+        return True
+    return device.type == "cuda" or (device.type == "cpu" and cpu_has_bf16_units())
+
+
+def named_segmenter(name: str) -> Segmenter:
+    """The segmenter checkpoint ``name``: a file in logloc/data, else a path.
+
+    Raises:
+        UsageError: the file is missing or not a segmentation checkpoint.
+    """
+    from logloc.models.segmentation import load_segmenter
+
+    shipped = Path(__file__).resolve().parents[1] / "data" / name
+    seg: Segmenter = load_segmenter(shipped if shipped.is_file() else Path(name))
+    return seg
 
 
 def _same_run(saved: object, config: TrainConfig) -> bool:
@@ -300,6 +349,7 @@ def train(
     traversals: Sequence[Sequence[Traversal]] | None = None,
     executor: str | Executor = "local",
     address: str | None = None,
+    time_budget_s: float | None = None,
 ) -> TrainResult:
     """Train a hybrid model on posed logs and write its checkpoint to ``out`` each epoch.
 
@@ -315,6 +365,11 @@ def train(
     CPU, through one session for the run (``PoolEmbedder``). An executor named here is
     closed at the end; one passed in is left open. The optimizer steps stay in this process.
 
+    ``out`` always holds the epoch with the best validation recall so far (the last epoch
+    without held-out frames); ``config.patience`` epochs without a better one stop the run.
+    ``time_budget_s`` (seconds of this call, reading included) ends the run cleanly: the
+    epoch under way stops at the next step, is validated and checkpointed like any other.
+
     Raises:
         UsageError: no tuple can be mined, a resume state from another config, an unknown
             executor, ``address`` with the local executor, or Ray missing.
@@ -328,7 +383,7 @@ def train(
         return _train(routes, out, config, semantic_source=semantic_source,
                       init_weights=init_weights, resume=resume, device=device,
                       progress=progress, on_epoch=on_epoch, traversals=traversals,
-                      executor=ex, closing=closing)
+                      executor=ex, closing=closing, time_budget_s=time_budget_s)
 
 
 def _train(
@@ -345,12 +400,15 @@ def _train(
     traversals: Sequence[Sequence[Traversal]] | None,
     executor: Executor | None,
     closing: contextlib.ExitStack,
+    time_budget_s: float | None = None,
 ) -> TrainResult:
+    t_start = time.perf_counter()
+    deadline = None if time_budget_s is None else t_start + time_budget_s
     out = Path(out)
     dev = torch.device(device)
     seg = None
     if traversals is None and semantic_source in (SEMANTIC_AUTO, SEMANTIC_SEGMENTER):
-        seg = default_segmenter()
+        seg = named_segmenter(config.model.segmenter) if config.model.segmenter else default_segmenter()
     travs = traversals if traversals is not None else read_routes(routes, config, semantic_source, seg)
     pool = FramePool(travs, config.val_fraction)
     miner = TupleMiner(pool, config.pos_radius_m, config.max_heading_deg, config.neg_radius_m,
@@ -362,6 +420,8 @@ def _train(
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict[str, Any]] = []
     start_epoch = 0
+    best_recall = -1.0
+    bad_epochs = 0
     state_file = resume_path(out)
     if resume and state_file.exists():
         payload = read_payload(state_file)
@@ -373,6 +433,8 @@ def _train(
         optimizer.load_state_dict(payload["optimizer"])
         start_epoch = int(payload["epoch"])
         history = list(payload.get("history", []))
+        best_recall = float(payload.get("best_recall", -1.0))
+        bad_epochs = int(payload.get("bad_epochs", 0))
         logger.info("resuming from %s at epoch %d", state_file, start_epoch)
     else:
         if init_weights is not None:
@@ -398,8 +460,19 @@ def _train(
         def embed() -> NDArray[np.float32]:
             return embedder.embed(model)
 
+    use_bf16 = amp_enabled(config.amp, dev)
+    logger.info("optimizer steps in %s", "bfloat16 autocast" if use_bf16 else "float32")
+    aug_cfg = AugmentConfig() if config.augment else None
     embeddings: NDArray[np.float32] | None = None
+    ckpt: Checkpoint | None = None
+    stop_reason = ""
     for epoch in range(start_epoch, config.epochs):
+        if bad_epochs and config.patience and bad_epochs >= config.patience:
+            stop_reason = f"no better validation recall in {bad_epochs} epochs"
+            break
+        if deadline is not None and time.perf_counter() >= deadline:
+            stop_reason = "time budget spent"
+            break
         t0 = time.perf_counter()
         rng = np.random.default_rng([config.seed, epoch])
         anchors = rng.choice(miner.anchors, n_tuples, replace=n_tuples > miner.anchors.size)
@@ -407,15 +480,24 @@ def _train(
             embeddings = embed()
         model.train()
         losses: list[float] = []
+        cut_short = False
         for step in range(steps_per_epoch):
+            if deadline is not None and time.perf_counter() >= deadline:
+                cut_short = True
+                break
             if step and config.refresh_every and step % config.refresh_every == 0:
                 embeddings = embed()
             batch = anchors[step * config.batch_tuples:(step + 1) * config.batch_tuples]
             tuples = [miner.mine(int(a), embeddings, rng) for a in batch]
             index = np.array([i for t in tuples for i in (t.anchor, t.positive, *t.negatives)],
                              dtype=np.int64)
-            rgb, lab = _to_tensors(model, pool, index, dev)
-            desc = model(rgb, lab).view(len(tuples), 2 + config.num_negatives, -1)
+            images = pool.images[index]
+            if aug_cfg is not None:
+                images = augment_batch(images, rng, aug_cfg)
+            rgb, lab = _batch_tensors(model.config, images, pool.labels[index], dev)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_bf16):
+                desc = model(rgb, lab)
+            desc = desc.float().view(len(tuples), 2 + config.num_negatives, -1)
             loss = triplet_loss(config.loss, desc[:, 0], desc[:, 1], desc[:, 2:],
                                 margin=config.margin, p=p_norm)
             optimizer.zero_grad(set_to_none=True)
@@ -424,20 +506,46 @@ def _train(
             losses.append(float(loss.detach()))
             done_steps += 1
             progress(done_steps, total_steps)
+        if cut_short and not losses:
+            stop_reason = "time budget spent"
+            break
         embeddings = embed()
-        recall, n_val = validation_recall(pool, embeddings)
+        per_route = validation_recall_by_route(pool, embeddings)
+        n_val = sum(n for _, n in per_route.values())
+        recall = sum(h for h, _ in per_route.values()) / n_val if n_val else float("nan")
+        logger.info("validation recall@1 per route: %s", ", ".join(
+            f"route {r}: {h / n:.3f} ({n})" for r, (h, n) in per_route.items()))
         stats = EpochStats(epoch + 1, float(np.mean(losses)) if losses else float("nan"), recall,
-                           n_val, time.perf_counter() - t0, int(anchors.size))
+                           n_val, time.perf_counter() - t0, len(losses) * config.batch_tuples)
         history.append(stats.as_dict())
-        logger.info("epoch %d: loss %.4f, val recall@1 %.3f (%d queries), %.0f s", stats.epoch,
-                    stats.loss, recall, n_val, stats.seconds)
-        ckpt = make_checkpoint(model, epoch + 1, history, config.to_dict())
-        save_checkpoint(out, ckpt)
-        save_checkpoint(state_file, ckpt, {"optimizer": optimizer.state_dict(),
-                                           "train_config": config.to_dict()})
+        logger.info("epoch %d: loss %.4f, val recall@1 %.3f (%d queries), %.0f s%s", stats.epoch,
+                    stats.loss, recall, n_val, stats.seconds,
+                    " (cut short by the time budget)" if cut_short else "")
+        last = make_checkpoint(model, epoch + 1, history, config.to_dict())
+        # Without held-out frames recall is nan: every epoch counts as the best so far.
+        better = not recall <= best_recall
+        if better:
+            best_recall = recall if recall == recall else best_recall
+            bad_epochs = 0
+            ckpt = last
+            save_checkpoint(out, ckpt)
+        else:
+            bad_epochs += 1
+        save_checkpoint(state_file, last, {"optimizer": optimizer.state_dict(),
+                                           "train_config": config.to_dict(),
+                                           "best_recall": best_recall, "bad_epochs": bad_epochs})
         if on_epoch is not None:
             on_epoch(stats)
-    if config.epochs == 0 or start_epoch >= config.epochs:
-        ckpt = make_checkpoint(model, start_epoch, history, config.to_dict())
-        save_checkpoint(out, ckpt)
+        if cut_short:
+            stop_reason = "time budget spent"
+            break
+    if stop_reason:
+        logger.info("stopping: %s; %s holds the best epoch (val recall@1 %.3f)", stop_reason,
+                    out, best_recall)
+    if ckpt is None:
+        if out.exists() and start_epoch > 0:
+            ckpt = load_checkpoint(out)
+        else:
+            ckpt = make_checkpoint(model, start_epoch, history, config.to_dict())
+            save_checkpoint(out, ckpt)
     return TrainResult(out, ckpt, history, len(pool), int(miner.anchors.size))

@@ -33,6 +33,15 @@ def test_vgg16_parameter_names_follow_torchvision(donor: VGG16Trunk) -> None:
     assert trunk(torch.randn(1, 3, 64, 48)).shape == (1, 512, 4, 3)
 
 
+def test_fine_trunk_keeps_a_64x32_frame() -> None:
+    trunk = create_backbone("fine", 8)
+    assert isinstance(trunk.features[0], nn.Conv2d) and trunk.features[0].stride == (1, 1)
+    assert trunk.out_channels == 256
+    # total stride 8: a 64x32 Nordland frame at 96x64 still gives a 12x8 grid of features
+    assert trunk(torch.randn(2, 3, 64, 96)).shape == (2, 256, 8, 12)
+    assert trunk(torch.randn(1, 3, 32, 64)).shape == (1, 256, 4, 8)
+
+
 def test_light_trunk_declares_its_channels() -> None:
     trunk = LightTrunk(out_channels=256, width=8)
     assert trunk.out_channels == 256

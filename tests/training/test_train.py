@@ -53,7 +53,10 @@ def test_train_writes_checkpoints_and_resumes(tmp_path: Path) -> None:
     resumed = train([], out, _config(2), traversals=[tiny_route()], resume=True)
     assert [h["epoch"] for h in resumed.history] == [1, 2]
     assert resumed.history[0] == result.history[0]
-    assert load_checkpoint(out).epoch == 2
+    # the model file holds the best epoch (the first of equals), the resume state the last
+    recalls = [h["val_recall_at_1"] for h in resumed.history]
+    assert load_checkpoint(out).epoch == 1 + int(np.argmax(recalls))
+    assert load_checkpoint(resume_path(out)).epoch == 2
     with pytest.raises(Exception, match="another training config"):
         train([], out, TrainConfig(model=TINY, epochs=3, lr=1.0, tuples_per_epoch=4),
               traversals=[tiny_route()], resume=True)
@@ -65,7 +68,10 @@ def test_presets() -> None:
     assert (paper.lr, paper.batch_tuples, paper.num_negatives, paper.epochs) == (2e-4, 8, 15, 30)
     assert paper.model.num_clusters * 512 == 16384
     cpu = preset("cpu", epochs=1, model={"lambda1": 0.2})
-    assert cpu.model.backbone == "light" and cpu.model.lambda1 == 0.2 and cpu.epochs == 1
+    assert cpu.model.backbone == "fine" and cpu.model.lambda1 == 0.2 and cpu.epochs == 1
+    assert (cpu.model.width, cpu.model.height, cpu.model.input_norm) == (96, 64, "image")
+    assert cpu.augment and cpu.amp == "auto" and cpu.patience > 0
+    assert preset("cpu-legacy").model.backbone == "light"
     assert TrainConfig.from_dict(cpu.to_dict()) == cpu
     with pytest.raises(Exception, match="unknown training preset"):
         preset("gpu")
@@ -92,3 +98,36 @@ def test_cli_train_on_synthetic_logs(synth_logs: list[Path], tmp_path: Path) -> 
     assert rc == 0
     assert load_checkpoint(out).epoch == 1
     assert main(["-q", "train", str(synth_logs[0]), "-o", str(tmp_path / "x.pt")]) == 2
+
+
+def test_best_epoch_is_kept_and_patience_stops(tmp_path: Path) -> None:
+    """lr = 0: every epoch scores the same, so epoch 1 stays the best and patience 2 stops
+    after epoch 3 of 6; the model file keeps epoch 1, the resume state epoch 3."""
+    torch.set_num_threads(1)
+    out = tmp_path / "m.pt"
+    cfg = TrainConfig(model=TINY, epochs=6, tuples_per_epoch=4, batch_tuples=2, num_negatives=2,
+                      neg_pool=20, val_fraction=0.25, lr=0.0, patience=2)
+    result = train([], out, cfg, traversals=[tiny_route()])
+    assert [h["epoch"] for h in result.history] == [1, 2, 3]
+    assert load_checkpoint(out).epoch == 1 and result.checkpoint.epoch == 1
+    assert load_checkpoint(resume_path(out)).epoch == 3
+
+
+def test_time_budget_stops_cleanly_with_a_checkpoint(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    out = tmp_path / "m.pt"
+    cfg = TrainConfig(model=TINY, epochs=1000, tuples_per_epoch=8, batch_tuples=2,
+                      num_negatives=2, neg_pool=20, val_fraction=0.25, augment=True, amp="bf16")
+    result = train([], out, cfg, traversals=[tiny_route()], time_budget_s=3.0)
+    assert 1 <= len(result.history) < 1000
+    ckpt = load_checkpoint(out)
+    assert ckpt.epoch >= 1 and ckpt.hash == result.checkpoint.hash
+    best = max(h["val_recall_at_1"] for h in result.history)
+    assert ckpt.history[-1]["val_recall_at_1"] == best
+
+
+def test_cli_rejects_a_bad_time_budget(tmp_path: Path) -> None:
+    from logloc.cli import main
+
+    assert main(["-q", "train", "x.mcap", "-o", str(tmp_path / "m.pt"), "--time-budget", "0"]) == 2
+    assert not (tmp_path / "m.pt").exists()

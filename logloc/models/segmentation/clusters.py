@@ -91,3 +91,57 @@ def fit_cluster_labels(
         up = F.interpolate(grid, size=(h, w), mode="nearest")[0, 0].to(torch.uint8).numpy()
         labels.append(up)
     return labels, centroids
+
+
+def cluster_segmenter(
+    base: Segmenter,
+    images: Sequence[NDArray[np.uint8]],
+    k: int,
+    *,
+    input_size: tuple[int, int] | None = None,
+    samples: int = 20_000,
+    seed: int = 0,
+) -> Segmenter:
+    """A segmenter whose k classes are k-means clusters of ``base``'s head features (FGSN).
+
+    The features of ``images`` (at ``input_size``, default ``base``'s) are L2-normalised
+    and clustered; the copy of ``base``'s PSPNet that is returned has its classifier
+    replaced by the unit-length centroids, so its argmax is the nearest centroid in
+    cosine distance: per-pixel cluster ids for logs that have no labels. ``base`` is
+    unchanged. Fine-tuning it (``train_segmenter`` with CE on its own cluster maps plus
+    the cross-condition correspondence loss) gives FGSN's self-supervised classes.
+
+    Raises:
+        UsageError: k outside 2..255 or no images.
+    """
+    import copy
+
+    from logloc.models.segmentation.pspnet import PSPNet
+    from logloc.models.segmentation.segmenter import cluster_palette
+
+    if not 2 <= k <= 255:
+        raise UsageError(f"number of clusters must be 2-255, got {k}")
+    if not images:
+        raise UsageError("k-means clusters need at least one image")
+    size = input_size or base.input_size
+    probe = Segmenter(base.model, base.classes, base.palette, size, info=base.info,
+                      checkpoint_id=base.checkpoint_id)
+    feats = [_normalised(probe.predict_features(images[i:i + 64])) for i in range(0, len(images), 64)]
+    flat = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, f.shape[1]) for f in feats])
+    gen = torch.Generator().manual_seed(seed)
+    pick = torch.randperm(flat.shape[0], generator=gen)[:samples]
+    centroids = torch.from_numpy(kmeans(flat[pick].numpy(), k, seed=seed))
+    cfg = type(base.model.config).from_dict({**base.model.config.to_dict(), "num_classes": k})
+    model = PSPNet(cfg)
+    state = {key: v for key, v in copy.deepcopy(base.model.state_dict()).items()
+             if not key.startswith("classifier.")}
+    model.load_state_dict(state, strict=False)
+    with torch.no_grad():
+        model.classifier.weight.copy_(F.normalize(centroids, dim=1)[:, :, None, None])
+        assert model.classifier.bias is not None
+        model.classifier.bias.zero_()
+    model.eval()
+    info = {**base.info, "clusters_of": base.checkpoint_id, "clusters": str(k),
+            "cluster_images": str(len(images))}
+    return Segmenter(model, [f"cluster_{i:02d}" for i in range(k)], cluster_palette(k), size,
+                     info=info, checkpoint_id="untrained")
