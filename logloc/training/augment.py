@@ -44,15 +44,15 @@ def augment_image(image: NDArray[np.uint8], rng: np.random.Generator,
     """One randomly transformed copy of ``image`` ((H, W, 3) uint8); the input is untouched."""
     cfg = cfg or AugmentConfig()
     h, w = image.shape[:2]
-    img = image
+    img: NDArray[np.uint8] = image
     if cfg.max_scale > 0 or cfg.max_shift > 0:
         s = 1.0 + rng.uniform(-0.5 * cfg.max_scale, cfg.max_scale)
         tx = rng.uniform(-cfg.max_shift, cfg.max_shift) * w
         ty = rng.uniform(-cfg.max_shift, cfg.max_shift) * h
         m = np.array([[s, 0.0, (1 - s) * w / 2 + tx], [0.0, s, (1 - s) * h / 2 + ty]])
-        img = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REFLECT_101)
-    x = img.astype(np.float32) / 255.0
+        img = np.asarray(cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR,
+                                        borderMode=cv2.BORDER_REFLECT_101), dtype=np.uint8)
+    x: NDArray[np.float32] = img.astype(np.float32) / 255.0
     if cfg.p_grey and rng.random() < cfg.p_grey:
         grey = x.mean(axis=2, keepdims=True)
         a = rng.uniform(0.5, 1.0)
@@ -74,7 +74,7 @@ def augment_image(image: NDArray[np.uint8], rng: np.random.Generator,
         x[top:] = (1 - a) * x[top:] + a * rng.uniform(0.8, 1.0)
     if cfg.p_blur and rng.random() < cfg.p_blur:
         k = int(rng.choice([3, 5]))
-        x = cv2.GaussianBlur(x, (k, k), 0)
+        x = np.asarray(cv2.GaussianBlur(x, (k, k), 0), dtype=np.float32)
     if cfg.noise:
         x = x + rng.normal(0.0, rng.uniform(0, cfg.noise), size=x.shape).astype(np.float32)
     return np.asarray(np.clip(x * 255.0 + 0.5, 0, 255), dtype=np.uint8)

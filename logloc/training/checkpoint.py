@@ -23,12 +23,17 @@ CHECKPOINT_FORMAT = "logloc-hybrid"
 CHECKPOINT_VERSION = 1
 HASH_CHARS = 10
 RESUME_SUFFIX = ".last"
+# Config fields added after checkpoints were shipped, with the value older models had: left
+# out of the hash at that value, so an older checkpoint keeps its hash (and method id).
+_LATER_FIELDS: dict[str, object] = {"input_norm": "imagenet", "segmenter": ""}
 
 
 def weights_hash(config: HybridConfig, state_dict: Mapping[str, Tensor]) -> str:
     """Short sha256 of the model config and every tensor (name, dtype, shape, bytes)."""
     digest = hashlib.sha256()
-    digest.update(json.dumps(config.to_dict(), sort_keys=True).encode())
+    fields = {k: v for k, v in config.to_dict().items()
+              if not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
+    digest.update(json.dumps(fields, sort_keys=True).encode())
     for key in sorted(state_dict):
         t = state_dict[key].detach().cpu().contiguous()
         digest.update(key.encode())

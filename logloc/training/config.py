@@ -10,7 +10,6 @@ from logloc.errors import UsageError
 from logloc.models.hybrid import HybridConfig
 from logloc.models.losses import LOSSES
 
-
 AMP_MODES = ("auto", "bf16", "off")
 
 

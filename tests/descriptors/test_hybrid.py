@@ -136,3 +136,28 @@ def test_pipeline_map_and_localize(tiny_weights: tuple[Path, str], tmp_path: Pat
     assert summary.method_id == method.method_id
     loc = localize([logs[1]], tmp_path / "map.mcap", tmp_path / "loc.mcap", tmp_path / "poses.txt")
     assert sum(loc.queries.values()) == 8
+
+
+def test_a_model_with_its_own_segmenter_predicts_its_classes(tmp_path: Path) -> None:
+    """A checkpoint naming a (cluster) segmenter feeds the semantic branch that segmenter's
+    classes, not a log's label channel (another class set); a missing one is one error."""
+    from logloc.models.segmentation import PSPNet, Segmenter, cluster_palette, preset
+
+    torch.manual_seed(0)
+    seg = Segmenter(PSPNet(preset("cpu", 12)), [f"c{i}" for i in range(12)], cluster_palette(12),
+                    (32, 24))
+    seg.save(tmp_path / "clusters.pt")
+    cfg = HybridConfig(width=32, height=24, trunk_width=4, backbone="fine", input_norm="image",
+                       segmenter=str(tmp_path / "clusters.pt"))
+    save_checkpoint(tmp_path / "m.pt", make_checkpoint(HybridNet(cfg)))
+    method = HybridDescriptor(weights=str(tmp_path / "m.pt"))
+    images, labels = _batch(2)
+    predicted = seg(images)
+    out = method.describe(images, labels=labels)  # type: ignore[call-arg]
+    assert np.allclose(out, method.describe(images), atol=1e-6)
+    strict = HybridDescriptor(weights=str(tmp_path / "m.pt"), semantic_source="labels")
+    assert np.allclose(strict.describe(images, labels=predicted), out, atol=1e-6)
+    assert not np.allclose(strict.describe(images, labels=labels), out, atol=1e-3)
+    (tmp_path / "clusters.pt").unlink()
+    with pytest.raises(DescriptorError, match="segmenter"):
+        HybridDescriptor(weights=str(tmp_path / "m.pt")).describe(images)

@@ -124,7 +124,8 @@ def cluster_segmenter(
     if not images:
         raise UsageError("k-means clusters need at least one image")
     size = input_size or base.input_size
-    probe = Segmenter(base.model, base.classes, base.palette, size, info=base.info,
+    palette = [(int(r), int(g), int(b)) for r, g, b in base.palette]
+    probe = Segmenter(base.model, base.classes, palette, size, info=base.info,
                       checkpoint_id=base.checkpoint_id)
     feats = [_normalised(probe.predict_features(images[i:i + 64])) for i in range(0, len(images), 64)]
     flat = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, f.shape[1]) for f in feats])
