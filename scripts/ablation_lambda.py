@@ -9,6 +9,17 @@ the paper's Table-7 layout: share of queries within (0.25 m, 2 deg) / (0.5 m, 5 
 recall@1 within 25 m). lambda1 = 1 is RGB-only, lambda1 = 0 semantic-only.
 
     python scripts/ablation_lambda.py [--epochs 1] [--tuples 64] [--frames 60]
+
+With ``--real``, the paper's Table 7 on real cross-season data instead: for each lambda1 in
+0, 0.2, 0.5, 0.8, 0.9, 1 a `cpu`-preset model is trained on nordland-train's training part
+(summer and winter, images-00010 .. 14300; frames read once, in memory) for the same fixed
+time budget (``--budget`` minutes of training each), its semantic branch fed by the
+self-supervised cluster segmenter ``--segmenter`` (scripts/train_seg_nordland.py; its
+classes are stored in each model), then scored on the held-out split (images-14310 ..
+17880: summer database, winter queries, recall@1 within 25 m, single frame and with
+10-frame sequences). Nothing is tuned on the held-out split.
+
+    python scripts/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
 """
 
 from __future__ import annotations
@@ -29,8 +40,15 @@ def main() -> int:
     ap.add_argument("--tuples", type=int, default=64, help="tuples per epoch")
     ap.add_argument("--lambdas", default=",".join(f"{i / 10:.1f}" for i in range(11)))
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--real", action="store_true", help="Nordland instead of synthetic logs")
+    ap.add_argument("--segmenter", default=None, help="--real: the cluster segmenter checkpoint")
+    ap.add_argument("--budget", type=float, default=6.0, help="--real: training minutes per lambda1")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.real:
+        if args.lambdas == ap.get_default("lambdas"):
+            args.lambdas = "0,0.2,0.5,0.8,0.9,1"
+        return real(args)
 
     from logloc.descriptors.hybrid import HybridDescriptor
     from logloc.evaluation.metrics import DEFAULT_THRESHOLDS, recall_column, threshold_column
@@ -87,6 +105,60 @@ def main() -> int:
     print(f"{'lambda1':>7}  (0.25m,2°) / (0.5m,5°) / (5m,10°)  recall@1  seconds")
     for lam, shares, r1, secs in summary:
         print(f"{lam:7.1f}  {' / '.join(f'{100 * s:5.1f}' for s in shares):>30}  {100 * r1:7.1f}  {secs:7.0f}")
+    return 0
+
+
+def real(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _nordland
+    from eval_nordland import recalls
+
+    from logloc.descriptors import pairwise_distances
+    from logloc.descriptors.hybrid import HybridDescriptor
+    from logloc.models.preprocess import resize_image, resize_labels
+    from logloc.models.segmentation import load_segmenter
+    from logloc.training.config import preset
+    from logloc.training.data import Traversal
+    from logloc.training.loop import train
+
+    if not args.segmenter:
+        raise SystemExit("--real needs --segmenter SEG.pt (scripts/train_seg_nordland.py)")
+    seg_path = str(Path(args.segmenter).resolve())
+    seg = load_segmenter(seg_path)
+    work = Path(args.work) / "real"
+    work.mkdir(parents=True, exist_ok=True)
+    base = preset("cpu")
+    w, h = base.model.width, base.model.height
+    train_names, held = _nordland.split()
+    travs = []
+    for season in _nordland.SEASONS:
+        raw = [_nordland.read_rgb(_nordland.ROOT / season / n) for n in train_names]
+        labels = seg(raw)
+        n = len(raw)
+        centres = np.array([[_nordland.position_m(x), 0.0, 0.0] for x in train_names])
+        travs.append(Traversal(f"nordland_{season}", np.stack([resize_image(im, w, h) for im in raw]),
+                               np.stack([resize_labels(lb, w, h) for lb in labels]), centres,
+                               np.tile([1.0, 0.0, 0.0], (n, 1)), np.ones(n, dtype=bool)))
+    summer = [_nordland.read_rgb(_nordland.ROOT / "summer" / n) for n in held]
+    winter = [_nordland.read_rgb(_nordland.ROOT / "winter" / n) for n in held]
+    pos = np.array([_nordland.position_m(n) for n in held])
+    print(f"train: nordland {train_names[0]} .. {train_names[-1]} (summer + winter, "
+          f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
+          f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters); {args.budget:g} min "
+          f"of training per lambda1, {torch.get_num_threads()} torch thread(s)")
+    print(f"{'lambda1':>7} {'epochs':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
+    for lam in (float(v) for v in args.lambdas.split(",")):
+        cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
+        out = work / f"hybrid_l{lam:.1f}.pt"
+        res = train([], out, cfg, traversals=[travs], time_budget_s=60.0 * args.budget)
+        method = HybridDescriptor(weights=str(out))
+        d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
+        single, seq = recalls(d, pos, 10)
+        best = max((hh["val_recall_at_1"] for hh in res.history), default=float("nan"))
+        print(f"{lam:7.1f} {len(res.history):6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
+              flush=True)
     return 0
 
 

@@ -91,11 +91,16 @@ PRESETS: dict[str, TrainConfig] = {
     # standardisation, augmentation, many tuples with hard negatives refreshed at every
     # epoch (500 steps; the epoch-end embeddings serve validation and the next epoch's
     # mining: one pass over the frames per epoch), bf16 where the CPU has matrix units,
-    # early stopping on validation recall.
+    # early stopping on validation recall. Negatives at least 100 m away: on a route filmed
+    # along its direction of travel (Nordland: a frame per ~10 m) frames 30-50 m apart look
+    # alike, and as hard negatives they gave contradictory tuples; with 25 m the first run
+    # reached 0.000 / 0.007 validation recall on Nordland after two epochs (0.32 / 0.27 on
+    # synthetic logs). Positives within 10 m (the neighbouring Nordland frame counts; the
+    # nearest in embedding is taken).
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image"),
         epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
-        patience=5,
+        patience=5, pos_radius_m=10.0, neg_radius_m=100.0,
     ),
     # The light trunk at 96x72 without augmentation: the recipe of the first shipped model.
     "cpu-legacy": TrainConfig(),

@@ -336,3 +336,85 @@ def make_pairs(
         if len(corr) >= min_correspondences:
             pairs.append(Pair(ref, tgt, corr))
     return pairs
+
+
+DEFAULT_SCALES = (0.88, 0.94, 1.0, 1.06, 1.12)
+
+
+def _gradient_magnitude(image: NDArray[np.uint8]) -> NDArray[np.float32]:
+    g = _grey(image).astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return np.asarray(cv2.magnitude(gx, gy), dtype=np.float32)
+
+
+def alignment_correspondences(
+    ref: NDArray[np.uint8],
+    tgt: NDArray[np.uint8],
+    *,
+    max_shift: float = 0.15,
+    scales: Sequence[float] = DEFAULT_SCALES,
+    stride: int = 2,
+    min_score: float = 0.25,
+) -> tuple[Correspondences, float]:
+    """Dense correspondences of two images of one place from the best global shift and scale.
+
+    For images taken from nearly the same pose under different conditions (Nordland's
+    same-name frames, from a train on the same rails), a similarity transform without
+    rotation explains most of the change in view. The search: for each scale in
+    ``scales``, the normalised cross-correlation (cv2.matchTemplate) of the gradient
+    magnitude of ``ref``'s centre (cropped by ``max_shift`` of each side) over the scaled
+    ``tgt``, at every shift up to ``max_shift`` of the image size; gradients rather than
+    intensities, because snow, foliage and light change intensities far more than edges
+    (rails, horizon, poles, buildings). The best transform maps every ``stride``-th pixel
+    of ``ref`` into ``tgt``; pixels that land outside are dropped. Returns the
+    correspondences (``source`` "align") and the best correlation; below ``min_score``
+    (e.g. a tunnel, a blank frame) no correspondence is returned.
+
+    Raises:
+        UsageError: the images differ in size or are too small to search.
+    """
+    if ref.shape[:2] != tgt.shape[:2]:
+        raise UsageError(f"alignment needs images of one size, got {ref.shape[:2]} and {tgt.shape[:2]}")
+    h, w = ref.shape[:2]
+    mh, mw = int(round(max_shift * h)), int(round(max_shift * w))
+    if h - 2 * mh < 8 or w - 2 * mw < 8:
+        raise UsageError(f"image {w}x{h} too small to align with max_shift {max_shift}")
+    g_ref = _gradient_magnitude(ref)
+    g_tgt = _gradient_magnitude(tgt)
+    templ = g_ref[mh:h - mh, mw:w - mw]
+    if float(templ.std()) < 1e-3:
+        return Correspondences.empty("align"), 0.0
+    best = (-2.0, 1.0, 0.0, 0.0)  # score, scale, x offset, y offset of the template
+    for s in scales:
+        ws, hs = max(1, int(round(w * s))), max(1, int(round(h * s)))
+        scaled = cv2.resize(g_tgt, (ws, hs), interpolation=cv2.INTER_LINEAR)
+        pad = 2 * max(mh, mw) + abs(ws - w) + abs(hs - h) + 1
+        canvas = cv2.copyMakeBorder(scaled, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        res = cv2.matchTemplate(canvas, templ, cv2.TM_CCOEFF_NORMED)
+        # the template's top-left when the centres coincide, then shifts around it
+        x0 = pad + (ws - w) / 2.0 + mw
+        y0 = pad + (hs - h) / 2.0 + mh
+        xs = np.arange(int(np.floor(x0 - mw)), int(np.ceil(x0 + mw)) + 1)
+        ys = np.arange(int(np.floor(y0 - mh)), int(np.ceil(y0 + mh)) + 1)
+        xs = xs[(xs >= 0) & (xs < res.shape[1])]
+        ys = ys[(ys >= 0) & (ys < res.shape[0])]
+        if not xs.size or not ys.size:
+            continue
+        window = res[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1]
+        iy, ix = np.unravel_index(int(np.nanargmax(window)), window.shape)
+        score = float(window[iy, ix])
+        if score > best[0]:
+            best = (score, s, float(xs[ix] - pad - mw), float(ys[iy] - pad - mh))
+    score, s, ox, oy = best
+    if score < min_score:
+        return Correspondences.empty("align"), score
+    # ref pixel (x, y) sits at (x + ox, y + oy) in the scaled target: x_t = (x_s + 0.5) / s - 0.5
+    yy, xx = np.mgrid[0:h:stride, 0:w:stride]
+    xr = xx.ravel().astype(np.float32)
+    yr = yy.ravel().astype(np.float32)
+    xt = (xr + ox + 0.5) / s - 0.5
+    yt = (yr + oy + 0.5) / s - 0.5
+    ok = (xt >= 0) & (xt <= w - 1) & (yt >= 0) & (yt <= h - 1)
+    return (Correspondences(np.stack([xr[ok], yr[ok]], 1), np.stack([xt[ok], yt[ok]], 1).astype(np.float32),
+                            "align"), score)

@@ -285,7 +285,9 @@ def _train(
         logits = model(images_to_tensor(imgs, size))
         nb = config.batch_labeled
         target = torch.from_numpy(np.stack(labs).astype(np.int64))
-        loss_ce = F.cross_entropy(logits[:nb], target, ignore_index=IGNORE_CLASS)
+        # Cluster ids have no "unlabeled" class: cluster 0 is a class like any other.
+        ignore = IGNORE_CLASS if config.clusters == 0 else -100
+        loss_ce = F.cross_entropy(logits[:nb], target, ignore_index=ignore)
         loss = loss_ce
         loss_corr = torch.zeros(())
         if batch_pairs:
