@@ -120,3 +120,38 @@ def test_make_pairs_methods(world: World) -> None:
     assert make_pairs([ref], [same_traversal]) == []
     with pytest.raises(UsageError, match="auto, depth, sift"):
         make_pairs([ref], [tgt], method="flow")
+
+
+def test_alignment_recovers_a_known_shift_and_scale() -> None:
+    import cv2
+
+    from logloc.training.correspondence import alignment_correspondences
+
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 255, (64, 96)).astype(np.uint8), (5, 5), 0)
+    img = np.dstack([base] * 3)
+    c = np.array([47.5, 31.5])
+    for s, tx, ty in ((1.0, 0.0, 0.0), (1.06, 3.0, -2.0), (0.94, -5.0, 1.0)):
+        m = np.array([[s, 0, (1 - s) * c[0] + tx], [0, s, (1 - s) * c[1] + ty]])
+        tgt = cv2.warpAffine(img, m, (96, 64), borderMode=cv2.BORDER_REFLECT)
+        # a change of condition: darker, less contrast, noisier
+        tgt = np.clip(tgt * 0.6 + 40 + rng.normal(0, 4, tgt.shape), 0, 255).astype(np.uint8)
+        corr, score = alignment_correspondences(img, tgt)
+        assert score > 0.5 and len(corr) > 1000 and corr.source == "align"
+        true = corr.xy_ref * s + (1 - s) * c + np.array([tx, ty])
+        assert np.abs(corr.xy_tgt - true).mean() < 0.6
+        assert (corr.xy_tgt >= 0).all() and (corr.xy_tgt[:, 0] <= 95).all()
+
+
+def test_alignment_refuses_unrelated_or_blank_images() -> None:
+    from logloc.training.correspondence import alignment_correspondences
+
+    rng = np.random.default_rng(1)
+    a = rng.integers(0, 255, (64, 96, 3)).astype(np.uint8)
+    b = rng.integers(0, 255, (64, 96, 3)).astype(np.uint8)
+    corr, score = alignment_correspondences(a, b)
+    assert len(corr) == 0 and score < 0.25
+    blank = np.full((64, 96, 3), 30, np.uint8)
+    assert len(alignment_correspondences(blank, a)[0]) == 0
+    with pytest.raises(UsageError, match="one size"):
+        alignment_correspondences(a, b[:32])
