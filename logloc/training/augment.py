@@ -26,8 +26,8 @@ from numpy.typing import NDArray
 class AugmentConfig:
     """Strengths of each transform (0 turns one off); probabilities per image."""
 
-    max_scale: float = 0.12  # zoom in by up to 12 % (and out by half as much)
-    max_shift: float = 0.08  # of the image width / height
+    max_scale: float = 0.06  # zoom in by up to 6 % (and out by half as much)
+    max_shift: float = 0.04  # of the image width / height
     gamma: float = 0.5  # log-uniform in [1/(1+g), 1+g]
     contrast: float = 0.4
     brightness: float = 0.25  # of the full range

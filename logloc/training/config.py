@@ -96,11 +96,14 @@ PRESETS: dict[str, TrainConfig] = {
     # alike, and as hard negatives they gave contradictory tuples; with 25 m the first run
     # reached 0.000 / 0.007 validation recall on Nordland after two epochs (0.32 / 0.27 on
     # synthetic logs). Positives within 10 m (the neighbouring Nordland frame counts; the
-    # nearest in embedding is taken).
+    # nearest in embedding is taken). Negatives: the 5 hardest of only 10 random candidates
+    # (semi-hard): run 2, the hardest of 200, still left Nordland at chance (0.007) after
+    # two epochs while synthetic logs learned; from random weights the hardest of many are
+    # near-duplicates elsewhere on a uniform route (forest, snow), contradictory tuples.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image"),
         epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
-        patience=5, pos_radius_m=10.0, neg_radius_m=100.0,
+        patience=5, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
     ),
     # The light trunk at 96x72 without augmentation: the recipe of the first shipped model.
     "cpu-legacy": TrainConfig(),
