@@ -108,14 +108,14 @@ class FineTrunk(Backbone):
         return out
 
 
-BACKBONES: dict[str, Callable[[int], Backbone]] = {
-    "vgg16": lambda width: VGG16Trunk(),
-    "light": lambda width: LightTrunk(width=width),
-    "fine": lambda width: FineTrunk(width=width),
+BACKBONES: dict[str, Callable[[int, int], Backbone]] = {
+    "vgg16": lambda width, out: VGG16Trunk(),
+    "light": lambda width, out: LightTrunk(width=width, out_channels=out),
+    "fine": lambda width, out: FineTrunk(width=width, out_channels=out),
 }
 
 
-def create_backbone(name: str, width: int = 16) -> Backbone:
+def create_backbone(name: str, width: int = 16, out_channels: int = 256) -> Backbone:
     """The trunk called ``name`` ("vgg16", "light" or "fine"); ``width`` sizes the small ones.
 
     Raises:
@@ -124,4 +124,4 @@ def create_backbone(name: str, width: int = 16) -> Backbone:
     factory = BACKBONES.get(name)
     if factory is None:
         raise ValueError(f"unknown backbone '{name}'; choose one of: {', '.join(sorted(BACKBONES))}")
-    return factory(width)
+    return factory(width, out_channels)

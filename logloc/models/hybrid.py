@@ -52,6 +52,9 @@ class HybridConfig:
     trunk_width: int = 16  # first-layer channels of the light trunk (VGG16 ignores it)
     input_norm: str = "imagenet"
     segmenter: str = ""
+    # > 0: NetVLAD's local features carry their image position (light / fine trunks; the
+    # trunk gives 2 channels fewer), so the descriptor keeps the scene's layout.
+    coord_weight: float = 0.0
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -61,6 +64,8 @@ class HybridConfig:
             raise ValueError("num_classes, num_clusters and out_dim must be positive")
         if self.backbone not in ("fine", "light", "vgg16"):
             raise ValueError(f"unknown backbone '{self.backbone}'; choose one of: fine, light, vgg16")
+        if self.coord_weight < 0 or (self.coord_weight > 0 and self.backbone == "vgg16"):
+            raise ValueError("coord_weight must be >= 0, and 0 with the vgg16 backbone")
         if self.input_norm not in INPUT_NORMS:
             raise ValueError(f"unknown input_norm '{self.input_norm}'; choose one of: "
                              f"{', '.join(INPUT_NORMS)}")
@@ -90,12 +95,13 @@ class HybridNet(nn.Module):
     def __init__(self, config: HybridConfig) -> None:
         super().__init__()
         self.config = config
-        self.rgb_trunk: Backbone = create_backbone(config.backbone, config.trunk_width)
-        self.sem_trunk: Backbone = create_backbone(config.backbone, config.trunk_width)
+        extra = 2 if config.coord_weight > 0 else 0
+        self.rgb_trunk: Backbone = create_backbone(config.backbone, config.trunk_width, 256 - extra)
+        self.sem_trunk: Backbone = create_backbone(config.backbone, config.trunk_width, 256 - extra)
         self.sem_embed = nn.Conv2d(config.num_classes, 3, kernel_size=1)
-        channels = self.rgb_trunk.out_channels
-        self.rgb_pool = NetVLAD(config.num_clusters, channels)
-        self.sem_pool = NetVLAD(config.num_clusters, channels)
+        channels = self.rgb_trunk.out_channels + extra
+        self.rgb_pool = NetVLAD(config.num_clusters, channels, coord_weight=config.coord_weight)
+        self.sem_pool = NetVLAD(config.num_clusters, channels, coord_weight=config.coord_weight)
         self.head = HybridHead(self.rgb_pool.out_dim, fused_channels(config.fusion), config.out_dim)
 
     @property

@@ -23,10 +23,15 @@ class NetVLAD(nn.Module):
         bias: whether the assignment conv has a bias (pytorch-NetVLAD's vladv2).
     """
 
-    def __init__(self, num_clusters: int, dim: int, alpha: float = 100.0, bias: bool = True) -> None:
+    def __init__(self, num_clusters: int, dim: int, alpha: float = 100.0, bias: bool = True,
+                 coord_weight: float = 0.0) -> None:
         super().__init__()
         self.num_clusters = num_clusters
         self.dim = dim
+        # > 0: the last 2 of the dim channels are the feature's image position (x, y in
+        # [-1, 1]) times this weight, appended after the trunk's dim - 2 channels are
+        # L2-normalised, so that assignments and residuals keep the scene's layout.
+        self.coord_weight = coord_weight
         self.alpha = alpha
         self.conv = nn.Conv2d(dim, num_clusters, kernel_size=1, bias=bias)
         self.centroids = nn.Parameter(F.normalize(torch.randn(num_clusters, dim), dim=1))
@@ -63,9 +68,20 @@ class NetVLAD(nn.Module):
         self.centroids.copy_(c)
         self._set_assignment()
 
-    def forward(self, x: Tensor) -> Tensor:
-        b, c, h, w = x.shape
+    def local_features(self, x: Tensor) -> Tensor:
+        """(B, C', h, w) trunk output -> (B, dim, h, w) local features as pooled."""
         x = F.normalize(x, dim=1)
+        if self.coord_weight > 0:
+            b, _, h, w = x.shape
+            ys = torch.linspace(-1.0, 1.0, h, device=x.device, dtype=x.dtype)
+            xs = torch.linspace(-1.0, 1.0, w, device=x.device, dtype=x.dtype)
+            grid = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), 0)  # (2, h, w)
+            x = torch.cat([x, self.coord_weight * grid.expand(b, 2, h, w)], dim=1)
+        return x
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.local_features(x)
+        b, c, h, w = x.shape
         soft = F.softmax(self.conv(x).view(b, self.num_clusters, h * w), dim=1)  # (B, K, N)
         flat = x.view(b, c, h * w)  # (B, C, N)
         # sum_n a_kn (x_n - c_k) = (A X^T)_k - (sum_n a_kn) c_k

@@ -100,8 +100,14 @@ PRESETS: dict[str, TrainConfig] = {
     # (semi-hard): run 2, the hardest of 200, still left Nordland at chance (0.007) after
     # two epochs while synthetic logs learned; from random weights the hardest of many are
     # near-duplicates elsewhere on a uniform route (forest, snow), contradictory tuples.
+    # coord_weight: NetVLAD is orderless; on Nordland's 64x32 frames the layout is most of
+    # the signal (raw-pixel thumbnails: 0.615 recall@1 on a block of the training part,
+    # a random-weight NetVLAD 0.15, 0.18 and 0.28 with coord_weight 0, 0.7 and 1.5; run 3
+    # after 3 epochs without coordinates 0.10), so local features carry
+    # their position into the assignment and the residuals.
     "cpu": TrainConfig(
-        model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image"),
+        model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
+                           coord_weight=1.5),
         epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
         patience=5, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
     ),

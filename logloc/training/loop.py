@@ -270,7 +270,7 @@ def init_netvlad(model: HybridNet, pool: FramePool, device: torch.device, seed: 
     rgb, lab = _to_tensors(model, pool, np.sort(idx), device)
     for trunk, vlad, x in ((model.rgb_trunk, model.rgb_pool, rgb),
                            (model.sem_trunk, model.sem_pool, model.semantic_input(lab))):
-        feats = trunk(x)
+        feats = vlad.local_features(trunk(x))
         flat = feats.permute(0, 2, 3, 1).reshape(-1, feats.shape[1])
         take = torch.from_numpy(rng.choice(flat.shape[0], min(20000, flat.shape[0]), replace=False))
         vlad.init_centroids(flat[take.to(flat.device)].cpu(), seed=seed)
