@@ -39,3 +39,24 @@ def test_init_centroids_makes_assignment_pick_the_nearest_centroid() -> None:
     assert torch.equal(conv_choice, nearest)
     # Each true centre has a learned centroid close to it.
     assert ((centres @ pool.centroids.T).max(dim=1).values > 0.95).all()
+
+
+def test_coordinates_make_netvlad_see_the_layout() -> None:
+    """Plain NetVLAD is orderless: moving features around leaves it unchanged; with
+    coord_weight the same features in other places give another vector."""
+    import torch
+
+    from logloc.models.pooling import NetVLAD
+
+    torch.manual_seed(0)
+    feats = torch.randn(1, 14, 4, 6)
+    swapped = torch.cat([feats[..., 3:], feats[..., :3]], dim=3)
+    plain = NetVLAD(8, 14)
+    assert torch.allclose(plain(feats), plain(swapped), atol=1e-5)
+    coords = NetVLAD(8, 16, coord_weight=1.5)
+    local = coords.local_features(feats)
+    assert local.shape == (1, 16, 4, 6)
+    assert torch.allclose(local[0, 14, 0], 1.5 * torch.linspace(-1, 1, 6))
+    assert torch.allclose(local[0, 15, :, 0], 1.5 * torch.linspace(-1, 1, 4))
+    assert not torch.allclose(coords(feats), coords(swapped), atol=1e-3)
+    assert coords(feats).shape == (1, 8 * 16)

@@ -70,6 +70,7 @@ def test_presets() -> None:
     cpu = preset("cpu", epochs=1, model={"lambda1": 0.2})
     assert cpu.model.backbone == "fine" and cpu.model.lambda1 == 0.2 and cpu.epochs == 1
     assert (cpu.model.width, cpu.model.height, cpu.model.input_norm) == (96, 64, "image")
+    assert cpu.model.coord_weight > 0 and cpu.neg_radius_m >= 100
     assert cpu.augment and cpu.amp == "auto" and cpu.patience > 0
     assert preset("cpu-legacy").model.backbone == "light"
     assert TrainConfig.from_dict(cpu.to_dict()) == cpu
