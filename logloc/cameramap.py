@@ -19,6 +19,7 @@ from logloc.errors import MapError, UsageError
 log = logging.getLogger(__name__)
 
 _NAME_RE = re.compile(r"^[^\s=,]+$")
+_SAID: set[tuple[str, str, tuple[str, ...]]] = set()  # one-camera notes already logged
 
 
 def parse_camera_map(pairs: Iterable[str] | None) -> dict[str, str]:
@@ -115,7 +116,9 @@ def map_camera_for_queries(
         else:
             raise MapError(f"{map_path}: query camera '{name}' is missing from the map (map cameras: {choices}); "
                            f"pair it with --camera-map {name}=MAP_CAMERA")
-    if served:
+    said = (str(map_path), map_cameras[0] if map_cameras else "", tuple(served))
+    if served and said not in _SAID:  # once per process: a fleet's jobs share the note
+        _SAID.add(said)
         log.warning("%s: the map's only camera '%s' serves query camera%s %s", map_path, map_cameras[0],
                     "s" if len(served) > 1 else "", ", ".join(f"'{s}'" for s in served))
     return out

@@ -118,3 +118,13 @@ def test_fleet_jobs_take_the_camera_map(tmp_path: Path) -> None:
     assert main(["-q", "localize", str(robot_b), str(robot_a), "--map", str(out), "-o", str(tmp_path / "l.mcap"),
                  "--poses", str(tmp_path / "p.txt"), "--camera-map", "front=cam0", "--executor", "local"]) == 0
     assert evaluate(tmp_path / "p.txt", [robot_a, robot_b])["0.25m_2deg"][-1] == 1.0
+
+
+def test_one_camera_note_is_said_once_for_a_fleet_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    map_log = write_log(tmp_path, "ros2-mcap", _spec("/cam0", range(4)), name="robot_a")
+    queries = [write_log(tmp_path / d, "ros2-mcap", _spec("/front", range(4)), name="run") for d in ("b", "c")]
+    assert main(["-q", "build-map", str(map_log), "-o", str(tmp_path / "map.mcap"), "--method", "thumbnail"]) == 0
+    capsys.readouterr()
+    assert main(["localize", *map(str, queries), "--map", str(tmp_path / "map.mcap"), "-o", str(tmp_path / "l.mcap"),
+                 "--poses", str(tmp_path / "p.txt"), "--executor", "local", "--name-by", "log"]) == 0
+    assert capsys.readouterr().err.count("the map's only camera 'cam0' serves query camera 'front'") == 1
