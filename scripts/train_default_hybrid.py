@@ -22,7 +22,7 @@ Steps:
 
     logloc -v train SYNTH_LOGS... --route NORDLAND_SUMMER NORDLAND_WINTER \
         -o logloc/data/hybrid_default.pt --preset cpu --semantic-source none \
-        --lambda1 1.0 --seed 0 --threads 1 --time-budget 70 --resume
+        --lambda1 1.0 --seed 0 --threads 1 --time-budget 24 --resume
 
    (with ``--lambda1`` below 1: ``--semantic-source segmenter --segmenter seg_clusters.pt``).
 
@@ -30,9 +30,13 @@ The shipped model is RGB-only (lambda1 = 1): on this machine the semantic branch
 the optimizer steps a fixed time buys, and the self-supervised segmenter it would take
 (trained with the correspondence loss) could not be made before this run had to start;
 scripts/ablation_lambda.py --real measures what the semantic branch adds at equal budgets.
-With one torch thread the run takes the whole time budget (70 minutes, log reading
-included) unless early stopping ends it first; the checkpoint is the epoch with the best
-validation recall.
+With one torch thread the run takes the whole time budget (24 minutes, log reading
+included: what was left of the session after three recipes that did not learn Nordland,
+see the cpu preset in logloc/training/config.py) unless early stopping ends it first; the
+checkpoint is the epoch with the best validation recall. The shipped file was made by
+``python scripts/train_default_hybrid.py -o /tmp/logloc-hybrid-train/out/hybrid_default.pt``
+(then copied into logloc/data) on a 2-core machine shared with five other sessions (load
+average 25-35), where 24 minutes gave about 1,100 optimizer steps (4,400 tuples).
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ def main() -> int:
     ap.add_argument("-o", "--output", default=str(REPO / "logloc" / "data" / "hybrid_default.pt"))
     ap.add_argument("--segmenter-out", default=str(REPO / "logloc" / "data" / "seg_clusters.pt"))
     ap.add_argument("--synth-frames", type=int, default=240)
-    ap.add_argument("--time-budget", type=float, default=70.0, help="minutes")
+    ap.add_argument("--time-budget", type=float, default=24.0, help="minutes")
     ap.add_argument("--lambda1", type=float, default=1.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-resume", action="store_true")
