@@ -63,6 +63,38 @@ def _progress(args: argparse.Namespace, label: str) -> Progress:
     return Progress(label, enabled=not args.quiet)
 
 
+def _method_options(args: argparse.Namespace) -> dict[str, object] | None:
+    """The descriptor method's options from ``--method-opt name=value`` (typed by the
+    method's declared options) and ``--weights``."""
+    from logloc.descriptors import method_class
+
+    pairs = args.method_opt or []
+    opts: dict[str, object] = dict(method_class(args.method).parse_options(pairs)) if pairs else {}
+    if args.weights:
+        opts["weights"] = args.weights
+    return opts or None
+
+
+def _methods_help() -> str:
+    """The epilog of describe and build-map: every method's options with their defaults."""
+    from logloc.descriptors import available_methods, method_class
+
+    lines = ["descriptor method options (--method-opt NAME=VALUE, repeatable; lists comma-separated):"]
+    for name in available_methods():
+        cls = method_class(name)
+        needs = [w for w, on in (("fitted on the map's images", cls.needs_fit), ("trained", cls.trained),
+                                 ("reads label images", cls.needs_labels)) if on]
+        lines.append(f"  {name}" + (f" ({', '.join(needs)})" if needs else " (training-free)") + ":")
+        for o in cls.option_specs():
+            lines.append(f"    {o.name}={o.show_default()}" + (f"  {o.help}" if o.help else ""))
+    return "\n".join(lines)
+
+
+def _add_method_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method-opt", action="append", metavar="NAME=VALUE",
+                   help="set an option of the descriptor method, e.g. pca_dim=256 (listed below)")
+
+
 def _cmd_describe(args: argparse.Namespace) -> int:
     from logloc.pipeline import describe
 
@@ -71,7 +103,7 @@ def _cmd_describe(args: argparse.Namespace) -> int:
     with _progress(args, "describe") as progress:
         summary = describe(
             args.logs, args.output, method=args.method, map_path=args.map,
-            method_options={"weights": args.weights} if args.weights else None,
+            method_options=_method_options(args),
             cameras=args.camera, every_n=args.every_n, progress=progress, strict=args.strict,
         )
     print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id}){_damaged_note(summary.damaged)}")
@@ -95,7 +127,7 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
     with _progress(args, "build-map") as progress:
         summary = build_map(
             args.logs, args.output, method=args.method, pose_topic=args.pose_topic,
-            method_options={"weights": args.weights} if args.weights else None,
+            method_options=_method_options(args),
             world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
             min_distance_m=args.min_distance, progress=progress, strict=args.strict,
             local_features=args.local_features,
@@ -370,19 +402,22 @@ def build_parser() -> argparse.ArgumentParser:
     from logloc.localize.pose_from_neighbours import POSE_METHODS
     from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES
 
-    p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file")
+    p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_methods_help())
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
     p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
     p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
+    _add_method_options(p)
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
     _add_strict(p)
     p.set_defaults(func=_cmd_describe)
     _add_fleet_options(p)
 
-    p = sub.add_parser("build-map", help="make a map from logs whose images have poses")
+    p = sub.add_parser("build-map", help="make a map from logs whose images have poses",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_methods_help())
     p.add_argument("logs", nargs="+", help="one or several traversals")
     p.add_argument("-o", "--output", required=True, help="map file (MCAP)")
     p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
@@ -395,6 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--local-features", default="sift", choices=["sift", "none"],
                    help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
+    _add_method_options(p)
     _add_strict(p)
     _add_camera_map(p, "write this log camera's images into the map camera of another name, e.g. front=cam0")
     p.set_defaults(func=_cmd_build_map)

@@ -73,18 +73,11 @@ def no_progress(done: int, total: int | None = None) -> None:
     return None
 
 
-def uses_labels(method: DescriptorMethod) -> bool:
-    """Whether a method wants each image's semantic labels (``needs_labels``)."""
-    return bool(getattr(method, "needs_labels", False))
-
-
 def describe_frames(method: DescriptorMethod, frames: Sequence[ImageFrame]) -> NDArray[np.float32]:
     """Descriptors of a batch of frames. A method with ``needs_labels`` also gets each
     frame's label image (None where the log has none: the method then predicts them)."""
     images = [f.image for f in frames]
-    if uses_labels(method):
-        return method.describe(images, labels=[f.labels for f in frames])  # type: ignore[call-arg]
-    return method.describe(images)
+    return method.describe(images, labels=[f.labels for f in frames] if method.needs_labels else None)
 
 
 def _batched(frames: Iterable[ImageFrame], method: DescriptorMethod, batch_size: int) -> Iterator[tuple[ImageFrame, NDArray[np.float32]]]:
@@ -103,7 +96,7 @@ def fit_method(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None,
     """Fit the method on about ``n_images`` frames spread evenly over the log."""
     total = sum(c.count for c in lg.select_cameras(cameras))
     every = max(1, total // max(1, n_images))
-    frames = list(lg.frames(cameras, FrameFilter(every_n=every), poses=poses, with_labels=uses_labels(method)))
+    frames = list(lg.frames(cameras, FrameFilter(every_n=every), poses=poses, with_labels=method.needs_labels))
     if not frames:
         raise LogReadError(f"{lg.name}: no images to fit descriptor method '{method.name}' on", path=lg.path,
                            kind=KIND_EMPTY)
@@ -243,7 +236,7 @@ def build_map(
               if local_features != LOCAL_FEATURES_NONE else None)
         structure: StructureBuilder | None = None
         with McapOut(out) as mo:
-            frames = lg.frames(cameras, select, poses=spec, with_labels=uses_labels(m), strict=strict)
+            frames = lg.frames(cameras, select, poses=spec, with_labels=m.needs_labels, strict=strict)
             world_frames: dict[str, str] = {}
             for frame, vec in _batched(frames, m, batch_size):
                 assert frame.world_from_camera is not None
@@ -374,7 +367,7 @@ def describe(
             fit_method(m, lg, cameras, fit_images, NO_POSES)
         total = _total(lg, cameras, every_n, start_ns, end_ns)
         with McapOut(out) as mo:
-            frames = lg.frames(cameras, select, poses=NO_POSES, with_labels=uses_labels(m), strict=strict)
+            frames = lg.frames(cameras, select, poses=NO_POSES, with_labels=m.needs_labels, strict=strict)
             for frame, vec in _batched(frames, m, batch_size):
                 mo.write_descriptor(
                     frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,
@@ -637,7 +630,7 @@ def localize(
                 pending.clear()
 
             frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=NO_POSES,
-                               with_labels=uses_labels(m), strict=strict)
+                               with_labels=m.needs_labels, strict=strict)
             for frame in frames:
                 key_camera = record(frame).key_camera
                 if key_camera not in intrinsics:  # for pose formats that record the camera

@@ -1,4 +1,4 @@
-"""Training-free global image descriptors (thumbnail, DenseVLAD) behind one registry."""
+"""Global image descriptors behind one registry: training-free (thumbnail, DenseVLAD) and trained (hybrid)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from .base import (
     METRIC_L2,
     METRICS,
     DescriptorMethod,
+    MethodOption,
     check_image,
     pairwise_distances,
 )
@@ -15,6 +16,7 @@ from .registry import (
     available_methods,
     create_method,
     load_method,
+    method_class,
     method_from_state,
     register,
     save_state,
@@ -31,11 +33,13 @@ __all__ = [
     "METRIC_L2",
     "DenseVLAD",
     "DescriptorMethod",
+    "MethodOption",
     "Thumbnail",
     "available_methods",
     "check_image",
     "create_method",
     "load_method",
+    "method_class",
     "method_from_state",
     "pairwise_distances",
     "register",

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import abc
 import hashlib
+import inspect
 import json
 import logging
+import re
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -60,10 +63,92 @@ def hash_config(options: Mapping[str, Any], state: Mapping[str, NDArray[Any]]) -
     return digest.hexdigest()[:_ID_HASH_CHARS]
 
 
-class DescriptorMethod(abc.ABC):
-    """A training-free global descriptor: images in, one float32 vector per image out.
+@dataclass(frozen=True)
+class MethodOption:
+    """One constructor option of a descriptor method, as the CLI sets it (``--method-opt
+    name=value``): its default and the first line of its ``Args:`` entry."""
 
-    Subclasses set ``name``, ``metric`` and ``needs_fit``, implement ``dim``, ``options``
+    name: str
+    default: Any
+    help: str = ""
+
+    def parse(self, text: str) -> Any:
+        """``text`` as a value of this option's type (that of its default).
+
+        Raises:
+            DescriptorError: the text is not a value of that type.
+        """
+        d = self.default
+        try:
+            if isinstance(d, bool):
+                if text.lower() in ("1", "true", "yes", "on"):
+                    return True
+                if text.lower() in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError(text)
+            if isinstance(d, int):
+                return int(text)
+            if isinstance(d, float):
+                return float(text)
+            if isinstance(d, (tuple, list)):
+                kind = type(d[0]) if d else str
+                return tuple(kind(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise DescriptorError(
+                f"method option {self.name}={text!r}: expected {type(d).__name__} like {self.show_default()}"
+            ) from None
+        if d is None and text.lower() in ("", "none"):
+            return None
+        return text
+
+    def show_default(self) -> str:
+        d = self.default
+        if isinstance(d, (tuple, list)):
+            return ",".join(str(v) for v in d)
+        return "none" if d is None else str(d)
+
+
+def _args_help(doc: str | None) -> dict[str, str]:
+    """The first sentence of each ``name: text`` entry under a Google-style ``Args:`` heading."""
+    entries: dict[str, list[str]] = {}
+    if not doc:
+        return {}
+    lines = inspect.cleandoc(doc).splitlines()
+    start = next((i for i, line in enumerate(lines) if line.strip() == "Args:"), None)
+    if start is None:
+        return {}
+    current: list[str] | None = None
+    for line in lines[start + 1:]:
+        if line and not line.startswith(" "):
+            break
+        m = re.match(r"^ {4}(\w+)(?: \(.*?\))?: (.*)$", line)
+        if m:
+            current = entries[m.group(1)] = [m.group(2).strip()]
+        elif current is not None and line.startswith(" " * 8):
+            current.append(line.strip())
+    out = {}
+    for name, parts in entries.items():
+        text = " ".join(parts)
+        end = text.find(". ")
+        out[name] = text if end < 0 else text[: end + 1]
+    return out
+
+
+class DescriptorMethod(abc.ABC):
+    """A global descriptor: images in, one float32 vector per image out.
+
+    What a method needs is declared on its class, so callers ask and never probe:
+
+    - ``needs_fit``: it learns a state from the map's own images before it can describe
+      (DenseVLAD's vocabulary and PCA); ``fit`` does it, ``fitted`` says whether it has.
+    - ``needs_labels``: ``describe`` wants each image's semantic label image (or None where
+      a log has none; the method then predicts them), as the hybrid descriptor does.
+    - ``trained``: its weights come from training (``logloc train``), not from the images
+      it describes; thumbnail and DenseVLAD are training-free, hybrid is trained.
+    - ``option_specs()``: its constructor options with defaults and help, which the CLI
+      lists in ``--help`` and sets with ``--method-opt name=value``.
+
+    Subclasses set ``name``, ``metric`` and those flags, implement ``dim``, ``options``
     and ``_describe_one`` and, when they need a fit, ``_fit``, ``get_state`` and
     ``set_state``. A method is rebuilt exactly from ``(name, options(), get_state())``.
     """
@@ -71,6 +156,43 @@ class DescriptorMethod(abc.ABC):
     name: ClassVar[str] = ""
     metric: ClassVar[str] = METRIC_L2
     needs_fit: ClassVar[bool] = False
+    needs_labels: ClassVar[bool] = False
+    trained: ClassVar[bool] = False
+
+    @classmethod
+    def option_specs(cls) -> tuple[MethodOption, ...]:
+        """The constructor's keyword options (with defaults), help from the class's ``Args:``."""
+        helps = _args_help(cls.__doc__)
+        out = []
+        for p in inspect.signature(cls.__init__).parameters.values():
+            if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                continue
+            default = None if p.default is inspect.Parameter.empty else p.default
+            out.append(MethodOption(p.name, default, helps.get(p.name, "")))
+        return tuple(out)
+
+    @classmethod
+    def parse_options(cls, pairs: Iterable[str]) -> dict[str, Any]:
+        """``name=value`` strings (``--method-opt``) as constructor keyword arguments.
+
+        Raises:
+            DescriptorError: not ``name=value``, an unknown name (the message lists the
+                method's options), or a value of the wrong type.
+        """
+        specs = {o.name: o for o in cls.option_specs()}
+        out: dict[str, Any] = {}
+        for pair in pairs:
+            key, sep, value = pair.partition("=")
+            key = key.strip().replace("-", "_")
+            if not sep or not key:
+                raise DescriptorError(f"method option {pair!r}: expected name=value")
+            if key not in specs:
+                raise DescriptorError(
+                    f"descriptor method '{cls.name}' has no option '{key}'; options: "
+                    f"{', '.join(specs) or 'none'}"
+                )
+            out[key] = specs[key].parse(value.strip())
+        return out
 
     @property
     @abc.abstractmethod
@@ -103,8 +225,15 @@ class DescriptorMethod(abc.ABC):
     def _fit(self, images: Iterable[NDArray[np.uint8]]) -> None:
         raise NotImplementedError
 
-    def describe(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
+    def describe(
+        self,
+        images: Sequence[NDArray[np.uint8]],
+        labels: Sequence[NDArray[np.uint8] | None] | None = None,
+    ) -> NDArray[np.float32]:
         """Descriptors of a batch of images (sizes may differ), shape (B, dim), float32.
+
+        ``labels`` (one label image or None per image) is read only by methods with
+        ``needs_labels``; the others ignore it, so a caller may pass it to any method.
 
         Raises:
             DescriptorError: the method needs a fit and has none, or an image is not

@@ -6,7 +6,7 @@ import json
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,7 +69,8 @@ class HybridDescriptor(DescriptorMethod):
 
     metric = METRIC_L1
     needs_fit = False
-    needs_labels: ClassVar[bool] = True
+    needs_labels = True
+    trained = True
 
     def __init__(
         self,

@@ -42,6 +42,20 @@ def available_methods() -> list[str]:
     return sorted(_METHODS)
 
 
+def method_class(name: str) -> type[DescriptorMethod]:
+    """The class registered as ``name`` (its declared needs and options, before building one).
+
+    Raises:
+        DescriptorError: the name is unknown (the message lists the choices).
+    """
+    cls = _METHODS.get(name)
+    if cls is None:
+        raise DescriptorError(
+            f"unknown descriptor method '{name}'; choose one of: {', '.join(available_methods())}"
+        )
+    return cls
+
+
 def create_method(name: str, **options: Any) -> DescriptorMethod:
     """A new, unfitted method ``name`` built with ``options``.
 
@@ -49,11 +63,7 @@ def create_method(name: str, **options: Any) -> DescriptorMethod:
         DescriptorError: the name is unknown (the message lists the choices) or an
             option is unknown or out of range.
     """
-    cls = _METHODS.get(name)
-    if cls is None:
-        raise DescriptorError(
-            f"unknown descriptor method '{name}'; choose one of: {', '.join(available_methods())}"
-        )
+    cls = method_class(name)
     try:
         return cls(**options)
     except TypeError as err:
