@@ -1,4 +1,8 @@
-"""Perspective renderer of the synthetic world: colour, class labels and exact depth."""
+"""Perspective renderer of the synthetic world: colour, class labels and exact depth.
+
+One cohesive thing, kept in one module past the 600-line guideline: projection, shading,
+weather and the label and depth passes share one rasteriser and its buffers.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""The procedural world: a route through urban, suburban and park regions, and its objects."""
+"""The procedural world: a route through urban, suburban and park regions, and its objects.
+
+One cohesive thing, kept in one module past the 600-line guideline: the route, its regions
+and every object kind are built together from one seed and share their placement rules.
+"""
 
 from __future__ import annotations
 
