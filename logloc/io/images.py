@@ -8,6 +8,9 @@ with an RGB-producing flag, so decoding costs what OpenCV costs.
 
 Arrays returned may share memory with the message (an rgb8 image whose rows are not padded
 is returned as a view of the message bytes); copy before writing into them.
+
+One cohesive thing, kept in one module past the 600-line guideline: every encoding's
+decoder, its checks and its damage reasons share one table of encodings and one fast path.
 """
 
 from __future__ import annotations
