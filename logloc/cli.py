@@ -31,7 +31,7 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_info(args: argparse.Namespace) -> int:
     from logloc.info import format_info, log_info
 
-    info = log_info(args.logs)
+    info = log_info(args.logs, check=args.check)
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -384,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="topics, cameras and pose sources of logs")
     p.add_argument("logs", nargs="+", help="MCAP, .bag, .db3 files or rosbag2 folders")
     p.add_argument("--json", action="store_true", help="print JSON (schema in README.md)")
+    p.add_argument("--check", action="store_true",
+                   help="decode every image: count the decodable and the damaged ones per camera")
     p.set_defaults(func=_cmd_info)
 
     p = sub.add_parser("synth", help="write synthetic seasons logs (map + query traversals)")

@@ -6,26 +6,36 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from logloc.io.log import open_log
+from logloc.io.log import NO_POSES, open_log
 
 
 def _is_logloc_topic(topic: str) -> bool:
     return "/logloc/" in topic or topic.startswith("logloc/")
 
 
-def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
+def log_info(paths: Sequence[str | Path], *, check: bool = False) -> dict[str, Any]:
     """The JSON-ready description `logloc info --json` prints (schema in README.md).
 
     A log with no camera fails (LogReadError), unless it is one of logloc's own outputs (a
     map, descriptors, a localized or segmented log: channels under ``<ns>/logloc/``), which
-    is described without cameras.
+    is described without cameras. ``check`` decodes every image (a pass over the whole
+    log) and adds, per camera, the images that decode and the damaged ones by reason, and
+    the damaged chunks skipped.
     """
     with open_log(paths) as lg:
         topics = lg.topics()
         ours = [t for t in topics if _is_logloc_topic(t.topic)]
         cams = lg.cameras() if ours else lg.require_cameras()
         meta = lg.metadata()
+        checked: dict[str, Any] = {}
+        if check and cams:
+            stream = lg.frames(poses=NO_POSES)
+            for _ in stream:
+                pass
+            checked = {c.name: {"decodable": stream.stats.cameras[c.name].yielded,
+                                "damaged": dict(stream.stats.cameras[c.name].damaged)} for c in cams}
         return {
+            "damaged_chunks": lg.damaged_chunks(),
             "files": [str(p) for p in lg.paths],
             "truncated": lg.truncated,
             "topics": [
@@ -52,6 +62,7 @@ def log_info(paths: Sequence[str | Path]) -> dict[str, Any]:
                     "camera_info_topic": c.camera_info_topic,
                     "labels_topic": c.labels_topic,
                     "depth_topic": c.depth_topic,
+                    **checked.get(c.name, {}),
                 }
                 for c in cams
             ],
@@ -94,6 +105,14 @@ def format_info(info: dict[str, Any]) -> str:
     for name, rec in info.get("metadata", {}).items():
         keys = ", ".join(f"{k}={v}" for k, v in rec.items() if len(v) < 60)
         lines.append(f"metadata {name}: {keys}")
+    for c in info["cameras"]:
+        if "decodable" in c:
+            bad = ", ".join(f"{k} {v}" for k, v in sorted(c["damaged"].items())) or "none"
+            lines.append(f"check {c['name']}: {c['decodable']} images decode; damaged: {bad}")
+    for d in info.get("damaged_chunks", []):
+        lost = "?" if d["messages_lost"] is None else d["messages_lost"]
+        lines.append(f"damaged chunk {d['file']} @ {d['offset']} ({_fmt_time(d['start_ns'])}.."
+                     f"{_fmt_time(d['end_ns'])} s): {d['why']}; {lost} messages skipped")
     return "\n".join(lines)
 
 

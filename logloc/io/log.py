@@ -318,6 +318,15 @@ class Log:
         """The log's file when it is one file (what its errors name as ``path``), else None."""
         return self.paths[0] if len(self.paths) == 1 else None
 
+    def damaged_chunks(self) -> list[dict[str, Any]]:
+        """Chunks skipped as damaged so far (MCAP): file, offset, log-time range, messages lost."""
+        out = []
+        for b in self._backends:
+            for offset, (start, end, lost, why) in sorted(getattr(b, "damaged_chunks", {}).items()):
+                out.append({"file": str(b.path), "offset": offset, "start_ns": start, "end_ns": end,
+                            "messages_lost": lost, "why": why})
+        return out
+
     @property
     def truncated(self) -> bool:
         return any(getattr(b, "truncated", False) for b in self._backends)

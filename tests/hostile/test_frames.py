@@ -125,3 +125,13 @@ def test_cli_build_map_and_localize_skip_damaged(tmp_path: Path, capfd: pytest.C
     assert_bad_input(r, str(maplog), "image 3")
     assert not (tmp_path / "strict.mcap").exists()
     assert digest([maplog, query]) == before
+
+
+def test_info_check_reports_damaged_images(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path = write_log(tmp_path, "ros2-mcap", spec_with(N, {2: GARBAGE, 9: b""}))
+    r = run_cli(capfd, "info", path, "--json", "--check")
+    assert r.code == 0, r.err
+    (cam,) = json.loads(r.out)["cameras"]
+    assert cam["decodable"] == N - 2 and cam["damaged"] == {"empty": 1, "undecodable": 1}
+    r = run_cli(capfd, "info", path, "--check")
+    assert "check cam0: 10 images decode; damaged: empty 1, undecodable 1" in r.out

@@ -134,3 +134,18 @@ def test_cli_build_map_over_a_damaged_chunk_exits_0(tmp_path: Path, capfd: pytes
     assert f"chunk at offset {offset}" in run.err
     lost = chunk_times(src, offset, TOPIC)
     assert f"cam0: {N - len(lost)} images" in run.out
+
+
+def test_info_names_the_damaged_chunk(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    src = chunked(tmp_path)
+    offset, length = mcap_chunks(src)[2]
+    bad = flipped(src, tmp_path / "bad.mcap", offset + length // 2)
+    run = run_cli(capfd, "info", bad, "--json", "--check")
+    assert run.code == 0, run.err
+    info = json.loads(run.out)
+    (chunk,) = info["damaged_chunks"]
+    assert chunk["offset"] == offset and chunk["messages_lost"] > 0
+    (cam,) = info["cameras"]
+    assert cam["decodable"] == N - len(chunk_times(src, offset, TOPIC))
