@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.descriptors import DescriptorMethod, load_method
-from logloc.errors import KIND_MISMATCH, LoglocError, MapError
+from logloc.errors import KIND_CORRUPT, KIND_EMPTY, KIND_MISMATCH, LoglocError, MapError
 from logloc.geometry import quat_to_matrix
 from logloc.io._cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
@@ -136,6 +136,8 @@ def load_map(path: str | Path) -> MapDB:
         raise MapError(f"{path}: a folder (a rosbag2 bag?), not a logloc map; {_CONVERTED}", path=path)
     if not path.is_file():
         raise MapError(f"{path}: no such map file", path=path)
+    if path.stat().st_size == 0:
+        raise MapError(f"{path}: map file is empty", path=path, kind=KIND_EMPTY)
     with path.open("rb") as f:
         head = f.read(16)
     if head.startswith((b"#ROSBAG", b"SQLite format 3")):
@@ -185,7 +187,11 @@ def load_map(path: str | Path) -> MapDB:
     except LoglocError:
         raise
     except (McapError, ValueError, OSError, EOFError) as err:
-        raise MapError(f"{path}: cannot read map: {err}", path=path) from err
+        # mcap's EndOfFile has no text and a seek before the start says "Invalid argument":
+        # both mean the file is not a whole MCAP file.
+        why = "not a complete MCAP file (cut off, or its footer is damaged)" if isinstance(
+            err, (EOFError, OSError)) or not str(err) else str(err)
+        raise MapError(f"{path}: cannot read map: {why}", path=path, kind=KIND_CORRUPT) from err
     if state is None:
         raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)", path=path)
     method = load_method(state)

@@ -149,3 +149,21 @@ def test_info_names_the_damaged_chunk(tmp_path: Path, capfd: pytest.CaptureFixtu
     assert chunk["offset"] == offset and chunk["messages_lost"] > 0
     (cam,) = info["cameras"]
     assert cam["decodable"] == N - len(chunk_times(src, offset, TOPIC))
+
+
+@pytest.mark.parametrize("damage", ["non-utf8-metadata", "footer-gone-magic-kept"])
+def test_one_rule_for_info_and_build_map(tmp_path: Path, capfd: pytest.CaptureFixture[str], damage: str) -> None:
+    src = chunked(tmp_path)
+    data = bytearray(src.read_bytes())
+    if damage == "non-utf8-metadata":
+        at = data.find(b"logloc.test")  # the metadata record's name
+        assert at > 0
+        data[at + 2] = 0xFF
+    else:
+        data = data[: len(data) - 8 - 29 - 40] + data[-8:]  # summary tail and footer lost, magic kept
+    bad = tmp_path / f"{damage}.mcap"
+    bad.write_bytes(bytes(data))
+    info = run_cli(capfd, "info", bad)
+    built = run_cli(capfd, "build-map", bad, "-o", tmp_path / "m.mcap", "--method", "thumbnail")
+    assert info.code == built.code == 0, (info.err, built.err)
+    assert f"cam0: {N} images" in built.out  # every chunk is intact
