@@ -7,7 +7,6 @@ import heapq
 import io
 import json
 import logging
-import mmap
 import os
 import struct
 import zlib
@@ -95,6 +94,46 @@ MAX_RECORD_BYTES = 1 << 30
 
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_MESSAGE_INDEX, _OP_DATA_END, _OP_FOOTER, _OP_METADATA = 0x07, 0x0F, 0x02, 0x0C
+
+
+class _FileView:
+    """Reads of one open file by offset (``pread``: no shared file position, so the read-ahead
+    thread and the caller never disturb each other; nothing is mapped, so memory stays that
+    of the records read)."""
+
+    def __init__(self, fd: int, size: int) -> None:
+        self._fd = fd
+        self._size = size
+
+    def __len__(self) -> int:
+        return self._size
+
+    def __getitem__(self, key: int | slice) -> Any:
+        if isinstance(key, int):
+            b = os.pread(self._fd, 1, key)
+            if not b:
+                raise IndexError(key)
+            return b[0]
+        start = key.start or 0
+        stop = self._size if key.stop is None else min(key.stop, self._size)
+        return os.pread(self._fd, max(0, stop - start), start) if stop > start else b""
+
+    def unpack(self, fmt: str, pos: int) -> tuple[Any, ...]:
+        return struct.unpack(fmt, self[pos : pos + struct.calcsize(fmt)])
+
+    def find(self, sub: bytes, start: int) -> int:
+        block = 1 << 20
+        pos = start
+        while pos < self._size:
+            data = self[pos : pos + block + len(sub) - 1]
+            i = data.find(sub)
+            if i >= 0:
+                return pos + i
+            pos += block
+        return -1
+
+    def close(self) -> None:
+        """Nothing to release: the file belongs to its McapLog."""
 
 
 class _DamageError(Exception):
@@ -247,7 +286,7 @@ class McapLog:
             footer_at = self._size - len(MCAP_MAGIC) - (1 + 8 + 20)
             if footer_at < len(MCAP_MAGIC) or view[footer_at] != _OP_FOOTER:
                 return "no footer record before the closing magic"
-            start, _offsets, crc = struct.unpack_from("<QQI", view, footer_at + 9)
+            start, _offsets, crc = view.unpack("<QQI", footer_at + 9)
             if crc and start and start <= footer_at:
                 got = zlib.crc32(view[footer_at : footer_at + 1 + 8 + 16], zlib.crc32(view[start:footer_at]))
                 if got != crc:
@@ -256,7 +295,7 @@ class McapLog:
                 pos = ci.chunk_start_offset
                 if pos + 9 + 16 > footer_at or view[pos] != _OP_CHUNK:
                     return f"a chunk index points at offset {pos}, where no chunk is"
-                length, t0, t1 = struct.unpack_from("<QQQ", view, pos + 1)
+                length, t0, t1 = view.unpack("<QQQ", pos + 1)
                 if (9 + length, t0, t1) != (ci.chunk_length, ci.message_start_time, ci.message_end_time):
                     return f"the chunk index of offset {pos} disagrees with its chunk"
             return ""
@@ -268,11 +307,11 @@ class McapLog:
             self._warned.add(key)
             log.warning(fmt, *args)
 
-    def _map(self) -> mmap.mmap | None:
-        """The file mapped read-only (no copy); None for an empty file."""
+    def _map(self) -> _FileView | None:
+        """The file as positioned reads; None for an empty file."""
         if self._size == 0:
             return None
-        return mmap.mmap(self._stream.fileno(), 0, access=mmap.ACCESS_READ)
+        return _FileView(self._stream.fileno(), self._size)
 
     # -- listing ---------------------------------------------------------------------------
 
@@ -395,7 +434,7 @@ class McapLog:
 
     # -- messages --------------------------------------------------------------------------
 
-    def _top_level(self, view: mmap.mmap) -> Iterator[tuple[int, int, memoryview]]:
+    def _top_level(self, view: _FileView) -> Iterator[tuple[int, int, memoryview]]:
         """(opcode, offset, body) of each record of the data section, in file order. Stops at
         the data end record or where the file was cut. A record whose length cannot be
         right (past the end of the file, beyond MAX_RECORD_BYTES) is damage: reading
@@ -404,7 +443,7 @@ class McapLog:
         pos = len(MCAP_MAGIC)
         while pos + 9 <= size:
             opcode = view[pos]
-            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            (length,) = view.unpack("<Q", pos + 1)
             if length > MAX_RECORD_BYTES or pos + 9 + length > size:
                 nxt = self._resync(view, pos + 1)
                 if nxt is None:
@@ -421,7 +460,7 @@ class McapLog:
             yield opcode, pos, memoryview(view[pos + 9 : pos + 9 + length])
             pos += 9 + length
 
-    def _resync(self, view: mmap.mmap, start: int) -> int | None:
+    def _resync(self, view: _FileView, start: int) -> int | None:
         """Offset of the next chunk record at or after ``start`` that parses, if any."""
         size = len(view)
         pos = start
@@ -429,9 +468,9 @@ class McapLog:
             pos = view.find(bytes([_OP_CHUNK]), pos)
             if pos < 0 or pos + 9 + 36 > size:
                 return None
-            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            (length,) = view.unpack("<Q", pos + 1)
             if length <= MAX_RECORD_BYTES and pos + 9 + length <= size:
-                (clen,) = struct.unpack_from("<I", view, pos + 9 + 28)
+                (clen,) = view.unpack("<I", pos + 9 + 28)
                 name = bytes(view[pos + 9 + 32 : pos + 9 + 32 + clen]) if clen <= 8 else b"?"
                 if name in (b"", b"zstd", b"lz4"):
                     try:
@@ -500,12 +539,12 @@ class McapLog:
         finally:
             view.close()
 
-    def _indexed_chunk(self, view: mmap.mmap, ci: ChunkIndex) -> list[Schema | Channel | Message]:
+    def _indexed_chunk(self, view: _FileView, ci: ChunkIndex) -> list[Schema | Channel | Message]:
         pos = ci.chunk_start_offset
         try:
             if pos + 9 > len(view) or view[pos] != _OP_CHUNK:
                 raise _DamageError("is not where the index says")
-            (length,) = struct.unpack_from("<Q", view, pos + 1)
+            (length,) = view.unpack("<Q", pos + 1)
             if length > MAX_RECORD_BYTES or pos + 9 + length > len(view):
                 raise _DamageError(f"claims {length} bytes, more than the file holds")
             return _chunk_records(memoryview(view[pos + 9 : pos + 9 + length]))[1]
