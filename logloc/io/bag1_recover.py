@@ -80,7 +80,11 @@ def _file_records(f: Any) -> Iterator[tuple[dict[str, bytes], bytes]]:
         dl = f.read(4)
         if len(hbuf) < hlen or len(dl) < 4:
             return
-        header = _fields(hbuf)
+        try:
+            header = _fields(hbuf)
+        except ValueError as err:  # a garbled header: its lengths still lead past the record
+            log.debug("%s: skipping a record with a damaged header (%s)", getattr(f, "name", "bag"), err)
+            header = {"op": b"\xff"}
         (dlen,) = struct.unpack("<I", dl)
         if dlen > MAX_RECORD_BYTES:
             log.warning("%s: record at offset %d claims %d bytes of data; reading stops there",
@@ -115,7 +119,7 @@ class RecoveredBag:
     """The messages of a cut-off ROS 1 bag, streamed record by record in file order (rosbag
     writes chunks in time order), one chunk in memory at a time."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, quiet: bool = False) -> None:
         self.path = path
         self.truncated = True
         with path.open("rb") as f:
@@ -123,6 +127,7 @@ class RecoveredBag:
                 raise LogReadError(f"{path}: not a ROS 1 bag (bad magic)")
         self._conns: dict[int, _Conn] = {}
         self._stats: dict[int, list[int]] = {}
+        self.damaged_chunks = 0
         count = 0
         for t, cid, _raw in self._walk():
             count += 1
@@ -134,10 +139,11 @@ class RecoveredBag:
 
         self._types_ready: set[str] = set()
         self._typestore: Any = get_typestore(Stores.ROS1_NOETIC)
-        log.warning(
-            "%s: bag index unreadable (recording cut off or index damaged); recovered %d messages "
-            "by reading it record by record up to the cut", path, count
-        )
+        if not quiet:
+            log.warning(
+                "%s: bag index unreadable (recording cut off or index damaged); recovered %d messages "
+                "by reading it record by record up to the cut", path, count
+            )
         if not self._conns:
             raise LogReadError(f"{path}: cut off before any connection was written")
 
@@ -162,8 +168,17 @@ class RecoveredBag:
                         continue
                     if inner is None:
                         raise LogReadError(f"{self.path}: unsupported chunk compression {kind!r}")
-                    for h2, p2 in _records(inner):
-                        yield from self._record(h2, p2)
+                    # A garbled record inside a chunk costs the rest of that chunk only: the
+                    # chunk's own length still leads to the next one.
+                    got: list[tuple[int, int, bytes]] = []
+                    try:
+                        for h2, p2 in _records(inner):
+                            got.extend(self._record(h2, p2))
+                    except (ValueError, KeyError, struct.error, UnicodeDecodeError) as err:
+                        self.damaged_chunks += 1
+                        log.debug("%s: damaged record inside a chunk (%s); %d messages before it kept",
+                                  self.path, err, len(got))
+                    yield from got
                 else:
                     yield from self._record(header, memoryview(payload))
 

@@ -7,7 +7,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from logloc.errors import LogReadError
+from logloc.errors import KIND_CORRUPT, LogReadError
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
 
@@ -31,6 +31,7 @@ class BagLog:
         except Exception as err:  # rosbags raises several unrelated types for bad files
             raise LogReadError(f"{path}: not a readable rosbag: {_describe(err)}") from err
         self.truncated = False
+        self._recovery: Any = None
 
     def topics(self) -> list[TopicInfo]:
         out: dict[str, TopicInfo] = {}
@@ -58,7 +59,12 @@ class BagLog:
                     r[0] = min(r[0], t)
                     r[1] = max(r[1], t)
         except Exception as err:
-            raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
+            failure = LogReadError(f"{self.path}: corrupt data: {_describe(err)}", path=self.path,
+                                   kind=KIND_CORRUPT)
+            if self.path.suffix != ".bag":
+                raise failure from err
+            # Counts and ranges of what a record-by-record read gives (the messages too).
+            return self._recovered(failure).topics()
         return [
             TopicInfo(**{**ti.__dict__, "start_ns": ranges.get(ti.topic, [None, None])[0],
                          "end_ns": ranges.get(ti.topic, [None, None])[1]})
@@ -79,15 +85,46 @@ class BagLog:
         if not conns:
             return
         source = str(self.path)
+        last_t: int | None = None
         try:
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=end_ns):
                 yield RawMessage(
                     conn.topic, canonical_type(conn.msgtype), t, self._make_decode(conn, raw), source
                 )
+                last_t = t
         except LogReadError:
             raise
         except Exception as err:
-            raise LogReadError(f"{self.path}: corrupt data: {_describe(err)}") from err
+            failure = LogReadError(f"{self.path}: corrupt data: {_describe(err)}", path=self.path,
+                                   kind=KIND_CORRUPT)
+            if self.path.suffix != ".bag":
+                raise failure from err
+            yield from self._recover_after(failure, last_t, topics, start_ns, end_ns)
+
+    def _recover_after(
+        self, failure: LogReadError, last_t: int | None, topics: Iterable[str] | None,
+        start_ns: int | None, end_ns: int | None,
+    ) -> Iterator[RawMessage]:
+        """The rest of a ROS 1 bag after damage rosbags stops at, read record by record: a
+        damaged chunk costs that chunk, not the log."""
+        rest = self._recovered(failure)
+        for m in rest.messages(topics, start_ns, end_ns):
+            if last_t is None or m.log_time_ns > last_t:
+                yield m
+
+    def _recovered(self, failure: LogReadError) -> Any:
+        """This bag read record by record (logloc.io.bag1_recover), once; ``failure`` when
+        that finds nothing either."""
+        if self._recovery is None:
+            from logloc.io.bag1_recover import RecoveredBag
+
+            try:
+                self._recovery = RecoveredBag(self.path, quiet=True)
+            except LogReadError:
+                raise failure from None
+            log.warning("%s; reading the bag record by record instead (a damaged chunk costs that chunk)",
+                        failure)
+        return self._recovery
 
     def _make_decode(self, conn: Any, raw: bytes) -> Any:
         def decode() -> Any:
