@@ -151,7 +151,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
             sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
             pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
-            refine=args.refine,
+            refine=args.refine, **({"retrieval_poses_path": args.retrieval_poses} if args.retrieval_poses else {}),
             **_camera_map_kw(args, args.queries), **_name_by_kw(args, args.queries),
         )
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
@@ -458,6 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
     p.add_argument("--index", default="exact", choices=list(BACKENDS),
                    help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
+    p.add_argument("--retrieval-poses", default=None, metavar="FILE",
+                   help="also write the retrieval-only poses (as --refine none) to FILE, e.g. for report")
     p.add_argument("--refine", default="auto", choices=["auto", "pnp", "none"],
                    help="6-DoF refinement by local features + PnP: auto (default) when the map has local "
                         "features, pnp (say so when it has none), none: retrieval poses")

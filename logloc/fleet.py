@@ -915,6 +915,9 @@ def localize(
         log.warning("--segment with --sequence: sequence matching restarts at each segment, so "
                     "the first frames of every segment are matched with a shorter sequence")
     out, poses_path = Path(out), Path(poses_path)
+    if options.get("retrieval_poses_path") is not None:
+        raise UsageError("--retrieval-poses is for single-process runs; in a fleet run localize again with --refine none")
+    options.pop("retrieval_poses_path", None)
     pipeline.check_outputs([*paths, map_path], out, poses_path)
     fmt = str(options.get("pose_format", "vl"))
     if fmt not in ("vl", "tum"):

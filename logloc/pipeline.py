@@ -456,6 +456,7 @@ def localize(
     camera_map: Mapping[str, str] | None = None,
     name_by: str = "camera",
     log_names: Mapping[str, str] | None = None,
+    retrieval_poses_path: str | Path | None = None,
 ) -> LocalizeSummary:
     """Give every query image the pose of its nearest map image; write pose channels,
     localization channels and the pose file.
@@ -471,8 +472,8 @@ def localize(
     ``map_path`` (fleet workers load it once for all their jobs). ``refine`` ``auto`` (the
     default) refines each retrieved pose to 6-DoF with local features and PnP when the map
     holds local features (logloc.refine), ``pnp`` asks for it (a map without says so once),
-    ``none`` keeps retrieval poses.
-    ``map_path`` (fleet workers load it once for all their jobs). ``camera_map`` pairs a
+    ``none`` keeps retrieval poses. ``retrieval_poses_path`` also writes the retrieval-only
+    poses (what ``--refine none`` would give), to compare with the refined ones. ``camera_map`` pairs a
     query camera with a map camera of another name (logloc.cameramap: ``{"front": "cam0"}``);
     a map of one camera serves every query camera. ``name_by="log"`` names images
     ``<log id>/<camera>/<stamp_us>.jpg`` (``log_names``: query path -> id, default
@@ -503,7 +504,8 @@ def localize(
     seq_config.validate()
     _check_window(start_ns, end_ns)
     use_sequence = sequence > 1 or two_sided
-    check_outputs([*queries, map_path], out, poses_path)
+    check_outputs([*queries, map_path], out, poses_path, retrieval_poses_path)
+    retrieval_entries: list[PoseFileEntry] = []
     mp = map_db if map_db is not None else load_map(map_path)
     if method is not None and method != mp.method.name and method != mp.method_id:
         raise MapError(
@@ -575,6 +577,7 @@ def localize(
                     nb = idx[:pose_k]
                     world_from_camera = pose_from_neighbours(
                         pose_from, vec, cam.descriptors[nb], cam.positions[nb], cam.quats_wxyz[nb])
+                retrieval_entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
                 outcome = querier.refine(f, cam, idx) if querier is not None else RefineOutcome(None)
                 if outcome.world_from_camera is not None:
                     world_from_camera = outcome.world_from_camera
@@ -651,6 +654,8 @@ def localize(
                 mo.add_metadata(LOCALIZED_METADATA, {"name_by": name_by, "logs": json.dumps(
                     {ids.get(q) or Path(q).stem: q for q in map(str, queries)}, sort_keys=True)})
             written = write_poses(poses_path, entries, fmt=pose_format, cameras=intrinsics)
+            if retrieval_poses_path is not None:
+                write_poses(retrieval_poses_path, retrieval_entries, fmt=pose_format, cameras=intrinsics)
     if querier is not None:
         log.info("refined %d of %d query poses", sum(refined_counts.values()), sum(counts.values()))
     return LocalizeSummary(Path(out), list(written), dict(counts), frames.stats.damaged_by_camera(),

@@ -1,6 +1,6 @@
 """Accuracy of 6-DoF refinement on synthetic seasons logs: a mono map (the map traversal with
 its depth stream removed) and an RGB-D map, queries under several conditions, refined vs
-retrieval-only, at the default --top-k. Prints one table.
+retrieval-only (one localize run: --retrieval-poses), at the default --top-k. Prints one table.
 
     python scripts/eval_refine.py --frames 150 --width 512 --height 384 --seed 7
 """
@@ -76,14 +76,14 @@ def main() -> None:
         mp = work / f"map_{kind}.mcap"
         if not mp.exists():
             run("build-map", str(src), "-o", str(mp))
-        for refine in ("auto", "none"):
-            for c, q in zip(conds, queries, strict=True):
-                stem = f"{kind}_{refine}_{c}"
-                run("localize", str(q), "--map", str(mp), "-o", str(work / f"{stem}.mcap"),
-                    "--poses", str(work / f"{stem}.txt"), "--refine", refine)
-                table = run("evaluate", str(work / f"{stem}.txt"), "--gt", str(q))
+        for c, q in zip(conds, queries, strict=True):
+            stem = f"{kind}_{c}"
+            run("localize", str(q), "--map", str(mp), "-o", str(work / f"{stem}.mcap"),
+                "--poses", str(work / f"{stem}.txt"), "--retrieval-poses", str(work / f"{stem}.retrieval.txt"))
+            for mode, poses in (("refined", f"{stem}.txt"), ("retrieval", f"{stem}.retrieval.txt")):
+                table = run("evaluate", str(work / poses), "--gt", str(q))
                 line = next(ln for ln in table.splitlines() if ln.startswith("all")).split()
-                rows.append((kind, "refined" if refine == "auto" else "retrieval", c, line[3], line[5], line[6], line[7]))
+                rows.append((kind, mode, c, line[3], line[5], line[6], line[7]))
     print(f"seed {a.seed}, {a.frames} frames at {a.width}x{a.height}, format {a.format}, default --top-k")
     print(f"{'map':6} {'poses':10} {'condition':14} {'0.25m,2°':>9} {'0.5m,5°':>8} {'5m,10°':>7}")
     for kind, mode, c, _tri, f1, f2, f3 in rows:

@@ -79,8 +79,9 @@ def test_mono_map_holds_triangulated_points_within_budget(synth: dict[str, Path]
 
 def test_refinement_beats_retrieval_on_fine_thresholds(synth: dict[str, Path], mono_map: Path, tmp_path: Path) -> None:
     q = synth["query"]
-    s = localize([q], mono_map, tmp_path / "r.mcap", tmp_path / "r.txt")
+    s = localize([q], mono_map, tmp_path / "r.mcap", tmp_path / "r.txt", retrieval_poses_path=tmp_path / "rr.txt")
     localize([q], mono_map, tmp_path / "n.mcap", tmp_path / "n.txt", refine="none")
+    assert (tmp_path / "rr.txt").read_bytes() == (tmp_path / "n.txt").read_bytes()
     assert len(read_poses(tmp_path / "r.txt")) == len(read_poses(tmp_path / "n.txt")) == 30
     assert s.refined["cam0"] >= 12
     refined, retrieval = _row(evaluate(tmp_path / "r.txt", [q])), _row(evaluate(tmp_path / "n.txt", [q]))
