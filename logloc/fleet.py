@@ -190,7 +190,7 @@ def _run_job(ctx: _Context, job: Job) -> dict[str, Any]:
         loc = pipeline.localize([job.log], job.map_path, job.part, job.part_poses, **job.options,
                                 **window, **empty_ok, map_db=ctx.map(job.map_path))
         written = [Path(job.part), *loc.poses]
-        info = {"queries": dict(loc.queries), "poses": [str(p) for p in loc.poses],
+        info = {"queries": dict(loc.queries), "refined": dict(loc.refined), "poses": [str(p) for p in loc.poses],
                 "count": sum(loc.queries.values())}
     else:
         raise UsageError(f"unknown fleet job kind '{job.kind}'")
@@ -662,9 +662,12 @@ def _merge_localized(
 ) -> pipeline.LocalizeSummary:
     parts = [Path(j.part) for j, _ in finished]
     queries: dict[str, int] = defaultdict(int)
+    refined: dict[str, int] = defaultdict(int)
     for _, r in finished:
         for cam, n in r["info"]["queries"].items():
             queries[cam] += int(n)
+        for cam, n in r["info"].get("refined", {}).items():
+            refined[cam] += int(n)
     # Pose lines are copied verbatim from the parts, so numbers are exactly the pipeline's.
     written: list[Path] = []
     if fmt == "vl":
@@ -694,7 +697,7 @@ def _merge_localized(
             if marked:
                 mo.add_metadata(pipeline.LOCALIZED_METADATA, marked)
                 break
-    return pipeline.LocalizeSummary(out, written, dict(queries))
+    return pipeline.LocalizeSummary(out, written, dict(queries), refined=dict(refined))
 
 
 # -- public API -------------------------------------------------------------------------

@@ -70,10 +70,10 @@ def main() -> None:
         if kind == "mono":
             if map_log.suffix != ".mcap":
                 raise SystemExit("mono maps are made by stripping an MCAP map log; use --format ros2")
-            src = work / "map_mono.mcap"
+            src = work / "log_mono.mcap"
             if not src.exists():
                 strip_depth(map_log, src)
-        mp = work / f"map_{kind}.mcap"
+        mp = work / f"{kind}.map.mcap"
         if not mp.exists():
             run("build-map", str(src), "-o", str(mp))
         for c, q in zip(conds, queries, strict=True):

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from logloc import fleet
 from logloc.cli import main
+from logloc.errors import UsageError
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
 from logloc.mapdb import load_map
@@ -181,3 +182,24 @@ def test_refinement_on_ros1_and_foxglove_logs(fmt: str, tmp_path: Path) -> None:
     assert len(locs) == 24 and sum(bool(v.refined) for v in locs.values()) >= 10
     meta = json.loads(json.dumps(load_map(mp).meta["cameras"]))
     assert meta[0]["intrinsics"]["model"] in ("pinhole", "plumb_bob")
+
+
+@pytest.mark.parametrize("two_sided", [False, True])
+def test_sequence_pick_is_refined(synth: dict[str, Path], mono_map: Path, tmp_path: Path, two_sided: bool) -> None:
+    q = synth["query"]
+    s = localize([q], mono_map, tmp_path / "s.mcap", tmp_path / "s.txt", sequence=3, two_sided=two_sided)
+    assert len(read_poses(tmp_path / "s.txt")) == 30 and s.refined["cam0"] >= 12
+    assert _row(evaluate(tmp_path / "s.txt", [q]))["0.5m_5deg"] >= 0.5
+
+
+def test_fleet_localize_equals_single_process(synth: dict[str, Path], mono_map: Path, tmp_path: Path) -> None:
+    q = synth["query"]
+    single = localize([q], mono_map, tmp_path / "a.mcap", tmp_path / "a.txt")
+    s = fleet.localize([q], mono_map, tmp_path / "b.mcap", tmp_path / "b.txt", executor="local", segment_s=2.0,
+                       run_dir=tmp_path / "run")
+    assert not s.failed and len(s.jobs) > 1
+    assert s.result.refined == single.refined
+    assert (tmp_path / "a.txt").read_bytes() == (tmp_path / "b.txt").read_bytes()
+    with pytest.raises(UsageError, match="retrieval-poses"):
+        fleet.localize([q], mono_map, tmp_path / "c.mcap", tmp_path / "c.txt", executor="local",
+                       retrieval_poses_path=tmp_path / "cr.txt")
