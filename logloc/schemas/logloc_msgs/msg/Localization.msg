@@ -31,8 +31,8 @@ string method
 
 # 6-DoF refinement (logloc.refine): whether the written pose is the refined one (false: the
 # retrieval pose), the RANSAC inliers, the 2-D–3-D correspondences tried, and the inliers'
-# RMS reprojection error in pixels (NaN when no pose was estimated). Localized logs of
-# logloc before 0.x end at "method" and read as not refined.
+# RMS reprojection error in pixels (NaN when no pose was estimated). Localized logs written
+# before these fields existed end at "method"; readers take them as not refined.
 bool refined
 uint32 inliers
 uint32 correspondences
