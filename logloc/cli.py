@@ -149,7 +149,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         summary = localize(
             args.queries, args.map, args.output, args.poses, pose_format=args.pose_format,
             top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
-            sequence=args.sequence, two_sided=args.two_sided, pose_from=args.pose_from,
+            sequence=args.sequence, two_sided=args.two_sided, odometry_topic=args.odometry_topic,
+            pose_from=args.pose_from,
             pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
             refine=args.refine, **({"retrieval_poses_path": args.retrieval_poses} if args.retrieval_poses else {}),
             **_camera_map_kw(args, args.queries), **_name_by_kw(args, args.queries),
@@ -453,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)")
     p.add_argument("--two-sided", action="store_true",
                    help="offline: centre the --sequence window on each frame instead of ending it there")
+    p.add_argument("--odometry-topic", default=None, metavar="T",
+                   help="query pose topic of wheel/visual odometry: its travelled distance constrains "
+                        "--sequence paths (never guessed; drift of a few percent is tolerated)")
     p.add_argument("--pose-from", default="top1", choices=list(POSE_METHODS),
                    help="pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)")
     p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")

@@ -585,10 +585,12 @@ def _merge_map(
             else:
                 prev["frames"] += c.get("frames", 0)
                 prev["without_pose"] += c.get("without_pose", 0)
-        for src in json.loads(meta.get("sources", "[]")):
+        part_sources = json.loads(meta.get("sources", "[]"))
+        for src in part_sources:
             if src not in sources:  # the segments of one log name it once
                 sources.append(src)
         without_pose += int(meta.get("without_pose", "0"))
+    traversals = _merged_traversals(parts, metas, sources)
     for c in cameras.values():
         if c.get("frames"):
             frames[c["name"]] += int(c["frames"])
@@ -597,6 +599,7 @@ def _merge_map(
     merged_meta.update({
         "cameras": json.dumps([cameras[ns] for ns in sorted(cameras)]),
         "sources": json.dumps(sources),
+        "traversals": json.dumps(traversals),
         "frames": str(sum(frames.values())),
         "without_pose": str(without_pose),
     })
@@ -628,6 +631,33 @@ def _structure_namespace(topic: str) -> str | None:
         if topic.endswith(suffix):
             return topic[: -len(suffix)] or "/"
     return None
+
+
+def _merged_traversals(parts: Sequence[Path], metas: Sequence[dict[str, str]],
+                       sources: list[Any]) -> dict[str, list[list[int]]]:
+    """Each map image's traversal in the merged map: a part's ids index its own sources,
+    re-numbered as indices into the merged sources."""
+    import numpy as np
+
+    from logloc.io._cdr import parse_global_descriptor
+    from logloc.mapdb.mapdb import traversal_runs, traversals_from_runs
+
+    per_ns: dict[str, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
+    for part, meta in zip(parts, metas, strict=True):
+        renumber = [sources.index(src) for src in json.loads(meta.get("sources", "[]"))]
+        runs = json.loads(meta.get("traversals", "{}"))
+        stamps: dict[str, list[int]] = defaultdict(list)
+        for _t, topic, _dt, data in _part_messages(part):
+            if topic.endswith("/logloc/descriptor"):
+                stamps[topic[: -len("/logloc/descriptor")]].append(parse_global_descriptor(data).stamp_ns)
+        for ns, st in stamps.items():
+            arr = np.array(st, np.int64)
+            ids = traversals_from_runs(runs.get(ns), arr)
+            local = ids if ids is not None else np.zeros(arr.shape[0], np.int64)
+            mapped = [renumber[i] if 0 <= i < len(renumber) else len(sources) + int(i) for i in local]
+            per_ns[ns][0].extend(st)
+            per_ns[ns][1].extend(mapped)
+    return {ns: traversal_runs(np.array(a, np.int64), np.array(b, np.int64)) for ns, (a, b) in sorted(per_ns.items())}
 
 
 def _merge_descriptors(

@@ -33,9 +33,9 @@ from logloc.io.posefile import NAME_BY, PoseFileEntry, log_ids, read_poses, writ
 from logloc.io.topics import logloc_topic
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
 from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
-from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
+from logloc.localize.sequence import CameraSequencer, SequenceConfig, SequencedFrame
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, MapDB, load_map
-from logloc.mapdb.mapdb import MAP_FORMAT_VERSION
+from logloc.mapdb.mapdb import MAP_FORMAT_VERSION, traversal_runs
 from logloc.refine.localizer import (
     REFINE_AUTO,
     REFINE_CHOICES,
@@ -235,6 +235,8 @@ def build_map(
         lf = (MapFeatureExtractor(lg, cams, start_ns=start_ns, end_ns=end_ns)
               if local_features != LOCAL_FEATURES_NONE else None)
         structure: StructureBuilder | None = None
+        traversal_of = _traversal_ids(lg.paths)
+        traversed: dict[str, list[tuple[int, int]]] = defaultdict(list)  # namespace -> (stamp, traversal)
         with McapOut(out) as mo:
             frames = lg.frames(cameras, select, poses=spec, with_labels=m.needs_labels, strict=strict)
             world_frames: dict[str, str] = {}
@@ -263,6 +265,7 @@ def build_map(
                     mo.write_raw(logloc_topic(ns, LOCAL_FEATURES_LEAF), LOCAL_FEATURES,
                                  encode_local_features(rec), frame.log_time_ns)
                 counts[target] += 1
+                traversed[ns].append((frame.stamp_ns, traversal_of(frame.source)))
                 done += 1
                 progress(done, total)
             stats = frames.stats
@@ -289,6 +292,10 @@ def build_map(
                                                             lf.camera_meta if lf is not None else None)),
                     "local_features": lf.extractor.name if lf is not None else LOCAL_FEATURES_NONE,
                     "sources": json.dumps(sources),
+                    # each map image's traversal: an index into sources
+                    "traversals": json.dumps({ns: traversal_runs(np.array([a for a, _ in v], np.int64),
+                                                                 np.array([b for _, b in v], np.int64))
+                                              for ns, v in sorted(traversed.items())}),
                     "frames": str(sum(counts.values())),
                     "without_pose": str(stats.without_pose),
                 },
@@ -319,6 +326,21 @@ def _map_cameras_meta(cams: Sequence[Any], into: Mapping[str, str], map_ns: Mapp
         if list(into.values()).count(target) > 1 or target != c.name:
             entry.setdefault("merged", []).append({"name": c.name, "namespace": c.namespace, "topic": c.topic})
     return list(out.values())
+
+
+def _traversal_ids(paths: Sequence[Path]) -> Callable[[str], int]:
+    """A frame's traversal id from its source: the index of the input log it came from."""
+    resolved = [Path(p).resolve() for p in paths]
+    cache: dict[str, int] = {}
+
+    def of(source: str) -> int:
+        if source not in cache:
+            src = Path(source).resolve() if source else None
+            found = [i for i, p in enumerate(resolved) if src is not None and (src == p or p in src.parents)]
+            cache[source] = found[0] if found else (0 if len(resolved) == 1 else len(resolved) + len(cache))
+        return cache[source]
+
+    return of
 
 
 @dataclass
@@ -442,6 +464,7 @@ def localize(
     progress: ProgressFn = no_progress,
     sequence: int = 1,
     two_sided: bool = False,
+    odometry_topic: str | None = None,
     pose_from: str = POSE_TOP1,
     pose_k: int = 3,
     index: str = BACKEND_EXACT,
@@ -463,7 +486,9 @@ def localize(
 
     ``top_k`` map matches are kept per query (default 10, as the CLI's ``--top-k``).
     ``sequence`` > 1 matches each frame with the last ``sequence`` frames of its camera
-    (logloc.localize.sequence; ``two_sided`` centres the window instead, offline).
+    (logloc.localize.sequence; ``two_sided`` centres the window instead, offline);
+    ``odometry_topic`` names a pose topic of the query logs (wheel or visual odometry)
+    whose travelled distance constrains the sequences (never guessed).
     ``pose_from`` is ``top1`` or a weighting of the best ``pose_k`` matches (ewb, bdi, csi);
     ``index`` / ``index_storage`` choose the search backend (logloc.localize.search).
     ``start_ns``/``end_ns`` localize only images of log time in [start_ns, end_ns);
@@ -535,9 +560,14 @@ def localize(
                 by_map_camera[target] = NNIndex(mp.cameras[target].descriptors, mp.metric, backend=index,
                                                 storage=index_storage)
             indexes[c.name] = by_map_camera[target]
-        matchers: dict[tuple[str, str], CausalSequenceMatcher] = {}  # per (camera, query log)
-        # two-sided matching waits for the whole log: per stream (frame, descriptor, distances)
-        offline: dict[tuple[str, str], list[tuple[_QueryRecord, NDArray[np.float32], NDArray[np.float32]]]] = defaultdict(list)
+        sequencers: dict[tuple[str, str], CameraSequencer[_QueryRecord]] = {}  # per (camera, query log)
+
+        def sequencer(stream: tuple[str, str]) -> CameraSequencer[_QueryRecord]:
+            if stream not in sequencers:
+                mc = mp.cameras[pairing[stream[0]]]
+                sequencers[stream] = CameraSequencer(seq_config, mc.descriptors, mp.metric, mc.positions,
+                                                     mc.stamps_ns, mc.traversal)
+            return sequencers[stream]
 
         def record(f: ImageFrame) -> _QueryRecord:
             q = query_log_of(f.source)
@@ -551,7 +581,8 @@ def localize(
 
             paths_written: set[str] = set()
 
-            def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64]) -> None:
+            def emit(f: _QueryRecord, vec: NDArray[np.float32], d: NDArray[np.float32], idx: NDArray[np.int64],
+                     seq_score: float | None = None) -> None:
                 cam = mp.cameras[pairing[f.camera]]
                 entry_name = PoseFileEntry(f.key_camera, f.stamp_ns, Pose.identity()).name
                 first = named_from.setdefault(entry_name, f.log)
@@ -594,6 +625,8 @@ def localize(
                     confidence=ratio_confidence(d), method=mp.method_id, refined=outcome.refined,
                     inliers=outcome.inliers, correspondences=outcome.correspondences,
                     reprojection_error=outcome.reprojection_error_px,
+                    sequence_length=seq_config.length if seq_score is not None else 0,
+                    sequence_score=seq_score if seq_score is not None else 0.0,
                 )
                 entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
                 counts[f.key_camera] += 1  # by pose-file camera: <log>/<camera> with --name-by log
@@ -609,30 +642,31 @@ def localize(
                 for i, rec in enumerate(recs):
                     by_cam[(rec.camera, rec.log)].append(i)
                 results: dict[int, tuple[NDArray[np.float32], NDArray[np.int64]]] = {}
+                ready: list[SequencedFrame[_QueryRecord]] = []
                 for stream, rows in by_cam.items():
                     name = stream[0]
                     if not use_sequence:
                         d, idx = indexes[name].search(vecs[rows], top_k)
-                    else:
-                        # sequence matching needs each frame's distances to the whole map
-                        full = indexes[name].distances(vecs[rows])
-                        if two_sided:
-                            for j, r in enumerate(rows):
-                                offline[stream].append((recs[r], vecs[r], full[j]))
-                            continue
-                        if stream not in matchers:
-                            matchers[stream] = CausalSequenceMatcher(seq_config)
-                        _, idx = matchers[stream].push(full, top_k)
-                        d = np.take_along_axis(full, idx, axis=1)
+                        for j, r in enumerate(rows):
+                            results[r] = (d[j], idx[j])
+                        continue
+                    # sequence matching sees each frame's distances to the whole map (only
+                    # its window's rows are kept; two-sided results come half a window late)
+                    full = indexes[name].distances(vecs[rows])
                     for j, r in enumerate(rows):
-                        results[r] = (d[j], idx[j])
+                        f = pending[r]
+                        odo = f.world_from_camera.t_xyz if f.world_from_camera is not None else None
+                        ready += sequencer(stream).push(recs[r], vecs[r], full[j], f.stamp_ns, top_k, odo)
                 for i, rec in enumerate(recs):
                     if i in results:
                         emit(rec, vecs[i], *results[i])
-                progress(len(entries) + sum(map(len, offline.values())), total)
+                for sf in ready:
+                    emit(sf.token, sf.vec, sf.distances, sf.indices, sf.score)
+                progress(len(entries), total)
                 pending.clear()
 
-            frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=NO_POSES,
+            odometry = PoseSpec(topic=odometry_topic) if odometry_topic and use_sequence else NO_POSES
+            frames = lg.frames(cameras, FrameFilter(start_ns, end_ns), poses=odometry,
                                with_labels=m.needs_labels, strict=strict)
             for frame in frames:
                 key_camera = record(frame).key_camera
@@ -643,11 +677,9 @@ def localize(
                     flush()
             if pending:
                 flush()
-            for recs in offline.values():
-                full_all = np.stack([r[2] for r in recs])
-                _, idx_all = match_sequences(full_all, seq_config, top_k)
-                for (rec, vec, full), idx in zip(recs, idx_all, strict=True):
-                    emit(rec, vec, full[idx], idx)
+            for sq in sequencers.values():
+                for s in sq.finish(top_k):
+                    emit(s.token, s.vec, s.distances, s.indices, s.score)
             if not entries and not allow_empty:
                 raise LogReadError(f"{lg.name}: query log has no images to localize", path=lg.path, kind=KIND_EMPTY)
             if name_by == "log":

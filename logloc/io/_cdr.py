@@ -206,6 +206,7 @@ def encode_localization(
     stamp_ns: int, frame_id: str, source_topic: str, map_camera: str, matched_stamps_ns: list[int],
     distances: NDArray[np.float32], positions: NDArray[np.float64], confidence: float, method: str,
     refined: bool = False, inliers: int = 0, correspondences: int = 0, reprojection_error: float = float("nan"),
+    sequence_length: int = 0, sequence_score: float = 0.0,
 ) -> bytes:
     w = CdrWriter()
     w.header(stamp_ns, frame_id)
@@ -224,6 +225,8 @@ def encode_localization(
     w.u32(int(inliers))
     w.u32(int(correspondences))
     w.f32(float(reprojection_error))
+    w.u32(int(sequence_length))
+    w.f32(float(sequence_score))
     return w.bytes()
 
 

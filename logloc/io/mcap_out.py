@@ -382,6 +382,8 @@ class McapOut:
         inliers: int = 0,
         correspondences: int = 0,
         reprojection_error: float = float("nan"),
+        sequence_length: int = 0,
+        sequence_score: float = 0.0,
     ) -> None:
         """Write a Localization to ``<namespace>/logloc/localization``.
 
@@ -411,7 +413,8 @@ class McapOut:
         data = _cdr.encode_localization(
             _checked_stamp(stamp_ns, topic), str(frame_id), source_topic, map_camera,
             [_checked_stamp(s, topic) for s in matched_stamps_ns], dist, pos, float(confidence),
-            method, refined, inliers, correspondences, reprojection_error,
+            method, refined, inliers, correspondences, reprojection_error, int(sequence_length),
+            float(sequence_score),
         )
         self._write(topic, LOCALIZATION, data, log_time_ns)
 

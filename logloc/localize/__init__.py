@@ -6,16 +6,24 @@ from logloc.localize.pose_from_neighbours import (
     pose_from_neighbours,
 )
 from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES, NNIndex, faiss_available
-from logloc.localize.sequence import CausalSequenceMatcher, SequenceConfig, match_sequences
+from logloc.localize.sequence import (
+    MapRoute,
+    SequenceConfig,
+    SequenceMatch,
+    SequenceMatcher,
+    match_sequences,
+)
 
 __all__ = [
     "BACKENDS",
     "DEFAULT_TOP_K",
     "POSE_METHODS",
     "STORAGES",
-    "CausalSequenceMatcher",
+    "MapRoute",
     "NNIndex",
     "SequenceConfig",
+    "SequenceMatch",
+    "SequenceMatcher",
     "faiss_available",
     "match_sequences",
     "neighbour_weights",

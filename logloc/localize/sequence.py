@@ -1,28 +1,54 @@
-"""Sequence matching (SeqSLAM-style): constant-velocity paths through query x map distances.
+"""Sequence matching: straight paths in travelled distance through normalised query x map distances.
 
-Each query frame's row of distances to the map is contrast-normalised over a window of
-neighbouring map images (so a row's local minima stand out whatever its overall level);
-a frame's match is then the map image j at which a straight path of ``length`` frames, at
-one of several velocities (map images per query frame), has the lowest mean normalised
-distance. Map images are assumed ordered along the route (a map camera's rows are sorted
-by stamp, so one traversal is one route).
+The map is searched along its traversals in travelled distance (from the map images'
+poses), on a grid of cells one median map spacing long, so uneven map spacing does not
+bend paths; traversals (source logs) lie apart on the grid and a path never runs from one
+into another. Each query frame's distances to the map (one row, a whole row only for the
+frames of the window) are normalised twice before they are summed, so that every frame and
+every map place weighs alike whatever the descriptor's distance scale:
 
-Causal mode (the default) uses frames t-length+1 .. t, so the match of frame t never
-depends on later frames and can be given as the log plays (:class:`CausalSequenceMatcher`).
-Two-sided mode (offline) centres the window on t.
+1. along the map: (d - local mean) / local std over ``contrast_window`` cells (SeqSLAM's
+   local contrast enhancement);
+2. per map cell: against a running mean and std of that cell over the last
+   ``column_window`` query frames (a place that is near to every query — a hub — no
+   longer wins every sum).
+
+A frame's match is the end of the straight path through the window with the lowest mean
+normalised distance. Paths are lines in the query's own clock: log time by default (so a
+query recorded at another frame rate or with gaps is searched at the right speeds), or
+frame index; velocities span ``velocities`` times the map's median speed, in both
+directions unless ``reverse`` is off (a log driven the other way matches). A query frame
+that looks the same as the one before (descriptor distance under ``stop_ratio`` times the
+map's median step) does not advance the clock: a stopped robot stays on its place without
+a zero velocity, which would let a look-alike place collect every frame of the window.
+With odometry (the query's travelled distance per frame), paths follow it within
+``odometry_drift``, either direction.
+
+Causal mode (the default) ends the window at the frame, so its match is given as the log
+plays; two-sided mode centres the window, each result half a window late. Memory is the
+window's rows plus two numbers per map cell, whatever the log's length.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
 
-DEFAULT_VELOCITIES = (0.5, 0.63, 0.8, 1.0, 1.25, 1.6, 2.0)
+CLOCK_TIME = "time"
+CLOCK_FRAME = "frame"
+CLOCKS = (CLOCK_TIME, CLOCK_FRAME)
+DEFAULT_VELOCITIES = tuple(round(0.5 + 0.1 * i, 2) for i in range(16))  # 0.5 .. 2.0 x map speed
+DEFAULT_ODOMETRY_SCALES = (0.9, 0.95, 1.0, 1.05, 1.1)
+
+Token = TypeVar("Token")
 
 
 @dataclass(frozen=True)
@@ -30,149 +56,421 @@ class SequenceConfig:
     """How sequences are matched.
 
     Args:
-        length: query frames per path (1 = single-frame matching on normalised distances).
-        velocities: map images advanced per query frame; negative values match a log
-            driven the other way along the map's route.
-        contrast_window: half-width (map images) of the local contrast normalisation;
-            0 turns it off.
+        length: query frames per window (1 = single-frame matching).
         two_sided: centre the window on each frame (offline) instead of ending it there.
+        velocities: speeds searched, as multiples of the map's median speed (clock "time")
+            or of one map spacing per frame (clock "frame"); positive, see ``reverse``.
+        reverse: also search the negated velocities (a log driven the other way).
+        clock: "time" (query log time) or "frame" (query frame index), without odometry.
+        contrast_window: half-width (cells) of the along-map normalisation; 0 turns it off.
+        column_window: query frames of each map cell's running statistics; 0 turns it off.
+        stop_ratio: a frame this close to the previous (relative to the map's median step
+            distance) counts as standing still; 0 turns stop handling off.
+        odometry_drift: relative odometry error allowed (paths at scales 1 ± drift).
+        ends: map cells per frame whose paths are scored (the best by normalised distance);
+            0 scores every cell.
     """
 
     length: int
-    velocities: tuple[float, ...] = DEFAULT_VELOCITIES
-    contrast_window: int = 10
     two_sided: bool = False
+    velocities: tuple[float, ...] = DEFAULT_VELOCITIES
+    reverse: bool = True
+    clock: str = CLOCK_TIME
+    contrast_window: int = 40
+    column_window: int = 50
+    stop_ratio: float = 0.2
+    odometry_drift: float = 0.1
+    ends: int = 64
 
     def validate(self) -> None:
         if self.length < 1:
             raise UsageError(f"--sequence must be >= 1 frames, got {self.length}")
-        if not self.velocities:
-            raise UsageError("sequence matching needs at least one velocity")
-        if self.contrast_window < 0:
-            raise UsageError(f"contrast window must be >= 0, got {self.contrast_window}")
+        if not self.velocities or not all(math.isfinite(v) and v > 0 for v in self.velocities):
+            raise UsageError(f"sequence velocities must be positive numbers, got {self.velocities}")
+        if self.clock not in CLOCKS:
+            raise UsageError(f"unknown sequence clock '{self.clock}'; choose one of: {', '.join(CLOCKS)}")
+        for name in ("contrast_window", "column_window", "ends"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"sequence {name.replace('_', ' ')} must be >= 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.stop_ratio) and self.stop_ratio >= 0):
+            raise UsageError(f"sequence stop ratio must be >= 0, got {self.stop_ratio}")
+        if not (math.isfinite(self.odometry_drift) and 0 <= self.odometry_drift < 1):
+            raise UsageError(f"odometry drift must be in [0, 1), got {self.odometry_drift}")
 
-    def offsets(self) -> NDArray[np.int64]:
-        """Frame offsets u (relative to the frame being matched) that a window covers."""
-        if self.two_sided:
-            back = (self.length - 1) // 2
-            return np.arange(-back, self.length - back, dtype=np.int64)
-        return np.arange(-(self.length - 1), 1, dtype=np.int64)
+    @property
+    def lag(self) -> int:
+        """Frames after a frame that its window covers (0 when causal)."""
+        return self.length // 2 if self.two_sided else 0
 
 
-def contrast_normalise(d: NDArray[np.float32], window: int) -> NDArray[np.float32]:
-    """Each row to (d - local mean) / local std over map images j-window .. j+window.
+@dataclass(frozen=True)
+class MapRoute:
+    """The map's images on a grid of travelled distance, traversal after traversal.
 
-    Rows are (T, N); windows are clipped at the map's ends. A flat window gives 0.
+    Attributes:
+        cell_image: (M,) the map image nearest to each grid cell; -1 for the gaps that
+            keep traversals apart.
+        image_cell: (N,) each map image's cell.
+        cell_m: grid spacing (the median distance between consecutive map images).
+        speed_mps: median speed of the map traversals (metres per second of log time).
+        step_distance: median descriptor distance between consecutive map images (the
+            scale stop detection compares a query's frame-to-frame distance with); 0 if unknown.
     """
-    d = np.asarray(d, dtype=np.float64)
-    if d.ndim == 1:
-        d = d[None, :]
+
+    cell_image: NDArray[np.int64]
+    image_cell: NDArray[np.int64]
+    cell_m: float
+    speed_mps: float
+    step_distance: float = 0.0
+
+    @staticmethod
+    def from_poses(positions: NDArray[np.float64], stamps_ns: NDArray[np.int64],
+                   traversal: NDArray[np.int64] | None = None, *, step_distance: float = 0.0,
+                   gap_cells: int = 64) -> MapRoute:
+        """Route of map images given camera centres, stamps and traversal (source log) ids
+        (one traversal when None); within a traversal images are taken in stamp order."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        st = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        n = pos.shape[0]
+        trav = np.zeros(n, np.int64) if traversal is None else np.asarray(traversal, dtype=np.int64).reshape(-1)
+        orders: list[NDArray[np.int64]] = []
+        travelled: list[NDArray[np.float64]] = []
+        steps: list[NDArray[np.float64]] = []
+        speeds: list[NDArray[np.float64]] = []
+        for t in np.unique(trav):
+            rows = np.flatnonzero(trav == t)
+            rows = rows[np.argsort(st[rows], kind="stable")]
+            step = np.linalg.norm(np.diff(pos[rows], axis=0), axis=1)
+            dt = np.diff(st[rows]).astype(np.float64) / 1e9
+            moving = step > 1e-6
+            steps.append(step[moving])
+            speeds.append(step[moving & (dt > 0)] / dt[moving & (dt > 0)])
+            orders.append(rows)
+            travelled.append(np.concatenate([[0.0], np.cumsum(step)]))
+        all_steps = np.concatenate(steps) if steps else np.empty(0)
+        all_speeds = np.concatenate(speeds) if speeds else np.empty(0)
+        cell = float(np.median(all_steps)) if all_steps.size else 1.0
+        speed = float(np.median(all_speeds)) if all_speeds.size else cell
+        cell_image: list[NDArray[np.int64]] = []
+        image_cell = np.zeros(n, np.int64)
+        start = 0
+        for rows, s in zip(orders, travelled, strict=True):
+            cells = int(np.floor(s[-1] / cell + 0.5)) + 1
+            centres = np.arange(cells) * cell
+            # nearest image to each cell centre along the traversal (s is non-decreasing)
+            right = np.clip(np.searchsorted(s, centres), 0, len(s) - 1)
+            left = np.clip(right - 1, 0, len(s) - 1)
+            pick = np.where(np.abs(s[left] - centres) <= np.abs(s[right] - centres), left, right)
+            cell_image.append(rows[pick])
+            image_cell[rows] = start + np.clip(np.floor(s / cell + 0.5).astype(np.int64), 0, cells - 1)
+            cell_image.append(np.full(gap_cells, -1, np.int64))
+            start += cells + gap_cells
+        ci = np.concatenate(cell_image) if cell_image else np.empty(0, np.int64)
+        return MapRoute(ci, image_cell, cell, speed, step_distance)
+
+    @staticmethod
+    def by_index(n: int, step_distance: float = 0.0) -> MapRoute:
+        """A map of one traversal whose images lie one metre and one second apart."""
+        return MapRoute.from_poses(np.c_[np.arange(n, dtype=np.float64), np.zeros((n, 2))],
+                                   np.arange(n, dtype=np.int64) * 1_000_000_000, step_distance=step_distance)
+
+    @property
+    def cells(self) -> int:
+        return int(self.cell_image.shape[0])
+
+    def __len__(self) -> int:
+        return int(self.image_cell.shape[0])
+
+
+@dataclass
+class SequenceMatch(Generic[Token]):
+    """The sequence result of one query frame: its best map images, best first, and the
+    best path's sequence score (mean normalised distance along it; lower is better)."""
+
+    token: Token
+    indices: NDArray[np.int64]
+    score: float
+    scores: NDArray[np.float32]
+
+
+@dataclass
+class _Row(Generic[Token]):
+    token: Token
+    z: NDArray[np.float32]  # (M,) normalised cell distances, 0 in the gaps
+    clock: float  # the query's clock (s, frames, or m of odometry)
+    odometry: bool
+
+
+def local_contrast(row: NDArray[np.float64], valid: NDArray[np.bool_], window: int) -> NDArray[np.float64]:
+    """(d - mean) / std over cells j-window .. j+window of one row; invalid cells are 0
+    and do not count."""
     if window <= 0:
-        return d.astype(np.float32)
-    n = d.shape[1]
-    c1 = np.concatenate([np.zeros((d.shape[0], 1)), np.cumsum(d, axis=1)], axis=1)
-    c2 = np.concatenate([np.zeros((d.shape[0], 1)), np.cumsum(d * d, axis=1)], axis=1)
-    j = np.arange(n)
-    lo, hi = np.maximum(0, j - window), np.minimum(n, j + window + 1)
-    cnt = (hi - lo).astype(np.float64)
-    mean = (c1[:, hi] - c1[:, lo]) / cnt
-    var = np.maximum((c2[:, hi] - c2[:, lo]) / cnt - mean * mean, 0.0)
+        return np.where(valid, row, 0.0)
+    x = np.where(valid, row, 0.0)
+    w = valid.astype(np.float64)
+    pad = lambda a: np.concatenate([[0.0], np.cumsum(a)])  # noqa: E731
+    c0, c1, c2 = pad(w), pad(x), pad(x * x)
+    j = np.arange(row.shape[0])
+    lo, hi = np.maximum(0, j - window), np.minimum(row.shape[0], j + window + 1)
+    cnt = np.maximum(c0[hi] - c0[lo], 1.0)
+    mean = (c1[hi] - c1[lo]) / cnt
+    var = np.maximum((c2[hi] - c2[lo]) / cnt - mean * mean, 0.0)
     std = np.sqrt(var)
-    scale = np.where(std > 1e-9 * (np.abs(mean) + 1.0), std, np.inf)
-    return ((d - mean) / scale).astype(np.float32)
+    ok = valid & (std > 1e-12 * (np.abs(mean) + 1.0))
+    return np.where(ok, (x - mean) / np.where(ok, std, 1.0), 0.0)
 
 
-def _path_scores(rows: list[NDArray[np.float32] | None], offsets: NDArray[np.int64],
-                 velocities: tuple[float, ...], n: int) -> NDArray[np.float32]:
-    """(N,) best mean normalised distance over velocities of paths through each map image.
+class SequenceMatcher(Generic[Token]):
+    """Streaming sequence matching of one camera's query frames against one map route.
 
-    ``rows[i]`` is the normalised row of the frame at offset ``offsets[i]``, None when that
-    frame lies outside the log. A path's map images off the map count as the row's mean,
-    a neutral penalty (a zero would make leaving the map the best path when rows are not
-    normalised); the mean is over the frames inside the log.
-    """
-    frames = sum(r is not None for r in rows)
-    best = np.full(n, np.inf, dtype=np.float32)
-    acc = np.empty(n, dtype=np.float32)
-    for v in velocities:
-        acc.fill(0.0)
-        for u, row in zip(offsets, rows, strict=True):
-            if row is None:
-                continue
-            # path through (t, j) is at map image j + round(v*u) at frame t + u
-            s = int(round(v * int(u)))
-            if s >= n or -s >= n:
-                acc += float(row.mean())
-                continue
-            neutral = float(row.mean())
-            if s >= 0:
-                acc[: n - s] += row[s:]
-                acc[n - s :] += neutral
-            else:
-                acc[-s:] += row[: n + s]
-                acc[:-s] += neutral
-        np.minimum(best, acc / max(1, frames), out=best)
-    return best
-
-
-def _topk_scores(scores: NDArray[np.float32], k: int) -> NDArray[np.int64]:
-    k = min(k, scores.shape[0])
-    part = np.argpartition(scores, k - 1)[:k] if k < scores.shape[0] else np.arange(scores.shape[0])
-    return part[np.lexsort((part, scores[part]))].astype(np.int64)
-
-
-def match_sequences(d: NDArray[np.float32], config: SequenceConfig, k: int = 1) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    """Sequence-matched (scores, map indices), best first, (T, min(k, N)) each, for a whole
-    (T, N) distance matrix of consecutive query frames.
-
-    Scores are mean contrast-normalised distances (lower is better). In causal mode row t
-    of the result depends only on rows 0..t of ``d``.
-    """
-    config.validate()
-    d = np.asarray(d, dtype=np.float32)
-    t_count, n = d.shape
-    dn = contrast_normalise(d, config.contrast_window)
-    offsets = config.offsets()
-    kk = min(k, n)
-    out_s = np.empty((t_count, kk), dtype=np.float32)
-    out_i = np.empty((t_count, kk), dtype=np.int64)
-    for t in range(t_count):
-        rows: list[NDArray[np.float32] | None] = [dn[t + u] if 0 <= t + u < t_count else None for u in offsets]
-        sc = _path_scores(rows, offsets, config.velocities, n)
-        idx = _topk_scores(sc, kk)
-        out_s[t], out_i[t] = sc[idx], idx
-    return out_s, out_i
-
-
-class CausalSequenceMatcher:
-    """Streaming causal sequence matching: push frames' distance rows as the log plays.
-
-    Keeps only the last ``length`` normalised rows, so memory does not grow with the log.
-    Its results equal :func:`match_sequences` with the same (causal) config.
+    ``push`` each frame's distances to every map image in log order; it returns the matches
+    now ready (causal: this frame's; two-sided: the frame ``lag`` frames back); ``finish``
+    returns the rest.
     """
 
-    def __init__(self, config: SequenceConfig) -> None:
+    def __init__(self, config: SequenceConfig, route: MapRoute) -> None:
         config.validate()
-        if config.two_sided:
-            raise UsageError("a causal sequence matcher cannot be two-sided; use match_sequences")
         self.config = config
-        self._offsets = config.offsets()
-        self._rows: deque[NDArray[np.float32]] = deque(maxlen=config.length)
+        self.route = route
+        self._valid = route.cell_image >= 0
+        self._gather = np.where(self._valid, route.cell_image, 0)
+        self._rows: deque[_Row[Token]] = deque()
+        self._clock = 0.0
+        self._last_stamp: int | None = None
+        self._frames = 0
+        m = route.cells
+        self._col_mean = np.zeros(m, np.float64)
+        self._col_var = np.zeros(m, np.float64)
+        self._col_n = 0
+        self._carry: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
+        v = np.asarray(config.velocities, dtype=np.float64)
+        self._velocities = np.concatenate([v, -v]) if config.reverse else v
+        drift = config.odometry_drift
+        scales = np.linspace(1.0 - drift, 1.0 + drift, 5) if drift > 0 else np.ones(1)
+        self._odo_scales = np.concatenate([scales, -scales])
+        # traversals are separated by gap cells: number the runs of valid cells
+        starts = self._valid & ~np.concatenate([[False], self._valid[:-1]])
+        self._trav_cell = np.cumsum(starts).astype(np.int64)
 
-    def push(self, d: NDArray[np.float32], k: int = 1) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-        """Results (scores, map indices), (B, min(k, N)) each, for B new consecutive rows."""
-        d = np.atleast_2d(np.asarray(d, dtype=np.float32))
-        dn = contrast_normalise(d, self.config.contrast_window)
-        n = d.shape[1]
-        kk = min(k, n)
-        out_s = np.empty((d.shape[0], kk), dtype=np.float32)
-        out_i = np.empty((d.shape[0], kk), dtype=np.int64)
-        for b in range(d.shape[0]):
-            self._rows.append(dn[b])
-            have = len(self._rows)
-            # offsets run -(length-1) .. 0; the oldest kept row sits at -(have-1)
-            rows: list[NDArray[np.float32] | None] = [None] * (self.config.length - have) + list(self._rows)
-            sc = _path_scores(rows, self._offsets, self.config.velocities, n)
-            idx = _topk_scores(sc, kk)
-            out_s[b], out_i[b] = sc[idx], idx
-        return out_s, out_i
+    def _normalise(self, d: NDArray[np.float32]) -> NDArray[np.float32]:
+        row = np.asarray(d, dtype=np.float64)[self._gather]
+        z = local_contrast(row, self._valid, self.config.contrast_window)
+        w = self.config.column_window
+        if w > 0:
+            n = self._col_n
+            out = (z - self._col_mean) / np.sqrt(np.maximum(self._col_var, 1e-12)) if n >= 5 else z
+            # running statistics: exact means over the first w frames, exponential after
+            a = 1.0 / min(n + 1, w)
+            delta = z - self._col_mean
+            self._col_mean += a * delta
+            self._col_var = (1 - a) * (self._col_var + a * delta * delta)
+            self._col_n = n + 1
+            z = np.where(self._valid, out, 0.0)
+        return z.astype(np.float32)
+
+    def _scores(self, pos: int) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """(E,) best mean normalised distance of straight paths through the window ending
+        (or, two-sided, centred) at each of E end cells of the frame at ``pos``, and the cells."""
+        rows = list(self._rows)
+        me = rows[pos]
+        m = self.route.cells
+        e = self.config.ends
+        if 0 < e < m:
+            cells = np.argpartition(me.z, e - 1)[:e]
+            if self._carry is not None:
+                # the paths that were best for the previous frame, carried on at their speed
+                prev_cells, prev_slopes, prev_clock = self._carry
+                ahead = np.rint(prev_cells + prev_slopes * (me.clock - prev_clock)).astype(np.int64)
+                cells = np.unique(np.concatenate([cells, ahead[(ahead >= 0) & (ahead < m)]]))
+        else:
+            cells = np.arange(m)
+        cells = cells[self._valid[cells]]
+        if me.odometry and all(r.odometry for r in rows):
+            slopes = self._odo_scales / self.route.cell_m
+        elif self.config.clock == CLOCK_TIME:
+            slopes = self._velocities * (self.route.speed_mps / self.route.cell_m)
+        else:
+            slopes = self._velocities
+        dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
+        z = np.stack([r.z for r in rows])  # (L, M)
+        off = np.rint(slopes[:, None] * dt[None, :]).astype(np.int64)  # (V, L)
+        j = cells[None, None, :] + off[:, :, None]  # (V, L, E)
+        inside = (j >= 0) & (j < m)
+        vals = z[np.arange(len(rows))[None, :, None], np.clip(j, 0, m - 1)]
+        # outside the grid or in a gap between traversals counts as neutral (0 after
+        # normalisation) — but a path must stay within its own traversal, so a cell of
+        # another traversal is as good as outside
+        jc = np.clip(j, 0, m - 1)
+        own = inside & self._valid[jc] & (self._trav_cell[jc] == self._trav_cell[cells][None, None, :])
+        vals = np.where(own, vals, 0.0)
+        mean = vals.sum(axis=1) / self.config.length  # (V, E)
+        best_v = mean.argmin(axis=0)
+        score = mean[best_v, np.arange(cells.shape[0])].astype(np.float32)
+        if 0 < e < m:
+            keep = np.argpartition(score, min(e, score.shape[0]) - 1)[:e]
+            self._carry = (cells[keep].astype(np.float64), slopes[best_v[keep]], me.clock)
+        return score, cells.astype(np.int64)
+
+    def _match(self, pos: int, k: int) -> SequenceMatch[Token]:
+        sc, cells = self._scores(pos)
+        order = np.lexsort((cells, sc))
+        images: list[int] = []
+        scores: list[float] = []
+        for o in order:
+            img = int(self.route.cell_image[cells[o]])
+            if img not in images:
+                images.append(img)
+                scores.append(float(sc[o]))
+                if len(images) >= k:
+                    break
+        token = self._rows[pos].token
+        return SequenceMatch(token, np.asarray(images, np.int64), scores[0], np.asarray(scores, np.float32))
+
+    def push(self, token: Token, distances: NDArray[np.float32], stamp_ns: int, *, k: int = 1,
+             still: bool = False, odometry_m: float | None = None) -> list[SequenceMatch[Token]]:
+        """Add one query frame: its (N,) distances to the map images, its stamp, whether it
+        looks the same as the frame before (``still``), and its odometry distance if any.
+        Returns the matches now ready, each with up to ``k`` map images."""
+        d = np.asarray(distances, dtype=np.float32).reshape(-1)
+        if d.shape[0] != len(self.route):
+            raise UsageError(f"distance row of {d.shape[0]} map images for a route of {len(self.route)}")
+        if odometry_m is not None:
+            clock = float(odometry_m)
+        else:
+            if self._last_stamp is not None and not still:
+                self._clock += (stamp_ns - self._last_stamp) / 1e9 if self.config.clock == CLOCK_TIME else 1.0
+            clock = self._clock
+        self._last_stamp = stamp_ns
+        self._frames += 1
+        self._rows.append(_Row(token, self._normalise(d), clock, odometry_m is not None))
+        lag = self.config.lag
+        while len(self._rows) > self.config.length:
+            self._rows.popleft()
+        pos = len(self._rows) - 1 - lag
+        if pos < 0:
+            return []
+        return [self._match(pos, k)]
+
+    def finish(self, k: int = 1) -> list[SequenceMatch[Token]]:
+        """Matches of the frames still waiting for later ones (two-sided mode)."""
+        n = len(self._rows)
+        first = max(0, n - self.config.lag) if self._frames > self.config.lag else 0
+        return [self._match(pos, k) for pos in range(first, n)]
+
+
+def is_still(prev: NDArray[np.float32] | None, vec: NDArray[np.float32], metric: str, route: MapRoute,
+             ratio: float) -> bool:
+    """Whether descriptor ``vec`` is within ``ratio`` of the map's median step distance of
+    the previous frame's (the camera stood still)."""
+    if prev is None or ratio <= 0 or route.step_distance <= 0:
+        return False
+    diff = np.asarray(vec, np.float64) - np.asarray(prev, np.float64)
+    dist = float(np.abs(diff).sum()) if metric == "l1" else float(np.sqrt((diff * diff).sum()))
+    return dist < ratio * route.step_distance
+
+
+def match_sequences(d: NDArray[np.float32], config: SequenceConfig, k: int = 1, route: MapRoute | None = None,
+                    stamps_ns: Sequence[int] | None = None, still: Sequence[bool] | None = None,
+                    odometry_m: Sequence[float] | None = None) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+    """Sequence matches of a whole (T, N) distance matrix of consecutive query frames: map
+    indices best first (T, k; -1 where fewer) and (T,) sequence scores.
+
+    A convenience over :class:`SequenceMatcher`. ``route`` defaults to one traversal by row
+    index; ``stamps_ns`` to one frame a second.
+    """
+    d = np.atleast_2d(np.asarray(d, dtype=np.float32))
+    t_count, n = d.shape
+    route = route if route is not None else MapRoute.by_index(n)
+    matcher: SequenceMatcher[int] = SequenceMatcher(config, route)
+    out_i = np.full((t_count, k), -1, np.int64)
+    out_s = np.empty(t_count, np.float32)
+    results: list[SequenceMatch[int]] = []
+    for t in range(t_count):
+        st = int(stamps_ns[t]) if stamps_ns is not None else t * 1_000_000_000
+        results += matcher.push(t, d[t], st, k=k, still=bool(still[t]) if still is not None else False,
+                                odometry_m=float(odometry_m[t]) if odometry_m is not None else None)
+    results += matcher.finish(k=k)
+    for r in results:
+        out_i[r.token, : len(r.indices)] = r.indices
+        out_s[r.token] = r.score
+    return out_i, out_s
+
+
+@dataclass
+class SequencedFrame(Generic[Token]):
+    """A query frame's sequence result with its map images' exact single-frame distances."""
+
+    token: Token
+    vec: NDArray[np.float32]
+    indices: NDArray[np.int64]
+    distances: NDArray[np.float32]
+    score: float
+
+
+class CameraSequencer(Generic[Token]):
+    """Sequence matching of one query camera against one map camera, as ``localize`` uses it:
+    fed each frame's descriptor and distance row, it yields results with exact distances.
+
+    Holds the matcher, the previous descriptor (stop detection) and the query's travelled
+    odometry distance; nothing per frame beyond the matcher's window.
+    """
+
+    def __init__(self, config: SequenceConfig, descriptors: NDArray[np.float32], metric: str,
+                 positions: NDArray[np.float64], stamps_ns: NDArray[np.int64],
+                 traversal: NDArray[np.int64] | None = None) -> None:
+        from logloc.descriptors import pairwise_distances
+
+        self._pairwise = pairwise_distances
+        self.metric = metric
+        self.descriptors = descriptors
+        step = _median_step_distance(descriptors, metric, traversal, stamps_ns)
+        self.route = MapRoute.from_poses(positions, stamps_ns, traversal, step_distance=step)
+        self.matcher: SequenceMatcher[tuple[Token, NDArray[np.float32]]] = SequenceMatcher(config, self.route)
+        self._prev: NDArray[np.float32] | None = None
+        self._odo_pos: NDArray[np.float64] | None = None
+        self._odo_m = 0.0
+
+    def _ready(self, matches: list[SequenceMatch[tuple[Token, NDArray[np.float32]]]]) -> list[SequencedFrame[Token]]:
+        out: list[SequencedFrame[Token]] = []
+        for r in matches:
+            token, vec = r.token
+            d = self._pairwise(vec[None, :], self.descriptors[r.indices], self.metric)[0].astype(np.float32)
+            out.append(SequencedFrame(token, vec, r.indices, d, r.score))
+        return out
+
+    def push(self, token: Token, vec: NDArray[np.float32], row: NDArray[np.float32], stamp_ns: int, k: int,
+             odometry_xyz: NDArray[np.float64] | None = None) -> list[SequencedFrame[Token]]:
+        """One query frame: its descriptor, its (N,) distances to the map camera's images,
+        stamp and odometry position (if any). Returns the frames now matched."""
+        still = is_still(self._prev, vec, self.metric, self.route, self.matcher.config.stop_ratio)
+        self._prev = np.asarray(vec, np.float32)
+        odo: float | None = None
+        if odometry_xyz is not None:
+            p = np.asarray(odometry_xyz, np.float64)
+            if self._odo_pos is not None:
+                self._odo_m += float(np.linalg.norm(p - self._odo_pos))
+            self._odo_pos = p
+            odo = self._odo_m
+        return self._ready(self.matcher.push((token, self._prev), row, stamp_ns, k=k, still=still, odometry_m=odo))
+
+    def finish(self, k: int) -> list[SequencedFrame[Token]]:
+        return self._ready(self.matcher.finish(k=k))
+
+
+def _median_step_distance(descriptors: NDArray[np.float32], metric: str, traversal: NDArray[np.int64] | None,
+                          stamps_ns: NDArray[np.int64], sample: int = 2000) -> float:
+    """Median descriptor distance between consecutive map images of a traversal."""
+    n = descriptors.shape[0]
+    if n < 2:
+        return 0.0
+    trav = np.zeros(n, np.int64) if traversal is None else np.asarray(traversal, np.int64)
+    order = np.lexsort((np.asarray(stamps_ns), trav))
+    pairs = np.flatnonzero(trav[order][1:] == trav[order][:-1])
+    if pairs.size == 0:
+        return 0.0
+    pairs = pairs[:: max(1, pairs.size // sample)]
+    a = descriptors[order[pairs]].astype(np.float64)
+    b = descriptors[order[pairs + 1]].astype(np.float64)
+    d = np.abs(a - b).sum(1) if metric == "l1" else np.sqrt(((a - b) ** 2).sum(1))
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else 0.0

@@ -34,8 +34,9 @@ log = logging.getLogger(__name__)
 
 MAP_METADATA = "logloc.map"
 METHOD_ATTACHMENT = "logloc/method.npz"
-# 2: local features, map points and camera intrinsics (logloc.refine); version 1 maps (no
-# local features) still load, as retrieval-only maps.
+# 2: local features, map points and camera intrinsics (logloc.refine), and the metadata's
+# "traversals": each map image's traversal (source log); version 1 maps (no local features,
+# one traversal per camera) still load, as retrieval-only maps.
 MAP_FORMAT_VERSION = "2"
 _CONVERTED = (f"a map is the MCAP file build-map wrote, and converting it (rosbags-convert) drops "
               f"the '{MAP_METADATA}' metadata and the '{METHOD_ATTACHMENT}' attachment it needs: "
@@ -79,9 +80,14 @@ class MapCamera:
     model: CameraModel | None = None  # intrinsics + distortion at the map images' size
     camera_info: CameraInfo | None = None  # as the map log's CameraInfo gave it
     local: LocalMap | None = None  # local features and 3-D points (None: retrieval-only)
+    traversal: NDArray[np.int64] | None = None  # (N,) source-log index of each image; None: one
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])
+
+    def traversals(self) -> NDArray[np.int64]:
+        """(N,) traversal (source log) id of each map image."""
+        return self.traversal if self.traversal is not None else np.zeros(len(self), np.int64)
 
     def world_from_camera(self, i: int) -> Pose:
         return Pose(self.quats_wxyz[i], self.positions[i])
@@ -196,6 +202,7 @@ def load_map(path: str | Path) -> MapDB:
         raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)", path=path)
     method = load_method(state)
     cam_meta = {c["namespace"]: c for c in json.loads(meta_rec.get("cameras", "[]"))}
+    runs = json.loads(meta_rec.get("traversals", "{}"))
     cameras: dict[str, MapCamera] = {}
     for ns, by_stamp in sorted(desc.items()):
         pose_by_stamp = poses.get(ns, {})
@@ -217,6 +224,7 @@ def load_map(path: str | Path) -> MapDB:
             world_frame=pose_by_stamp[stamps[0]][2] or "world",
             **_camera_intrinsics(path, cam_meta.get(ns, {})),
             local=_local_map(path, ns, stamps, local_by_ns.get(ns), points_by_ns.get(ns)),
+            traversal=traversals_from_runs(runs.get(ns), np.array(stamps, dtype=np.int64)),
         )
     if not cameras:
         raise MapError(f"{path}: map holds no posed images", path=path)
@@ -224,7 +232,7 @@ def load_map(path: str | Path) -> MapDB:
     if dims != {method.dim}:
         raise MapError(f"{path}: descriptor dimension {sorted(dims)} does not match method {method.method_id} ({method.dim})", path=path)
     meta: dict[str, Any] = dict(meta_rec)
-    for key in ("cameras", "sources"):
+    for key in ("cameras", "sources", "traversals"):
         if key in meta:
             meta[key] = json.loads(meta[key])
     return MapDB(
@@ -274,3 +282,24 @@ def _local_map(path: Path, ns: str, stamps: list[int], by_stamp: dict[int, Any] 
         descs.append(rec.features.descriptors)
         ids.append(rec.point_ids)
     return LocalMap(kps, descs, ids, points, extractor)
+
+
+def traversal_runs(stamps_ns: NDArray[np.int64], traversal: NDArray[np.int64]) -> list[list[int]]:
+    """Run-length form of one camera's traversal ids, for the map metadata: ``[first stamp,
+    traversal]`` per run of images of one traversal, in stamp order."""
+    st = np.asarray(stamps_ns, np.int64)
+    tr = np.asarray(traversal, np.int64)
+    order = np.lexsort((tr, st))
+    st, tr = st[order], tr[order]
+    starts = np.flatnonzero(np.concatenate([[True], tr[1:] != tr[:-1]])) if st.size else np.empty(0, np.int64)
+    return [[int(st[i]), int(tr[i])] for i in starts]
+
+
+def traversals_from_runs(runs: list[list[int]] | None, stamps_ns: NDArray[np.int64]) -> NDArray[np.int64] | None:
+    """Each image's traversal id from :func:`traversal_runs` (None without runs: an older map)."""
+    if not runs:
+        return None
+    starts = np.array([r[0] for r in runs], np.int64)
+    ids = np.array([r[1] for r in runs], np.int64)
+    at = np.searchsorted(starts, stamps_ns, side="right") - 1
+    return ids[np.clip(at, 0, len(ids) - 1)]

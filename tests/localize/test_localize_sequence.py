@@ -73,3 +73,23 @@ def test_bad_options_exit_2(tmp_path: Path, map_and_query: tuple[Path, Path], ca
         main([*base, "--index", "annoy"])
     assert exc.value.code == 2
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_map_records_each_images_traversal(tmp_path: Path) -> None:
+    poses = line_poses(N, step_m=10.0)
+    a = write_log(tmp_path, "ros2-mcap", LogSpec([FrameSpec(T0 + i * 100_000_000, smooth_image(i), poses[i])
+                                                   for i in range(0, N, 2)]), name="a")
+    b = write_log(tmp_path, "ros1-bag", LogSpec([FrameSpec(T0 + 50_000_000 + i * 100_000_000, smooth_image(i), poses[i])
+                                                  for i in range(1, N, 2)]), name="b")
+    build_map([a, b], tmp_path / "two.mcap", method="thumbnail")
+    from logloc.mapdb import load_map
+
+    cam = load_map(tmp_path / "two.mcap").camera("cam0")
+    # images of the two logs interleave in time; each keeps its own log's id
+    rows = np.round((cam.stamps_ns - T0) / 100_000_000 - 0.01).astype(int)
+    np.testing.assert_array_equal(cam.traversals(), rows % 2)
+    # the sequence over the two-traversal map still localizes the query
+    q = write_log(tmp_path, "ros2-mcap", LogSpec([FrameSpec(T0 + 7 + i * 100_000_000, smooth_image(i), poses[i])
+                                                  for i in range(N)]), name="q")
+    got = _localize(tmp_path, tmp_path / "two.mcap", q, "two_trav", "--sequence", "5")
+    assert np.mean([abs(got[i][0] - i * 10.0) <= 10.0 for i in range(N)]) >= 0.9

@@ -1,4 +1,5 @@
-"""Sequence matching: recovers a known path through a distance matrix; causal mode is causal."""
+"""Sequence matching: recovers known paths (reversed, stops, speed changes, odometry, several
+traversals) through noisy distance matrices; causal mode is causal; memory is the window's."""
 
 from __future__ import annotations
 
@@ -7,85 +8,163 @@ import pytest
 
 from logloc.errors import UsageError
 from logloc.localize.sequence import (
-    CausalSequenceMatcher,
+    MapRoute,
     SequenceConfig,
-    contrast_normalise,
+    SequenceMatcher,
+    local_contrast,
     match_sequences,
 )
 
 
-def _path_matrix(t: int = 80, n: int = 300, v: float = 1.25, start: int = 40, noise: float = 0.7,
-                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(T, N) distances with a dip along map index start + v*t, under strong noise.
-
-    The dip is a few map images wide, as neighbouring map images look alike in real logs.
-    """
+def _dips(places: np.ndarray, n: int, noise: float = 0.7, seed: int = 0) -> np.ndarray:
+    """(T, N) distances with a dip at map index places[t] (a few images wide, as neighbouring
+    map images look alike), under noise strong enough to fool most single frames."""
     rng = np.random.default_rng(seed)
-    centre = start + v * np.arange(t)
-    truth = np.round(centre).astype(np.int64)
     j = np.arange(n)
-    d = 10.0 + noise * rng.standard_normal((t, n)) - np.exp(-0.5 * ((j[None, :] - centre[:, None]) / 1.5) ** 2)
-    return d.astype(np.float32), truth
+    d = 10.0 + noise * rng.standard_normal((len(places), n)) - np.exp(-0.5 * ((j[None, :] - places[:, None]) / 1.5) ** 2)
+    return d.astype(np.float32)
+
+
+def _recall(idx: np.ndarray, truth: np.ndarray, skip: int = 0, tol: int = 2) -> float:
+    return float(np.mean(np.abs(idx[skip:, 0] - truth[skip:]) <= tol))
 
 
 def test_sequence_recovers_path_that_single_frames_miss() -> None:
-    d, truth = _path_matrix()
-    single = np.mean(np.abs(d.argmin(axis=1) - truth) <= 1)
-    _, idx = match_sequences(d, SequenceConfig(length=20), k=3)
-    settled = slice(19, None)  # once the window is full
-    seq = np.mean(np.abs(idx[settled, 0] - truth[settled]) <= 1)
-    assert single < 0.3
-    assert seq >= 0.9
+    truth = np.round(40 + 1.2 * np.arange(80)).astype(np.int64)
+    d = _dips(truth.astype(float), 300)
+    single = _recall(d.argmin(axis=1)[:, None], truth)
+    idx, score = match_sequences(d, SequenceConfig(length=20), k=3)
+    assert single < 0.4
+    assert _recall(idx, truth, skip=19) >= 0.9  # once the window is full
     assert idx.shape == (80, 3)
+    assert np.all(np.isfinite(score)) and score[40] < -0.5  # the path stands out
 
 
 def test_causal_output_does_not_change_when_frames_are_appended() -> None:
-    d, _ = _path_matrix(t=40, seed=3)
-    config = SequenceConfig(length=10)
-    s_full, i_full = match_sequences(d, config, k=5)
-    for t in (0, 4, 9, 25):
-        s_part, i_part = match_sequences(d[: t + 1], config, k=5)
-        np.testing.assert_array_equal(i_part[t], i_full[t])
-        np.testing.assert_allclose(s_part[t], s_full[t])
-    # the streaming matcher, fed in uneven chunks, gives the same results
-    matcher = CausalSequenceMatcher(config)
-    chunks = [matcher.push(d[a:b], k=5) for a, b in ((0, 1), (1, 7), (7, 23), (23, 40))]
-    np.testing.assert_array_equal(np.concatenate([c[1] for c in chunks]), i_full)
+    truth = np.round(40 + np.arange(60)).astype(np.int64)
+    d = _dips(truth.astype(float), 200)
+    cfg = SequenceConfig(length=8)
+    a, sa = match_sequences(d[:40], cfg, k=2)
+    b, sb = match_sequences(d, cfg, k=2)
+    np.testing.assert_array_equal(a, b[:40])
+    np.testing.assert_array_equal(sa, sb[:40])
 
 
 def test_two_sided_uses_later_frames() -> None:
-    d, truth = _path_matrix(seed=5)
-    config = SequenceConfig(length=20, two_sided=True)
-    _, idx = match_sequences(d, config)
-    # early frames get a window from the frames after them; causal ones have few frames
-    _, causal = match_sequences(d, SequenceConfig(length=20))
-    assert np.mean(np.abs(idx[:10, 0] - truth[:10]) <= 2) >= 0.9
-    assert np.mean(np.abs(causal[:10, 0] - truth[:10]) <= 2) <= 0.7
-    # and so output at t depends on later frames: not causal
-    d2 = d.copy()
-    d2[15:] = d2[15:, ::-1]
-    assert not np.array_equal(match_sequences(d2, config)[1][5], idx[5])
+    truth = np.round(40 + np.arange(60)).astype(np.int64)
+    d = _dips(truth.astype(float), 200, seed=3)
+    causal, _ = match_sequences(d, SequenceConfig(length=16), k=1)
+    two, _ = match_sequences(d, SequenceConfig(length=16, two_sided=True), k=1)
+    # the first frames have no past: causal windows are short there, centred ones are not
+    assert _recall(two[:8], truth[:8]) > _recall(causal[:8], truth[:8])
+    assert _recall(two, truth) >= 0.9
 
 
-def test_reverse_velocity_matches_a_log_driven_backwards() -> None:
-    d, truth = _path_matrix(v=-1.0, start=250, seed=7)
-    _, fwd = match_sequences(d, SequenceConfig(length=20))
-    _, both = match_sequences(d, SequenceConfig(length=20, velocities=(-1.0, 1.0)))
-    assert np.mean(np.abs(both[19:, 0] - truth[19:]) <= 1) >= 0.9
-    assert np.mean(np.abs(fwd[19:, 0] - truth[19:]) <= 1) < 0.5
+def test_reversed_route_matches_and_needs_reverse() -> None:
+    truth = np.round(250 - 1.5 * np.arange(80)).astype(np.int64)
+    d = _dips(truth.astype(float), 300)
+    idx, _ = match_sequences(d, SequenceConfig(length=20), k=1)
+    assert _recall(idx, truth, skip=19) >= 0.9
+    forward_only, _ = match_sequences(d, SequenceConfig(length=20, reverse=False), k=1)
+    assert _recall(forward_only, truth, skip=19) < 0.5
 
 
-def test_contrast_normalise() -> None:
-    row = np.full((1, 50), 7.0, dtype=np.float32)
-    np.testing.assert_array_equal(contrast_normalise(row, 5), 0.0)  # flat: no evidence anywhere
-    row[0, 20] = 3.0
-    out = contrast_normalise(row, 5)
-    assert out[0].argmin() == 20 and out[0, 20] < -2.0
-    np.testing.assert_array_equal(contrast_normalise(row, 0), row)
+def test_stops_and_double_speed_stretches() -> None:
+    """The query stands still (the same frame repeated) and drives stretches at double speed."""
+    places: list[int] = []
+    p = 30
+    for seg in range(6):
+        for _ in range(15):
+            places.append(p)
+            p += 2 if seg % 3 == 1 else 1
+        if seg % 2 == 0:
+            places += [places[-1]] * 8  # a stop
+    truth = np.array(places)
+    d = _dips(truth.astype(float), 300, noise=0.6, seed=5)
+    still = np.r_[False, truth[1:] == truth[:-1]]
+    # the held frames are the very same image: same distances
+    for t in np.flatnonzero(still):
+        d[t] = d[t - 1]
+    single = _recall(d.argmin(axis=1)[:, None], truth)
+    idx, _ = match_sequences(d, SequenceConfig(length=12), still=still, k=1)
+    assert _recall(idx, truth, skip=11, tol=2) >= single + 0.4
+    assert _recall(idx, truth, skip=11, tol=2) >= 0.75  # misses: windows across a change of speed
+    # without stop handling a stop's repeated rows are taken as motion
+    no_stop, _ = match_sequences(d, SequenceConfig(length=12, stop_ratio=0.0), k=1)
+    assert _recall(idx, truth, skip=11, tol=2) > _recall(no_stop, truth, skip=11, tol=2)
 
 
-def test_bad_config() -> None:
-    with pytest.raises(UsageError, match="--sequence"):
-        match_sequences(np.zeros((3, 3), np.float32), SequenceConfig(length=0))
-    with pytest.raises(UsageError, match="two-sided"):
-        CausalSequenceMatcher(SequenceConfig(length=3, two_sided=True))
+def test_odometry_follows_speed_changes_with_drift() -> None:
+    rng = np.random.default_rng(2)
+    speeds = np.r_[np.full(30, 1.0), np.full(30, 2.6), np.full(30, 0.4)]  # map spacings per frame
+    pos = 20 + np.cumsum(speeds)
+    truth = np.round(pos).astype(np.int64)
+    d = _dips(pos, 300, noise=0.6, seed=7)
+    odo = np.cumsum(speeds * 1.04)  # 4% scale drift, metres (map images 1 m apart)
+    with_odo, _ = match_sequences(d, SequenceConfig(length=12), odometry_m=odo, k=1)
+    without, _ = match_sequences(d, SequenceConfig(length=12), k=1)
+    assert _recall(with_odo, truth, skip=11, tol=2) >= 0.9
+    assert _recall(with_odo, truth, skip=11, tol=2) > _recall(without, truth, skip=11, tol=2)
+    del rng
+
+
+def test_map_spacing_in_travelled_distance() -> None:
+    """A map whose images are unevenly spaced: paths are straight in metres, not rows."""
+    x = np.concatenate([np.arange(0, 100, 1.0), np.arange(100, 300, 2.0), np.arange(300, 400, 0.5)])
+    n = x.shape[0]
+    route = MapRoute.from_poses(np.c_[x, np.zeros((n, 2))], np.arange(n) * 100_000_000)
+    assert route.cell_m == pytest.approx(1.0)
+    query_x = 50 + 3.0 * np.arange(100)  # constant speed in metres
+    truth = np.array([int(np.argmin(np.abs(x - q))) for q in query_x])
+    d = _dips(truth.astype(float), n, noise=0.5, seed=4)
+    idx, _ = match_sequences(d, SequenceConfig(length=16, clock="frame", velocities=(2.5, 3.0, 3.5)), route=route, k=1)
+    pos_err = np.abs(x[idx[15:, 0]] - query_x[15:])
+    assert np.mean(pos_err <= 3.0) >= 0.85
+
+
+def test_sequences_never_cross_traversals() -> None:
+    """Two traversals of one route, rows one after the other: in row order traversal 0 ends
+    and traversal 1 starts again at x = 0. A path in rows would run on across the boundary."""
+    n = 60
+    x = np.r_[np.arange(n) * 10.0, np.arange(n) * 10.0]
+    trav = np.r_[np.zeros(n, np.int64), np.ones(n, np.int64)]
+    stamps = np.r_[np.arange(n), 10_000 + np.arange(n)] * 1_000_000_000
+    route = MapRoute.from_poses(np.c_[x, np.zeros((2 * n, 2))], stamps, trav)
+    assert len(set(route.image_cell[:n]) & set(route.image_cell[n:])) == 0
+    assert route.cells >= 2 * n
+    # the query drives x = 400 .. 590 of traversal 1 (rows 100..119): its window's early
+    # frames must not be read off traversal 0's rows 40..59
+    truth = n + 40 + np.arange(20)
+    d = _dips(truth.astype(float), 2 * n, noise=0.4, seed=1)
+    idx, _ = match_sequences(d, SequenceConfig(length=10), route=route,
+                             stamps_ns=[i * 1_000_000_000 for i in range(20)], k=1)
+    assert np.all(trav[idx[3:, 0]] == 1)  # once the window holds a few frames
+
+
+def test_two_sided_memory_is_the_window() -> None:
+    n, length = 500, 9
+    route = MapRoute.by_index(n)
+    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=length, two_sided=True), route)
+    rng = np.random.default_rng(0)
+    out = []
+    for t in range(300):
+        out += m.push(t, rng.random(n).astype(np.float32), t * 1_000_000_000)
+        assert len(m._rows) <= length
+    out += m.finish()
+    assert [r.token for r in out] == list(range(300))
+
+
+def test_local_contrast() -> None:
+    row = np.array([5.0, 5.0, 5.0, 1.0, 5.0, 5.0, 5.0])
+    z = local_contrast(row, np.ones(7, bool), 2)
+    assert z.argmin() == 3 and z[3] < -1.0
+    flat = local_contrast(np.full(5, 3.0), np.ones(5, bool), 2)
+    assert np.all(flat == 0.0)
+
+
+@pytest.mark.parametrize("kw", [{"length": 0}, {"length": 5, "velocities": ()}, {"length": 5, "velocities": (0.0,)},
+                                {"length": 5, "clock": "gps"}, {"length": 5, "odometry_drift": 1.5},
+                                {"length": 5, "ends": -1}])
+def test_bad_config(kw: dict[str, object]) -> None:
+    with pytest.raises(UsageError):
+        SequenceConfig(**kw).validate()  # type: ignore[arg-type]

@@ -37,3 +37,12 @@ bool refined
 uint32 inliers
 uint32 correspondences
 float32 reprojection_error
+
+# Sequence matching (localize --sequence N): the query frames in the window, 0 when the
+# image was matched alone.
+uint32 sequence_length
+
+# The best sequence's mean normalised distance along its path (lower is better; 0 is an
+# average place, about -1 or below a path that stands out along the whole window); 0 when
+# sequence_length is 0. Unlike confidence, it weighs the whole window, not one image.
+float32 sequence_score
