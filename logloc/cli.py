@@ -51,6 +51,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         kwargs["height"] = args.height
     if args.conditions:
         kwargs["query_conditions"] = tuple(c for c in args.conditions.split(",") if c)
+    if args.query_motion:
+        kwargs["query_motion"] = tuple(m for m in args.query_motion.split(",") if m)
     config = SynthConfig(**kwargs)  # type: ignore[arg-type]
     with Progress("synth frames", enabled=not args.quiet) as progress:
         paths = generate(args.out_dir, config, progress=progress)
@@ -397,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--conditions", default="", help="comma-separated query conditions")
+    p.add_argument("--query-motion", default="", metavar="M,...",
+                   help="query traversals also drive with: stops (standing still), speed (half/double-speed "
+                        "stretches), reverse (the route backwards, in reverse gear); comma-separated")
     p.set_defaults(func=_cmd_synth)
 
     from logloc.descriptors import DEFAULT_METHOD, available_methods

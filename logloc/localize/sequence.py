@@ -81,6 +81,7 @@ class SequenceConfig:
     stop_ratio: float = 0.2
     odometry_drift: float = 0.1
     ends: int = 64
+    speed_prior: float = 0.2
 
     def validate(self) -> None:
         if self.length < 1:
@@ -304,6 +305,8 @@ class SequenceMatcher(Generic[Token]):
         own = inside & self._valid[jc] & (self._trav_cell[jc] == self._trav_cell[cells][None, None, :])
         vals = np.where(own, vals, 0.0)
         mean = vals.sum(axis=1) / self.config.length  # (V, E)
+        if self.config.speed_prior > 0 and not (me.odometry and all(r.odometry for r in rows)):
+            mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(self._velocities)))[:, None]
         best_v = mean.argmin(axis=0)
         score = mean[best_v, np.arange(cells.shape[0])].astype(np.float32)
         if 0 < e < m:

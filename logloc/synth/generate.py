@@ -20,6 +20,7 @@ from logloc.synth.conditions import REFERENCE_CONDITION, parse_condition
 from logloc.synth.render import CAMERA_FRAME, build_scene, camera_info, render_frame
 from logloc.synth.traversal import (
     BASE_FRAME,
+    MOTIONS,
     WORLD_FRAME,
     FramePlan,
     TraversalSpec,
@@ -54,6 +55,7 @@ class SynthConfig:
     jpeg_quality: int = 90
     dynamic: bool = True  # parked and moving cars that differ per traversal
     queries: bool = True  # False: write only the map traversal
+    query_motion: tuple[str, ...] = ()  # stops, speed, reverse (logloc.synth.traversal.MOTIONS)
 
     @property
     def resolved_world_seed(self) -> int:
@@ -70,6 +72,9 @@ class SynthConfig:
         parse_condition(self.reference_condition)
         for c in self.query_conditions:
             parse_condition(c)
+        bad = [m for m in self.query_motion if m not in MOTIONS]
+        if bad:
+            raise UsageError(f"unknown query motion {', '.join(bad)}; choose from {', '.join(MOTIONS)}")
 
 
 def _file_stem(name: str) -> str:
@@ -109,7 +114,7 @@ def traversals(config: SynthConfig, world: World | None = None
         if name in used:
             name = f"query_{_file_stem(cond.name)}_{i}{suffix}"
         used.add(name)
-        out.append((make_traversal(world, cond, seed=config.seed, index=i), name))
+        out.append((make_traversal(world, cond, seed=config.seed, index=i, motion=config.query_motion), name))
     return out
 
 
@@ -143,6 +148,7 @@ def _write_traversal(world: World, spec: TraversalSpec, config: SynthConfig, pat
         "lateral_offset_m": f"{spec.lateral_offset_m:.4f}",
         "heading_offset_deg": f"{spec.heading_offset_deg:.4f}",
         "speed_factor": f"{spec.speed_factor:.4f}",
+        **({"motion": ",".join(spec.motion)} if spec.motion else {}),
         "route": json.dumps(world.to_meta(), sort_keys=True),
     }
     with atomic_path(path) as tmp:

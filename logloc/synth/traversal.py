@@ -41,6 +41,38 @@ class TraversalSpec:
     start_s_m: float
     day: int
     start_ns: int
+    motion: tuple[str, ...] = ()  # of MOTIONS: how a query drives besides its constant speed
+
+
+# Query motions (SynthConfig.query_motion): "stops" stands still a few times (frames keep
+# coming at the camera's rate), "speed" alternates stretches at half and double speed,
+# "reverse" drives the route backwards (in reverse gear: the camera still looks the way
+# the map's does, so the views are the map's in reverse order).
+MOTION_STOPS = "stops"
+MOTION_SPEED = "speed"
+MOTION_REVERSE = "reverse"
+MOTIONS = (MOTION_STOPS, MOTION_SPEED, MOTION_REVERSE)
+
+
+def motion_progress(n_frames: int, motion: tuple[str, ...], seed: int) -> np.ndarray:
+    """(n,) progress along the route in nominal frame steps (0 at the first frame): 1 per
+    frame at constant speed, 0 during a stop, 0.5 / 2 in slow / fast stretches."""
+    step = np.ones(max(0, n_frames - 1))
+    if not step.size:
+        return np.zeros(n_frames)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 5]))
+    if MOTION_SPEED in motion:
+        i, fast = 0, bool(rng.random() < 0.5)
+        while i < step.size:
+            run = int(rng.integers(8, 20))
+            step[i:i + run] = 2.0 if fast else 0.5
+            fast = not fast
+            i += run + int(rng.integers(5, 15))  # some constant speed between
+    if MOTION_STOPS in motion:
+        for _ in range(max(1, n_frames // 40)):
+            at = int(rng.integers(0, step.size))
+            step[at:at + int(rng.integers(5, 12))] = 0.0
+    return np.concatenate([[0.0], np.cumsum(step)])
 
 
 @dataclass(frozen=True)
@@ -54,7 +86,7 @@ class FramePlan:
 
 
 def make_traversal(
-    world: World, condition: Condition, *, seed: int, index: int | None
+    world: World, condition: Condition, *, seed: int, index: int | None, motion: tuple[str, ...] = ()
 ) -> TraversalSpec:
     """Reference (index None): lane centre, no offsets. Queries: offsets drawn from seed."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0 if index is None else index + 1,
@@ -76,7 +108,7 @@ def make_traversal(
     start_ns -= start_ns % CAMERA_TICK_NS
     name = "reference" if index is None else f"query_{index}"
     return TraversalSpec(name, index, condition, int(rng.integers(1 << 31)), lateral, heading,
-                         speed, start, day, start_ns)
+                         speed, start, day, start_ns, motion if index is not None else ())
 
 
 def plan_frames(world: World, spec: TraversalSpec, n_frames: int) -> list[FramePlan]:
@@ -90,10 +122,21 @@ def plan_frames(world: World, spec: TraversalSpec, n_frames: int) -> list[FrameP
     rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 3]))
     ph = rng.uniform(0, 2 * np.pi, 6)
     wobble = 0.0 if spec.index is None else 1.0
+    progress = motion_progress(n_frames, spec.motion, spec.seed)
+    # the whole drive stays on the route: a motion that covers more ground is scaled down
+    span = usable / (spacing * spec.speed_factor)
+    if progress[-1] > span:
+        progress = progress * (span / progress[-1])
+    end_s = margin + spec.start_s_m + speed * dt_s * progress[-1]
     out = []
     for i in range(n_frames):
         t = i * dt_s
-        s = margin + spec.start_s_m + speed * t + 0.2 * spacing * math.sin(0.9 * t + ph[0]) * wobble
+        along = speed * dt_s * progress[i]
+        moving = 1.0 if i == 0 or progress[i] != progress[i - 1] else 0.0
+        s = margin + spec.start_s_m + along
+        if MOTION_REVERSE in spec.motion:
+            s = end_s - along
+        s += 0.2 * spacing * math.sin(0.9 * t + ph[0]) * wobble * (moving if spec.motion else 1.0)
         s = min(s, world.route.length_m - margin)
         lat = -LANE_OFFSET_M + spec.lateral_offset_m + 0.25 * wobble * math.sin(s / 23.0 + ph[1])
         p, tang, _ = world.route.frame(s, lat)

@@ -16,12 +16,12 @@ from logloc.localize.sequence import (
 )
 
 
-def _dips(places: np.ndarray, n: int, noise: float = 0.7, seed: int = 0) -> np.ndarray:
+def _dips(places: np.ndarray, n: int, noise: float = 0.7, seed: int = 0, width: float = 1.5) -> np.ndarray:
     """(T, N) distances with a dip at map index places[t] (a few images wide, as neighbouring
     map images look alike), under noise strong enough to fool most single frames."""
     rng = np.random.default_rng(seed)
     j = np.arange(n)
-    d = 10.0 + noise * rng.standard_normal((len(places), n)) - np.exp(-0.5 * ((j[None, :] - places[:, None]) / 1.5) ** 2)
+    d = 10.0 + noise * rng.standard_normal((len(places), n)) - np.exp(-0.5 * ((j[None, :] - places[:, None]) / width) ** 2)
     return d.astype(np.float32)
 
 
@@ -106,6 +106,30 @@ def test_odometry_follows_speed_changes_with_drift() -> None:
     assert _recall(with_odo, truth, skip=11, tol=2) >= 0.9
     assert _recall(with_odo, truth, skip=11, tol=2) > _recall(without, truth, skip=11, tol=2)
     del rng
+
+
+def test_query_at_another_frame_rate_with_gaps() -> None:
+    """Map at 10 Hz; the query at 4 Hz with gaps (log time is the clock) loses <= 5 points."""
+    t_full = np.arange(0, 60.0, 0.1)  # seconds; the map's rate, 1 place per 0.1 s
+    rng = np.random.default_rng(3)
+    t_low = np.arange(0, 60.0, 0.25)
+    keep = np.ones(t_low.shape[0], bool)
+    for at in rng.integers(0, t_low.shape[0] - 12, 6):
+        keep[at:at + int(rng.integers(4, 12))] = False  # gaps of 1-3 s
+    t_low = t_low[keep]
+    n = 700
+    route = MapRoute.from_poses(np.c_[np.arange(n, dtype=float), np.zeros((n, 2))],
+                                np.arange(n) * 100_000_000)
+    results = []
+    for t in (t_full, t_low):
+        places = 50 + 10.0 * t  # 1 m/s ... as the map: 10 places per second
+        truth = np.round(places).astype(np.int64)
+        d = _dips(places, n, noise=0.5, seed=8)
+        stamps = np.round(t * 1e9).astype(np.int64)
+        idx, _ = match_sequences(d, SequenceConfig(length=10), route=route, stamps_ns=stamps.tolist(), k=1)
+        results.append(_recall(idx, truth, skip=9))
+    assert results[0] >= 0.95
+    assert results[1] >= results[0] - 0.05
 
 
 def test_map_spacing_in_travelled_distance() -> None:
