@@ -652,7 +652,7 @@ def localize(
                         continue
                     # sequence matching sees each frame's distances to the whole map (only
                     # its window's rows are kept; two-sided results come half a window late)
-                    full = indexes[name].distances(vecs[rows])
+                    _, _, full = indexes[name].search_rows(vecs[rows], 1)
                     for j, r in enumerate(rows):
                         f = pending[r]
                         odo = f.world_from_camera.t_xyz if f.world_from_camera is not None else None

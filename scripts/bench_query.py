@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from logloc.localize.search import NNIndex, faiss_available
+from logloc.localize.sequence import CameraSequencer, SequenceConfig
 
 DIM = 1024
 PAPER_MS = {10_000: "31.42 (10,338 imgs)", 20_000: "52.17 (20,862 imgs)"}
@@ -98,6 +99,30 @@ def memory_floor_ms(db: np.ndarray) -> tuple[float, float]:
     return warm, statistics.median(cold) * 1e3
 
 
+def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: int) -> tuple[float, float]:
+    """ms per query of replay in localize's batches of 16: single frame (top-5 search) and
+    with ``--sequence length`` (causal: the backend's rows for a batch, then the sequence
+    matcher per query, as localize runs it). Medians of 3 runs."""
+    n = db.shape[0]
+    positions = np.c_[np.arange(n, dtype=np.float64), np.zeros((n, 2))]  # the route: 1 m apart
+    stamps = np.arange(n, dtype=np.int64) * 100_000_000
+
+    def run() -> None:
+        sq: CameraSequencer[int] = CameraSequencer(SequenceConfig(length=length), db, "l1", positions, stamps)
+        for a in range(0, q.shape[0], 16):  # localize's batches
+            _, _, rows = index.search_rows(q[a : a + 16], 5)
+            for j in range(rows.shape[0]):
+                sq.push(a + j, q[a + j], rows[j], (a + j) * 100_000_000, 5)
+
+    def single() -> None:
+        for a in range(0, q.shape[0], 16):
+            index.search(q[a : a + 16], 5)
+
+    run()  # warm-up
+    single()
+    return timed(single, 3) / q.shape[0] * 1e3, timed(run, 3) / q.shape[0] * 1e3
+
+
 def rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
@@ -110,6 +135,7 @@ def main() -> int:
     ap.add_argument("--noise", type=float, default=1.0, help="query noise per dimension")
     ap.add_argument("--route-noise", type=float, default=0.05, help="map row noise per dimension")
     ap.add_argument("--backends", default="exact,faiss,quantized,ivf")
+    ap.add_argument("--sequence", type=int, default=10, help="window of the sequence row (quantized; 1: no row)")
     args = ap.parse_args()
     sizes = [parse_size(s) for s in args.sizes.split(",") if s]
     backends = [b for b in args.backends.split(",") if b and (b != "faiss" or faiss_available())]
@@ -145,6 +171,12 @@ def main() -> int:
                   f"{agree:>10.1%}{'*' if slow else ' '} {warm:>9.2f}/{cold:<9.2f} {PAPER_MS.get(n, '-'):>20}")
             if n == 20_000 and backend == "quantized":
                 summary = {"replay": replay, "single": single, "floor": warm, "agree": agree}
+            if backend == "quantized" and n <= 100_000 and args.sequence > 1:
+                base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence)
+                print(f"{n:>6} {'+seq' + str(args.sequence):>10} {'':>8} {'':>7} {'':>10} {seq:>12.3f} "
+                      f"{'':>11} {'':>19} {f'(single {base:.3f} in 16s)':>20}")
+                if n == 20_000:
+                    summary["seq_replay"], summary["batch_replay"] = seq, base
             sys.stdout.flush()
             del index
             gc.collect()
@@ -154,6 +186,10 @@ def main() -> int:
     if summary:
         print(f"ms_per_query_20k_replay={summary['replay']:.3f} ms_per_query_20k_single={summary['single']:.2f} "
               f"floor_ms_20k={summary['floor']:.2f} top1_agreement={summary['agree']:.4f}")
+        if "seq_replay" in summary:
+            print(f"ms_per_query_20k_sequence_replay={summary['seq_replay']:.3f} "
+                  f"ms_per_query_20k_single_in_16s={summary['batch_replay']:.3f} "
+                  f"sequence_adds_ms={summary['seq_replay'] - summary['batch_replay']:.3f}")
     return 0
 
 

@@ -38,12 +38,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _nordland as N
 
 from logloc.descriptors import DEFAULT_METHOD, pairwise_distances
-from logloc.localize.sequence import CLOCK_FRAME, CameraSequencer, SequenceConfig
+from logloc.localize.sequence import CLOCK_FRAME, CameraSequencer, SequenceConfig, local_contrast
 from logloc.mapdb import load_map
 from logloc.pipeline import build_map
 
 RADIUS_M = 25.0
 STEP_NS = 100_000_000
+
+
+def low_rate(n: int, seed: int) -> tuple[list[int], np.ndarray]:
+    """(place per frame, stamps): the winter drive at 4 Hz instead of the map's 10 Hz, with
+    gaps of 1-3 s (dropped frames); places are those at each frame's time."""
+    rng = np.random.default_rng(seed + 1)
+    t = np.arange(0.0, (n - 1) * 0.1, 0.25)
+    keep = np.ones(t.shape[0], bool)
+    for at in rng.integers(0, max(1, t.shape[0] - 12), max(1, t.shape[0] // 40)):
+        keep[at:at + int(rng.integers(4, 12))] = False
+    t = t[keep]
+    return [int(round(x / 0.1)) for x in t], np.round(t * 1e9).astype(np.int64)
 
 
 def adversarial_order(n: int, seed: int) -> tuple[list[int], list[int]]:
@@ -84,12 +96,8 @@ def seqslam(d: np.ndarray, clock: np.ndarray, length: int = 10, window: int = 10
     """SeqSLAM's search: enhanced matrix, straight lines ending at each query frame; ``clock``
     is each frame's position in query steps (frame index, or log time / map period)."""
     q, n = d.shape
-    enh = np.empty_like(d, dtype=np.float64)
-    for t in range(q):
-        for j in range(n):
-            lo, hi = max(0, j - window), min(n, j + window + 1)
-            w = d[t, lo:hi]
-            enh[t, j] = (d[t, j] - w.mean()) / (w.std() + 1e-12)
+    valid = np.ones(n, bool)
+    enh = np.stack([local_contrast(d[t].astype(np.float64), valid, window) for t in range(q)])
     picks = np.zeros(q, np.int64)
     cols = np.arange(n)
     for t in range(q):
@@ -138,7 +146,10 @@ def main() -> int:
     _, held = N.split()
     pos = np.array([N.position_m(n) for n in held])
     order, _ = adversarial_order(len(held), args.seed)
-    queries = {"winter": list(range(len(held))), "winter-back-stops-2x": order}
+    low, low_stamps = low_rate(len(held), args.seed)
+    queries = {"winter": list(range(len(held))), "winter-back-stops-2x": order, "winter-4Hz-gaps": low}
+    stamps_of = {"winter": np.arange(len(held), dtype=np.int64) * STEP_NS,
+                 "winter-back-stops-2x": np.arange(len(order), dtype=np.int64) * STEP_NS, "winter-4Hz-gaps": low_stamps}
     print(f"# held-out: {len(held)} places ({held[0]} .. {held[-1]}); adversarial query: {len(order)} frames "
           f"(seed {args.seed}); recall@1 within {RADIUS_M:.0f} m", flush=True)
     table: dict[str, dict[str, float]] = {}
@@ -155,8 +166,8 @@ def main() -> int:
         for length in (10, 20):
             frame_clock = np.arange(len(q), dtype=np.float64)
             rec(f"SeqSLAM pixels L{length} frame", qname, seqslam(d, frame_clock, length))
-            # log time: one step per 0.1 s (the map's rate); here every frame is 0.1 s apart
-            rec(f"SeqSLAM pixels L{length} time", qname, seqslam(d, frame_clock * 1.0, length))
+            # log time: one velocity step per 0.1 s of query time (the map's rate)
+            rec(f"SeqSLAM pixels L{length} time", qname, seqslam(d, stamps_of[qname] / 1e8, length))
     for method in args.methods.split(","):
         map_log = out / "held_summer.mcap"
         if not map_log.exists():
@@ -185,7 +196,7 @@ def main() -> int:
         ]
         for qname, q in queries.items():
             qv = wvec[np.asarray(q)]
-            stamps = np.arange(len(q), dtype=np.int64) * STEP_NS
+            stamps = stamps_of[qname]
             for label, cfg in variants:
                 rec(f"logloc {method} {label}", qname, run_logloc(mp_path, qv, stamps, cfg))
         print(f"# {method} done", flush=True)

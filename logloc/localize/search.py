@@ -267,6 +267,27 @@ class _QuantizedBackend:
             cand = self._shortlist(q, qc, keep)
         return self._rerank(q, cand, k)
 
+    def search_rows(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+        """Top-k as :meth:`search` (exact distances) and every map image's approximate L2
+        distance from the one bf16 matrix product (sequence matching normalises rows, so
+        their scale does not matter; the shortlist comes from the same product)."""
+        import torch
+
+        n = self.db.shape[0]
+        k = min(k, n)
+        keep = min(n, max(2 * k, 8, self.shortlist))
+        rows_out = np.empty((q.shape[0], n), np.float32)
+        cand = np.empty((q.shape[0], keep), np.int64)
+        for i in range(0, q.shape[0], 256):
+            qq = q[i : i + 256] - self._mean
+            qt = torch.from_numpy(-2.0 * qq).to(torch.bfloat16)
+            score = torch.add(qt @ self._db_t, self._sq)[:, :n]
+            score += torch.from_numpy((qq * qq).sum(1, keepdims=True))
+            cand[i : i + 256] = torch.topk(score, keep, dim=1, largest=False, sorted=False).indices.numpy()
+            rows_out[i : i + 256] = torch.sqrt(torch.clamp(score, min=0.0)).numpy()
+        d, idx = self._rerank(q, cand, k)
+        return d, idx, rows_out
+
     def _shortlist(self, q: NDArray[np.float32], qc: NDArray[np.uint8], keep: int) -> NDArray[np.int64]:
         import torch
 
@@ -481,6 +502,18 @@ class NNIndex:
     def distances(self, queries: NDArray[np.float32]) -> NDArray[np.float32]:
         """(Q, N) exact float32 distances from each query to every map descriptor."""
         return self._impl.distances(self._check(queries))
+
+    def search_rows(self, queries: NDArray[np.float32], k: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+        """Top-k as :meth:`search`, plus each query's (N,) row of distances to every map image,
+        as sequence matching needs them: exact, except for the ``quantized`` backend, whose
+        rows are the approximate L2 distances of its bf16 product (no extra pass over the map)."""
+        q = self._check(queries)
+        impl = self._impl
+        if isinstance(impl, _QuantizedBackend) and self._n > 0 and k > 0:
+            return impl.search_rows(q, k)
+        rows = self.distances(q)
+        d, idx = topk_from_distances(rows, k)
+        return d, idx, rows
 
     def search(self, queries: NDArray[np.float32], k: int) -> Result:
         """Top-k (distances, indices), best first, each (Q, min(k, N)); distances in float32."""

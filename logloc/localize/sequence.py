@@ -221,6 +221,31 @@ def local_contrast(row: NDArray[np.float64], valid: NDArray[np.bool_], window: i
     return np.where(ok, (x - mean) / np.where(ok, std, 1.0), 0.0)
 
 
+class _ContrastWindows:
+    """:func:`local_contrast` for one validity mask, with its windows worked out once."""
+
+    def __init__(self, valid: NDArray[np.bool_], window: int) -> None:
+        self.valid = valid
+        self.window = window
+        m = valid.shape[0]
+        j = np.arange(m)
+        self.lo, self.hi = np.maximum(0, j - window), np.minimum(m, j + window + 1)
+        c0 = np.concatenate([[0.0], np.cumsum(valid)])
+        self.cnt = np.maximum(c0[self.hi] - c0[self.lo], 1.0)
+
+    def __call__(self, row: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self.window <= 0:
+            return np.where(self.valid, row, 0.0)
+        x = np.where(self.valid, row, 0.0)
+        c1 = np.concatenate([[0.0], np.cumsum(x)])
+        c2 = np.concatenate([[0.0], np.cumsum(x * x)])
+        mean = (c1[self.hi] - c1[self.lo]) / self.cnt
+        var = (c2[self.hi] - c2[self.lo]) / self.cnt - mean * mean
+        std = np.sqrt(np.maximum(var, 0.0))
+        ok = self.valid & (std > 1e-12 * (np.abs(mean) + 1.0))
+        return np.where(ok, (x - mean) / np.where(ok, std, 1.0), 0.0)
+
+
 class SequenceMatcher(Generic[Token]):
     """Streaming sequence matching of one camera's query frames against one map route.
 
@@ -252,10 +277,11 @@ class SequenceMatcher(Generic[Token]):
         # traversals are separated by gap cells: number the runs of valid cells
         starts = self._valid & ~np.concatenate([[False], self._valid[:-1]])
         self._trav_cell = np.cumsum(starts).astype(np.int64)
+        self._contrast = _ContrastWindows(self._valid, config.contrast_window)
 
     def _normalise(self, d: NDArray[np.float32]) -> NDArray[np.float32]:
         row = np.asarray(d, dtype=np.float64)[self._gather]
-        z = local_contrast(row, self._valid, self.config.contrast_window)
+        z = self._contrast(row)
         w = self.config.column_window
         if w > 0:
             n = self._col_n
@@ -293,18 +319,17 @@ class SequenceMatcher(Generic[Token]):
         else:
             slopes = self._velocities
         dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
-        z = np.stack([r.z for r in rows])  # (L, M)
         off = np.rint(slopes[:, None] * dt[None, :]).astype(np.int64)  # (V, L)
-        j = cells[None, None, :] + off[:, :, None]  # (V, L, E)
-        inside = (j >= 0) & (j < m)
-        vals = z[np.arange(len(rows))[None, :, None], np.clip(j, 0, m - 1)]
-        # outside the grid or in a gap between traversals counts as neutral (0 after
-        # normalisation) — but a path must stay within its own traversal, so a cell of
-        # another traversal is as good as outside
-        jc = np.clip(j, 0, m - 1)
-        own = inside & self._valid[jc] & (self._trav_cell[jc] == self._trav_cell[cells][None, None, :])
-        vals = np.where(own, vals, 0.0)
-        mean = vals.sum(axis=1) / self.config.length  # (V, E)
+        own_trav = self._trav_cell[cells][None, :]
+        total = np.zeros((slopes.shape[0], cells.shape[0]), np.float32)
+        for u, r in enumerate(rows):
+            j = cells[None, :] + off[:, u : u + 1]  # (V, E)
+            jc = np.clip(j, 0, m - 1)
+            # outside the grid, in a gap or on another traversal counts as neutral (0 after
+            # normalisation): a path never runs from one traversal into another
+            own = (j == jc) & (self._trav_cell[jc] == own_trav) & self._valid[jc]
+            total += np.where(own, r.z[jc], 0.0)
+        mean = total / self.config.length  # (V, E)
         if self.config.speed_prior > 0 and not (me.odometry and all(r.odometry for r in rows)):
             mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(self._velocities)))[:, None]
         best_v = mean.argmin(axis=0)
