@@ -681,8 +681,19 @@ def _lines(path: Path) -> Iterator[str]:
 
 
 def _write_merged_lines(target: Path, streams: list[Iterator[str]], fmt: str) -> None:
+    """Merge sorted pose-line streams of several jobs; two lines of one name (two query logs
+    with the same camera name and microsecond, in different jobs) are refused, as the
+    single-process localize refuses them, and nothing is left behind."""
     with atomic_path(target) as tmp, tmp.open("w", encoding="utf-8") as f:
+        last: tuple[str, int] | None = None
         for line in heapq.merge(*streams, key=lambda s: pose_line_order(fmt, s)):
+            key = pose_line_order(fmt, line)
+            if key == last:
+                raise UsageError(
+                    f"{target}: two query images of different logs have the name of "
+                    f"{line.split(maxsplit=1)[0]} (same camera name and microsecond): "
+                    "pose-file names would collide; give --name-by log")
+            last = key
             f.write(line + "\n")
 
 
@@ -953,6 +964,9 @@ def localize(
     options.pop("retrieval_poses_path", None)
     pipeline.check_outputs([*paths, map_path], out, poses_path)
     fmt = str(options.get("pose_format", "vl"))
+    if fmt == "kapture":
+        raise UsageError("--pose-format kapture is for single-process runs (fleet runs write vl or tum); "
+                         "run without --executor/--resume/--segment, or convert a vl file")
     if fmt not in ("vl", "tum"):
         raise UsageError(f"unknown pose format '{fmt}'; choose one of: vl, tum")
     mp = load_map(map_path)  # a bad map fails here, once, not in every job

@@ -51,6 +51,25 @@ def test_colliding_names_are_refused_in_one_line(fleet: dict[str, Path], tmp_pat
     assert not list(tmp_path.iterdir())  # nothing half-written
 
 
+def test_colliding_names_across_fleet_jobs_are_refused(fleet: dict[str, Path], tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Each log is its own job there, so only the merge sees both robots' names."""
+    out = tmp_path / "out"
+    out.mkdir()
+    assert _localize(fleet, out, "--executor", "local", "--run-dir", str(tmp_path / "run")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pose-file names would collide; give --name-by log" in err[0], err
+    assert not list(out.iterdir())  # neither pose file nor localized log left behind
+
+
+def test_kapture_in_a_fleet_run_is_refused_clearly(fleet: dict[str, Path], tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert _localize(fleet, tmp_path, "--name-by", "log", "--pose-format", "kapture",
+                     "--executor", "local", "--run-dir", str(tmp_path / "run")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "kapture is for single-process runs" in err[0], err
+
+
 def test_name_by_log_localizes_and_evaluates_each_robot(fleet: dict[str, Path], tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     assert _localize(fleet, tmp_path, "--name-by", "log") == 0

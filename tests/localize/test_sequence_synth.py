@@ -20,23 +20,35 @@ def _recall(q: Path, mp: Path, out: Path, n: int) -> float:
     return float(table.filter(table["condition"] == "all")["recall@1"][0])
 
 
+@pytest.fixture(scope="module")
+def motion_world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Path]]:
+    root = tmp_path_factory.mktemp("motion")
+    paths = generate(root, SynthConfig(frames=80, width=160, height=120,
+                                       query_conditions=("sunny", *WEAK),
+                                       query_motion=("stops", "speed", "reverse")))
+    build_map([paths[0]], root / "map.mcap", method="thumbnail")
+    queries = {cond: next(q for q in paths[1:] if cond in q.name) for cond in ("sunny", *WEAK)}
+    return root, queries
+
+
 @pytest.mark.slow
-def test_sequences_with_stops_speed_changes_and_reversed_route(tmp_path: Path) -> None:
-    paths = generate(tmp_path, SynthConfig(frames=80, width=160, height=120,
-                                           query_conditions=("sunny", *WEAK),
-                                           query_motion=("stops", "speed", "reverse")))
-    build_map([paths[0]], tmp_path / "map.mcap", method="thumbnail")
-    short: list[str] = []
-    for q in paths[1:]:
-        single = _recall(q, tmp_path / "map.mcap", tmp_path, 1)
-        seq = _recall(q, tmp_path / "map.mcap", tmp_path, 10)
-        assert seq >= single, q.name
-        if any(w in q.name for w in WEAK) and seq < single + 0.10:
-            short.append(f"{q.name}: {single:.3f} -> {seq:.3f}")
-    # measured: night 0.412 -> 0.562 passes; snow 0.650 -> 0.725 (+7.5) falls short of +10
-    assert len(short) <= 1, short
-    if short:
-        pytest.xfail(f"short of +10 points: {', '.join(short)}")
+@pytest.mark.parametrize("condition", [
+    "sunny",
+    "night",
+    # measured +7.5 points (0.650 -> 0.725) before the speed prior went in; issue 14 stays open
+    # on it. strict: the day this passes, the mark must go.
+    pytest.param("snow+no_foliage+snow_cover",
+                 marks=pytest.mark.xfail(strict=True, reason="snow gains < 10 points (issue 14)")),
+])
+def test_sequences_with_stops_speed_changes_and_reversed_route(
+        motion_world: tuple[Path, dict[str, Path]], condition: str) -> None:
+    root, queries = motion_world
+    q = queries[condition]
+    single = _recall(q, root / "map.mcap", root, 1)
+    seq = _recall(q, root / "map.mcap", root, 10)
+    assert seq >= single, (q.name, single, seq)
+    if condition in WEAK:
+        assert seq >= single + 0.10, f"{q.name}: {single:.3f} -> {seq:.3f}"
 
 
 @pytest.mark.slow
