@@ -15,17 +15,14 @@ of format 1, or a log without CameraInfo) is refused: COLMAP needs each camera's
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from logloc.errors import MapError, UsageError
+from logloc.io.atomic import atomic_folder
 from logloc.mapdb import load_map
 
 log = logging.getLogger(__name__)
@@ -72,30 +69,15 @@ def colmap_camera(model: Any) -> tuple[str, int, int, list[float]]:
     raise MapError(f"camera model {model.model!r} has no COLMAP equivalent")
 
 
-@contextlib.contextmanager
-def _atomic_folder(target: Path, names: Sequence[str]) -> Iterator[Path]:
-    """A temporary folder that becomes ``target``; an existing ``target`` is replaced only when
-    it holds nothing but an earlier export's files."""
+def _check_target(target: Path, names: Sequence[str]) -> None:
+    """An existing ``target`` may be replaced only when it holds nothing but an earlier
+    export's files."""
     if target.exists():
         if not target.is_dir():
             raise UsageError(f"{target}: exists and is not a folder; give a folder for the COLMAP model")
         extra = sorted(p.name for p in target.iterdir() if p.name not in names)
         if extra:
             raise UsageError(f"{target}: folder holds other files ({extra[0]}, ...); choose a new or empty folder")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
-    try:
-        yield tmp
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-            os.replace(target, old / "model")
-            os.replace(tmp, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def export_colmap(map_path: str | Path, out_dir: str | Path) -> ExportSummary:
@@ -128,7 +110,8 @@ def export_colmap(map_path: str | Path, out_dir: str | Path) -> ExportSummary:
             images.append(" ".join([str(len(images) // 2 + 1), *map(_num, values), str(cam_id), image_name]))
             images.append("")  # no 2-D points
     n_images = len(images) // 2
-    with _atomic_folder(out, (CAMERAS, IMAGES, POINTS)) as tmp:
+    _check_target(out, (CAMERAS, IMAGES, POINTS))
+    with atomic_folder(out) as tmp:
         (tmp / CAMERAS).write_text(
             "# Camera list with one line of data per camera:\n"
             "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"

@@ -18,17 +18,15 @@ The folder is written under a temporary name and renamed when complete.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
-import shutil
-import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from logloc.errors import LoglocError, UsageError
+from logloc.io.atomic import atomic_folder
 from logloc.types import CameraInfo, Pose
 
 log = logging.getLogger(__name__)
@@ -75,30 +73,14 @@ def _check_id(value: str, what: str) -> None:
         raise UsageError(f"{what} {value!r} cannot be a kapture field (no commas, no edge spaces)")
 
 
-@contextlib.contextmanager
-def _atomic_folder(target: Path) -> Iterator[Path]:
-    """A temporary folder beside ``target`` that becomes ``target`` when the block succeeds;
-    an existing ``target`` is replaced only when it is an earlier kapture export."""
+def _check_target(target: Path) -> None:
+    """An existing ``target`` may be replaced only when it is an earlier kapture export."""
     if target.exists():
         if not target.is_dir():
             raise UsageError(f"{target}: exists and is not a folder; a kapture pose file is a folder")
         extra = [p.name for p in target.iterdir() if p.name != "sensors"]
         if extra or ((target / "sensors").exists() and not (target / SENSORS).is_file()):
             raise UsageError(f"{target}: folder is not empty and is not a kapture export; choose another")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
-    try:
-        yield tmp
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-            os.replace(target, old / "k")
-            os.replace(tmp, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_kapture(
@@ -143,7 +125,8 @@ def write_kapture(
         values = [*camera_from_world.q_wxyz, *camera_from_world.t_xyz]
         traj.append(", ".join([str(stamp_ns), dev, *map(_num, values)]))
         recs.append(", ".join([str(stamp_ns), dev, name]))
-    with _atomic_folder(path) as tmp:
+    _check_target(path)
+    with atomic_folder(path) as tmp:
         (tmp / "sensors").mkdir()
         for rel, lines in ((SENSORS, sensors), (TRAJECTORIES, traj), (RECORDS_CAMERA, recs)):
             (tmp / rel).write_text("".join(line + "\n" for line in lines), encoding="utf-8")

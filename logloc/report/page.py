@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import html
 import json
 import logging
 import math
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +19,7 @@ from logloc.errors import UsageError
 from logloc.evaluation import threshold_column, thresholds_of, to_json
 from logloc.evaluation.ground_truth import detect_name_by, read_ground_truth
 from logloc.evaluation.metrics import ALL
+from logloc.io.atomic import atomic_folder
 from logloc.io.posefile import read_poses
 from logloc.mapdb import load_map
 from logloc.mapdb.mapdb import MapDB
@@ -82,32 +79,6 @@ def _check_out_dir(out_dir: Path, inputs: Sequence[Path]) -> None:
         raise UsageError(
             f"{out_dir}: folder is not empty and is not a logloc report; choose a new or empty folder"
         )
-
-
-@contextlib.contextmanager
-def _atomic_dir(target: Path) -> Iterator[Path]:
-    """A temporary folder beside ``target`` that replaces it when the block succeeds."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
-    try:
-        yield tmp
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-            os.replace(target, old / "report")
-            try:
-                os.replace(tmp, target)
-            except BaseException:
-                os.replace(old / "report", target)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_report(
@@ -183,7 +154,7 @@ def write_report(
         else:
             log.warning("%s: no map source log found; map images are not shown (give --map-log)", mp.path)
 
-    with _atomic_dir(out) as tmp:
+    with atomic_folder(out) as tmp:
         figs: list[RunFigures] = []
         for i, (run, fs, n_failed) in enumerate(zip(runs, failures, failed_counts, strict=True), start=1):
             empty = "no failures" if not n_failed else "failures not shown (--worst 0)"
