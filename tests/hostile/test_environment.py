@@ -211,8 +211,18 @@ def test_disk_full_during_build_map_and_localize(tmp_path: Path, logs: dict[str,
         assert digest(list(logs.values())) == before
 
 
+def _user_can_run_logloc() -> bool:
+    """The unprivileged user must reach this checkout and its venv (a clone in a 0700 folder,
+    as ``mktemp -d`` makes, is out of its reach: then the case cannot be set up here)."""
+    probe = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-c", "import logloc"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(probe, capture_output=True, env=env, cwd="/", timeout=60).returncode == 0
+
+
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None, reason="needs root to drop to a user")
 def test_unwritable_folder_as_a_user() -> None:
+    if not _user_can_run_logloc():
+        pytest.skip("an unprivileged user cannot read this checkout or its venv")
     base = Path(tempfile.mkdtemp(prefix="logloc-perm-"))
     try:
         base.chmod(0o755)
