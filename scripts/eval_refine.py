@@ -8,6 +8,7 @@ retrieval-only (one localize run: --retrieval-poses), at the default --top-k. Pr
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import tempfile
@@ -81,12 +82,11 @@ def main() -> None:
             run("localize", str(q), "--map", str(mp), "-o", str(work / f"{stem}.mcap"),
                 "--poses", str(work / f"{stem}.txt"), "--retrieval-poses", str(work / f"{stem}.retrieval.txt"))
             for mode, poses in (("refined", f"{stem}.txt"), ("retrieval", f"{stem}.retrieval.txt")):
-                table = run("evaluate", str(work / poses), "--gt", str(q))
-                line = next(ln for ln in table.splitlines() if ln.startswith("all")).split()
-                rows.append((kind, mode, c, line[3], line[5], line[6], line[7]))
+                overall = json.loads(run("evaluate", str(work / poses), "--gt", str(q), "--json"))["groups"][-1]
+                rows.append((kind, mode, c, *(f"{100 * overall[k]:.1f}" for k in ("0.25m_2deg", "0.5m_5deg", "5m_10deg"))))
     print(f"seed {a.seed}, {a.frames} frames at {a.width}x{a.height}, format {a.format}, default --top-k")
     print(f"{'map':6} {'poses':10} {'condition':14} {'0.25m,2°':>9} {'0.5m,5°':>8} {'5m,10°':>7}")
-    for kind, mode, c, _tri, f1, f2, f3 in rows:
+    for kind, mode, c, f1, f2, f3 in rows:
         print(f"{kind:6} {mode:10} {c:14} {f1:>9} {f2:>8} {f3:>7}")
 
 
