@@ -49,6 +49,15 @@ class VGG16Trunk(Backbone):
         return out
 
 
+def _kaiming_init(features: nn.Sequential) -> None:
+    """He initialisation for ReLU trunks trained from scratch (no weights can be downloaded)."""
+    for m in features:
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
 class LightTrunk(Backbone):
     """A small strided CNN for CPU work: 4 conv layers, total stride 8, ``out_channels`` out.
 
@@ -65,11 +74,7 @@ class LightTrunk(Backbone):
             nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(4 * w, out_channels, 3, padding=1),
         )
-        for m in self.features:
-            if isinstance(m, nn.Conv2d):
-                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        _kaiming_init(self.features)
         self.in_channels = in_channels
         self.out_channels = out_channels
 
@@ -95,11 +100,7 @@ class FineTrunk(Backbone):
         for cin, cout, stride in plan:
             layers += [nn.Conv2d(cin, cout, 3, stride=stride, padding=1), nn.ReLU(inplace=True)]
         self.features = nn.Sequential(*layers[:-1])
-        for m in self.features:
-            if isinstance(m, nn.Conv2d):
-                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        _kaiming_init(self.features)
         self.in_channels = in_channels
         self.out_channels = out_channels
 
