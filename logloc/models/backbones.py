@@ -17,6 +17,11 @@ class Backbone(nn.Module):
 
     out_channels: int
     in_channels: int
+    features: nn.Sequential
+
+    def forward(self, x: Tensor) -> Tensor:
+        out: Tensor = self.features(x)
+        return out
 
 
 class VGG16Trunk(Backbone):
@@ -43,10 +48,6 @@ class VGG16Trunk(Backbone):
         self.features = nn.Sequential(*layers[:-1])
         self.in_channels = in_channels
         self.out_channels = 512
-
-    def forward(self, x: Tensor) -> Tensor:
-        out: Tensor = self.features(x)
-        return out
 
 
 def _kaiming_init(features: nn.Sequential) -> None:
@@ -78,10 +79,6 @@ class LightTrunk(Backbone):
         self.in_channels = in_channels
         self.out_channels = out_channels
 
-    def forward(self, x: Tensor) -> Tensor:
-        out: Tensor = self.features(x)
-        return out
-
 
 class FineTrunk(Backbone):
     """A small CNN for low-resolution input (e.g. 64x32 Nordland frames): total stride 8,
@@ -103,10 +100,6 @@ class FineTrunk(Backbone):
         _kaiming_init(self.features)
         self.in_channels = in_channels
         self.out_channels = out_channels
-
-    def forward(self, x: Tensor) -> Tensor:
-        out: Tensor = self.features(x)
-        return out
 
 
 BACKBONES: dict[str, Callable[[int, int], Backbone]] = {
