@@ -60,7 +60,7 @@ def main() -> int:
     ap.add_argument("-o", "--output", default=str(REPO / "logloc" / "data" / "hybrid_default.pt"))
     ap.add_argument("--segmenter-out", default=str(REPO / "logloc" / "data" / "seg_clusters.pt"))
     ap.add_argument("--synth-frames", type=int, default=240)
-    ap.add_argument("--time-budget", type=float, default=24.0, help="minutes")
+    ap.add_argument("--time-budget", type=float, default=75.0, help="minutes")
     ap.add_argument("--lambda1", type=float, default=1.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-resume", action="store_true")

@@ -29,6 +29,13 @@ class TrainConfig:
     (fast on CPUs with AMX / AVX512-BF16), ``off`` in float32, ``auto`` bf16 where the CPU
     has those units. ``patience``: stop after this many epochs without a better validation
     recall (0: never stop early); the checkpoint written is always the best epoch's.
+
+    Curriculum: from epoch ``hard_neg_after`` on (counted from 0; 0: never) the negatives
+    are the hardest among ``hard_neg_pool`` candidates instead of ``neg_pool``: semi-hard
+    while the embedding is still random, harder once it has learned. ``lr_drop_after``:
+    every this many epochs in a row without a better validation recall, the learning rate
+    is multiplied by ``lr_drop_factor`` (0: constant); the rate lives in the optimizer
+    state, so a resumed run continues with it.
     """
 
     model: HybridConfig = field(default_factory=HybridConfig)
@@ -51,6 +58,10 @@ class TrainConfig:
     augment: bool = False
     amp: str = "off"
     patience: int = 0
+    hard_neg_pool: int = 0
+    hard_neg_after: int = 0
+    lr_drop_after: int = 0
+    lr_drop_factor: float = 0.5
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -65,6 +76,10 @@ class TrainConfig:
             raise UsageError(f"unknown amp mode '{self.amp}'; choose one of: {', '.join(AMP_MODES)}")
         if self.patience < 0:
             raise UsageError(f"patience must be >= 0, got {self.patience}")
+        if self.hard_neg_pool < 0 or self.hard_neg_after < 0 or self.lr_drop_after < 0:
+            raise UsageError("hard_neg_pool, hard_neg_after and lr_drop_after must be >= 0")
+        if not 0.0 < self.lr_drop_factor <= 1.0:
+            raise UsageError(f"lr_drop_factor must be in (0, 1], got {self.lr_drop_factor}")
         if self.neg_radius_m <= self.pos_radius_m:
             raise UsageError("neg_radius_m must be larger than pos_radius_m")
 
@@ -105,11 +120,16 @@ PRESETS: dict[str, TrainConfig] = {
     # a random-weight NetVLAD 0.15, 0.18 and 0.28 with coord_weight 0, 0.7 and 1.5; run 3
     # after 3 epochs without coordinates 0.10), so local features carry
     # their position into the assignment and the residuals.
+    # Curriculum (the 24-minute run of the second shipped model was still gaining 0.03-0.08
+    # validation recall per epoch at its fifth and last epoch, 0.425): after 6 epochs,
+    # when the embedding has learned the route, the hardest 5 of 40 candidates; the rate
+    # halves after 2 epochs without a better validation recall, the run stops after 6.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
                            coord_weight=1.5),
         epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
-        patience=5, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
+        patience=6, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
+        hard_neg_pool=40, hard_neg_after=6, lr_drop_after=2,
     ),
     # The light trunk at 96x72 without augmentation: the recipe of the first shipped model.
     "cpu-legacy": TrainConfig(),

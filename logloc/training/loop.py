@@ -474,6 +474,11 @@ def _train(
             stop_reason = "time budget spent"
             break
         t0 = time.perf_counter()
+        if config.hard_neg_after and config.hard_neg_pool and epoch >= config.hard_neg_after:
+            if miner.neg_pool != config.hard_neg_pool:
+                logger.info("epoch %d on: negatives the hardest among %d candidates",
+                            epoch + 1, config.hard_neg_pool)
+            miner.neg_pool = config.hard_neg_pool
         rng = np.random.default_rng([config.seed, epoch])
         anchors = rng.choice(miner.anchors, n_tuples, replace=n_tuples > miner.anchors.size)
         if embeddings is None:  # else the previous epoch's final ones: the model is unchanged
@@ -531,6 +536,11 @@ def _train(
             save_checkpoint(out, ckpt)
         else:
             bad_epochs += 1
+            if config.lr_drop_after and bad_epochs % config.lr_drop_after == 0:
+                for group in optimizer.param_groups:
+                    group["lr"] *= config.lr_drop_factor
+                logger.info("%d epochs without a better validation recall: learning rate %.2e",
+                            bad_epochs, optimizer.param_groups[0]["lr"])
         save_checkpoint(state_file, last, {"optimizer": optimizer.state_dict(),
                                            "train_config": config.to_dict(),
                                            "best_recall": best_recall, "bad_epochs": bad_epochs})

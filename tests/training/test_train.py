@@ -114,6 +114,29 @@ def test_best_epoch_is_kept_and_patience_stops(tmp_path: Path) -> None:
     assert load_checkpoint(resume_path(out)).epoch == 3
 
 
+def test_lr_drops_on_plateau_and_hard_negatives_start_on_schedule(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A rate too small to change the model: every epoch scores the same, so the rate
+    halves after epochs 3 and 5 (2 and 4 in a row without a better one); the resume state's
+    optimizer carries the dropped rate, and negatives get the larger pool from epoch 3."""
+    torch.set_num_threads(1)
+    out = tmp_path / "m.pt"
+    cfg = TrainConfig(model=TINY, epochs=5, tuples_per_epoch=4, batch_tuples=2, num_negatives=2,
+                      neg_pool=4, val_fraction=0.25, lr=1e-20, lr_drop_after=2,
+                      hard_neg_pool=30, hard_neg_after=2)
+    with caplog.at_level("INFO", logger="logloc.training.loop"):
+        result = train([], out, cfg, traversals=[tiny_route()])
+    assert len(result.history) == 5
+    from logloc.training.checkpoint import read_payload
+
+    lr = read_payload(resume_path(out))["optimizer"]["param_groups"][0]["lr"]
+    assert lr == pytest.approx(1e-20 * 0.25)
+    hard = [r.getMessage() for r in caplog.records if "hardest among" in r.getMessage()]
+    assert hard == ["epoch 3 on: negatives the hardest among 30 candidates"]
+    with pytest.raises(Exception, match="lr_drop_factor"):
+        TrainConfig(lr_drop_factor=0.0)
+
+
 def test_time_budget_stops_cleanly_with_a_checkpoint(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     out = tmp_path / "m.pt"
