@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from logloc.errors import (
     KIND_CORRUPT,
@@ -545,7 +546,7 @@ class Log:
                 log.warning("%s: %s; skipping it and counting such frames", where, err)
             counts[reason] = counts.get(reason, 0) + 1
 
-        def accept(cam: CameraStream, raw: RawMessage) -> ImageFrame | None:
+        def accept(cam: CameraStream, raw: RawMessage, pre: _Decoded) -> ImageFrame | None:
             st = stats.cameras[cam.name]
             index = st.messages
             st.messages += 1
@@ -578,7 +579,9 @@ class Log:
                 return None
             if decode:
                 try:
-                    image = decode_image(raw.canonical_type, msg)
+                    if isinstance(pre, LogReadError):
+                        raise pre
+                    image = pre if pre is not None else decode_image(raw.canonical_type, msg)
                 except LogReadError as err:
                     damaged(cam, raw, index, stamp, err)
                     return None
@@ -623,7 +626,16 @@ class Log:
         wait = _LABEL_WAIT_NS if label_topics else 0
         lo = start_ns - wait if start_ns is not None else None
         hi = end_ns + wait if end_ns is not None else None
-        for raw in prefetch(self._merged([*by_topic, *label_topics], lo, hi)):
+        stream = self._merged([*by_topic, *label_topics], lo, hi)
+        # Every image in the window is kept (no subsampling, no pose needed): decode it on
+        # the read-ahead thread too, where cv2 runs without the GIL, overlapped with the
+        # consumer's descriptor and output work. Subsampled passes decode here only what they
+        # keep, so that no core is spent on images they drop (fleet workers fill all cores).
+        ahead = decode and select.every_n == 1 and not select.min_interval_ns \
+            and not select.min_distance_m and not (select.require_pose and resolver is not None)
+        pairs = (_decoding_ahead(stream, set(by_topic), start_ns, end_ns) if ahead
+                 else ((raw, None) for raw in stream))
+        for raw, pre in prefetch(pairs, depth=_DECODED_AHEAD if ahead else _RAW_AHEAD):
             now = raw.log_time_ns
             cam = label_topics.get(raw.topic)
             if cam is not None:
@@ -635,7 +647,7 @@ class Log:
                 else:
                     labels[key] = (now, lab)
             elif (start_ns is None or now >= start_ns) and (end_ns is None or now < end_ns):
-                frame = accept(by_topic[raw.topic], raw)
+                frame = accept(by_topic[raw.topic], raw, pre)
                 if frame is None:
                     pass
                 elif not label_topics:
@@ -673,6 +685,31 @@ class Log:
             if len(out) == len(want):
                 break
         return out
+
+
+# Read-ahead depth in messages: raw ones are small (compressed payloads); decoded images
+# of up to MAX_IMAGE_PIXELS are not, so fewer of them wait.
+_RAW_AHEAD = 64
+_DECODED_AHEAD = 8
+_Decoded = NDArray[np.uint8] | LogReadError | None
+
+
+def _decoding_ahead(stream: Iterator[RawMessage], image_topics: set[str], start_ns: int | None,
+                    end_ns: int | None) -> Iterator[tuple[RawMessage, _Decoded]]:
+    """Each message with its decoded image (or the error decoding gave; None for messages
+    of other topics or outside [start_ns, end_ns)): the same calls ``accept`` makes."""
+    from logloc.io.images import decode_image
+
+    for raw in stream:
+        now = raw.log_time_ns
+        if raw.topic not in image_topics or (start_ns is not None and now < start_ns) \
+                or (end_ns is not None and now >= end_ns):
+            yield raw, None
+            continue
+        try:
+            yield raw, decode_image(raw.canonical_type, raw.decoded)
+        except LogReadError as err:
+            yield raw, err
 
 
 def _naming_path(stream: Iterator[RawMessage], path: Path) -> Iterator[RawMessage]:

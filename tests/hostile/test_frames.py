@@ -135,3 +135,40 @@ def test_info_check_reports_damaged_images(tmp_path: Path, capfd: pytest.Capture
     assert cam["decodable"] == N - 2 and cam["damaged"] == {"empty": 1, "undecodable": 1}
     r = run_cli(capfd, "info", path, "--check")
     assert "check cam0: 10 images decode; damaged: empty 1, undecodable 1" in r.out
+
+
+def test_decoding_ahead_gives_what_decoding_in_the_consumer_gives(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A pass that keeps every image decodes on the read-ahead thread; a subsampling pass
+    (here a 1 ns minimum interval, which drops nothing) decodes on the consumer's. Both give
+    the same frames, the same damaged counts, and the same strict error."""
+    import threading
+
+    import numpy as np
+
+    from logloc.io import images
+    from logloc.io.log import FrameFilter
+
+    threads: list[str] = []
+    real = images.decode_image
+
+    def recording(type_name: str, msg: object) -> object:
+        threads.append(threading.current_thread().name)
+        return real(type_name, msg)
+
+    monkeypatch.setattr(images, "decode_image", recording)
+    path = write_log(tmp_path, "ros2-mcap", spec_with(N, {4: GARBAGE, 9: b""}))
+    runs = {}
+    for name, select in (("ahead", None), ("consumer", FrameFilter(min_interval_ns=1))):
+        threads.clear()
+        with open_log(path) as lg:
+            stream = lg.frames() if select is None else lg.frames(select=select)
+            frames = list(stream)
+            runs[name] = (frames, stream.stats.damaged_by_camera(), set(threads))
+            with pytest.raises(ImageDecodeError, match=r"image 4 \(stamp \d+ ns\)"):
+                list(lg.frames(strict=True) if select is None else lg.frames(select=select, strict=True))
+    (ahead, dmg_a, thr_a), (consumer, dmg_c, thr_c) = runs["ahead"], runs["consumer"]
+    assert thr_a == {"logloc-prefetch"} and thr_c == {threading.current_thread().name}
+    assert dmg_a == dmg_c == {"cam0": {"undecodable": 1, "empty": 1}}
+    assert [f.stamp_ns for f in ahead] == [f.stamp_ns for f in consumer] and len(ahead) == N - 2
+    assert all(np.array_equal(a.image, c.image) for a, c in zip(ahead, consumer, strict=True))
