@@ -43,6 +43,9 @@ def main() -> int:
     ap.add_argument("--real", action="store_true", help="Nordland instead of synthetic logs")
     ap.add_argument("--segmenter", default=None, help="--real: the cluster segmenter checkpoint")
     ap.add_argument("--budget", type=float, default=6.0, help="--real: training minutes per lambda1")
+    ap.add_argument("--reuse", action="store_true",
+                    help="--real: score a lambda1's model already in --work instead of training it "
+                         "again (a run cut off after its training)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.real:
@@ -119,6 +122,7 @@ def real(args: argparse.Namespace) -> int:
     from logloc.descriptors.hybrid import HybridDescriptor
     from logloc.models.preprocess import resize_image, resize_labels
     from logloc.models.segmentation import load_segmenter
+    from logloc.training.checkpoint import resume_path
     from logloc.training.config import preset
     from logloc.training.data import Traversal
     from logloc.training.loop import train
@@ -152,12 +156,17 @@ def real(args: argparse.Namespace) -> int:
     for lam in (float(v) for v in args.lambdas.split(",")):
         cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
         out = work / f"hybrid_l{lam:.1f}.pt"
-        res = train([], out, cfg, traversals=[travs], time_budget_s=60.0 * args.budget)
+        if args.reuse and out.exists():
+            from logloc.training.checkpoint import load_checkpoint
+
+            history = load_checkpoint(resume_path(out)).history
+        else:
+            history = train([], out, cfg, traversals=[travs], time_budget_s=60.0 * args.budget).history
         method = HybridDescriptor(weights=str(out))
         d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
         single, seq = recalls(d, pos, 10)
-        best = max((hh["val_recall_at_1"] for hh in res.history), default=float("nan"))
-        print(f"{lam:7.1f} {len(res.history):6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
+        best = max((hh["val_recall_at_1"] for hh in history), default=float("nan"))
+        print(f"{lam:7.1f} {len(history):6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
               flush=True)
     return 0
 

@@ -2,7 +2,9 @@
 """Speed of the shipped hybrid against the training-free methods: describe images/s at
 64x32 (Nordland), 160x120 (corridor, synthetic) and 640x480, and end-to-end
 retrieval-only ``localize`` images/s on 640x480 JPEG logs (synthetic, ``logloc synth``:
-decode, resize, describe, search, write), after ``build-map`` on the reference log.
+decode, resize, describe, search, write; ``--refine none``), after ``build-map
+--local-features none`` on the reference log, in wall-clock time and per CPU-second of
+the process (all its threads: what a loaded machine's wall clock hides).
 
     python scripts/bench_hybrid.py [--methods hybrid,thumbnail,densevlad] [--frames 200]
         [--images 64] [--threads 2]
@@ -62,13 +64,17 @@ def main() -> int:
                 rates.append(len(sets[s]) / (time.perf_counter() - t0))
             out = Path(tmp) / name
             out.mkdir()
-            build_map([logs[0]], out / "map.mcap", method=name)
-            t0 = time.perf_counter()
-            summary = localize([logs[1]], out / "map.mcap", out / "loc.mcap", out / "poses.txt")
-            secs = time.perf_counter() - t0
+            # Retrieval only: no local features in the map, no 6-DoF refinement (the
+            # defaults of build-map and localize would add SIFT and PnP to every frame).
+            build_map([logs[0]], out / "map.mcap", method=name, local_features="none")
+            t0, c0 = time.perf_counter(), time.process_time()
+            summary = localize([logs[1]], out / "map.mcap", out / "loc.mcap", out / "poses.txt",
+                               refine="none")
+            secs, cpu = time.perf_counter() - t0, time.process_time() - c0
             n = sum(summary.queries.values())
             print(f"{name:<12}               " + "".join(f" {r:9.1f}" for r in rates)
-                  + f"   {n / secs:10.1f} ({n} frames, {secs:.1f} s)  {method.method_id}", flush=True)
+                  + f"   {n / secs:10.1f} ({n} frames, {secs:.1f} s; {n / cpu:.0f} per CPU-second)"
+                  f"  {method.method_id}", flush=True)
     return 0
 
 

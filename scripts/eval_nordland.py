@@ -40,7 +40,7 @@ def recalls(d: np.ndarray, pos: np.ndarray, sequence: int) -> tuple[float, float
         return single, None
     from logloc.localize.sequence import SequenceConfig, match_sequences
 
-    _, idx = match_sequences(d.astype(np.float32), SequenceConfig(length=sequence))
+    idx, _ = match_sequences(d.astype(np.float32), SequenceConfig(length=sequence))
     return single, float(np.mean(np.abs(pos[idx[:, 0]] - pos) <= RADIUS_M))
 
 

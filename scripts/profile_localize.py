@@ -3,7 +3,8 @@
 
 Writes a synthetic world at 640x480 (JPEG, as `logloc synth` does), builds a map of its
 reference traversal with ``--method``, then localizes one query traversal with
-``refine="none"``, once timed and once under cProfile, and prints images/s and the functions with the most
+``refine="none"``, once timed and once under cProfile, and prints images/s, the CPU time per image (all threads, the calling thread: what a
+loaded machine's wall clock hides) and the functions with the most
 cumulative and own time (to stderr: the profile; to stdout: one summary line).
 
     python scripts/profile_localize.py [--frames 300] [--method thumbnail] [--threads 1]
@@ -47,9 +48,10 @@ def main() -> int:
         map_path = work / f"map_{args.method}.mcap"
         if not map_path.exists():
             build_map([ref], map_path, method=args.method)
-        t0 = time.perf_counter()
+        t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
         summary = localize([query], map_path, work / "loc.mcap", work / "poses.txt", refine="none")
         plain = time.perf_counter() - t0
+        cpu, main_cpu = time.process_time() - c0, time.thread_time() - m0
         prof = cProfile.Profile()
         t0 = time.perf_counter()
         prof.enable()
@@ -63,7 +65,11 @@ def main() -> int:
             print(f"--- by {key} ---\n{buf.getvalue()}", file=sys.stderr)
         print(f"{args.method}: localize {n} images of 640x480 JPEG (refine none, "
               f"{args.threads} torch thread(s)): {n / plain:.1f} images/s "
-              f"({n / secs:.1f} under the profiler)")
+              f"({n / secs:.1f} under the profiler); CPU time {1e3 * cpu / n:.2f} ms per image "
+              f"in all, {1e3 * main_cpu / n:.2f} ms on the calling thread, "
+              f"{1e3 * (cpu - main_cpu) / n:.2f} ms on others (read-ahead and decoding): "
+              f"{n / max(main_cpu, cpu - main_cpu):.0f} images/s on two free cores at best, "
+              f"{n / cpu:.0f} on one")
     return 0
 
 
