@@ -47,7 +47,7 @@ def main() -> int:
         query = next(p for p in logs if p != ref)
         map_path = work / f"map_{args.method}.mcap"
         if not map_path.exists():
-            build_map([ref], map_path, method=args.method)
+            build_map([ref], map_path, method=args.method, local_features="none")
         t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
         summary = localize([query], map_path, work / "loc.mcap", work / "poses.txt", refine="none")
         plain = time.perf_counter() - t0
