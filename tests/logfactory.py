@@ -56,6 +56,10 @@ class LogSpec:
     base_from_camera: Pose = field(default_factory=Pose.identity)
     frame_id: str = "cam0_optical"
     extra_pose_stamps_ns: list[int] = field(default_factory=list)
+    # nav_msgs/Odometry samples (stamp, odom_from_camera) on ``odometry_topic``, frame "odom"
+    # (ROS formats): wheel or visual odometry, which drifts from the ground-truth pose topic
+    odometry: list[tuple[int, Pose]] = field(default_factory=list)
+    odometry_topic: str = "/odom"
 
     @property
     def image_topic(self) -> str:
@@ -156,6 +160,15 @@ def ros_messages(spec: LogSpec, ros1: bool) -> list[tuple[str, str, int, Any]]:
             world_from_base = pose @ spec.base_from_camera.inverse()
             msg = t["tf2_msgs/msg/TFMessage"](transforms=[_transform(ts, ros1, s, "world", "base_link", world_from_base)])
             out.append(("/tf", "tf2_msgs/msg/TFMessage", s, msg))
+    for s, pose in spec.odometry:
+        msg = t["nav_msgs/msg/Odometry"](
+            header=_header(ts, ros1, s, "odom"), child_frame_id=spec.frame_id,
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=_pose_msg(ts, pose), covariance=np.zeros(36)),
+            twist=t["geometry_msgs/msg/TwistWithCovariance"](
+                twist=t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                                                   angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+                covariance=np.zeros(36)))
+        out.append((spec.odometry_topic, "nav_msgs/msg/Odometry", s, msg))
     out.sort(key=lambda m: m[2])
     return out
 
