@@ -180,6 +180,7 @@ class Localization:
     refined: bool | None = None  # None: written before refinement existed
     inliers: int = 0
     reprojection_error: float = float("nan")
+    sequence_length: int = 0  # query frames of the sequence that chose the match; 0: single frame
 
 
 def _names_by_log(path: str | os.PathLike[str]) -> bool:
@@ -221,6 +222,7 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
                 str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions,
                 None if _msg.get(msg, "refined") is None else bool(_msg.get(msg, "refined")),
                 int(_msg.get(msg, "inliers") or 0), float(_msg.get(msg, "reprojection_error") or float("nan")),
+                int(_msg.get(msg, "sequence_length") or 0),
             )
             found += 1
         if not found:

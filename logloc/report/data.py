@@ -43,6 +43,12 @@ class QueryRecord:
     rot_err_deg: float | None
     matched: ImageKey | None
     correct: ImageKey | None
+    first_hit_rank: int | None = None  # rank of the first retrieved map image within reach
+
+    @property
+    def place_hit(self) -> bool:
+        """Recall@1's rule: the best match lies within the recall radius of the ground truth."""
+        return self.first_hit_rank == 1
 
     @property
     def sort_error(self) -> float:
@@ -60,6 +66,8 @@ class RunData:
     records: list[QueryRecord]
     results: list[QueryResult] = field(repr=False, default_factory=list)
     log_table: pl.DataFrame | None = None  # per query log, when there are several
+    # the longest sequence of the localized log's matches (0: single frame; None: no localized log)
+    sequence_length: int | None = None
 
 
 def _map_camera_for(mp: MapDB, camera: str) -> MapCamera:
@@ -127,9 +135,59 @@ def score_run(
                 gt=g, est_world_from_camera=r.est_world_from_camera,
                 pos_err_m=row["pos_err_m"], rot_err_deg=row["rot_err_deg"],
                 matched=matched, correct=nearest_map_image(mp, g.camera, g.world_from_camera),
+                first_hit_rank=row["first_hit_rank"],
             )
         )
-    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results, log_table)
+    seq = max((loc.sequence_length for loc in locs.values()), default=0) if localized else None
+    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results, log_table, seq)
+
+
+@dataclass(frozen=True)
+class SequenceEffect:
+    """Where a sequence run's place matches differ from a single-frame run's on the same
+    queries, by recall@1's rule (the best match within the recall radius).
+
+    ``outcome`` per query of ``run.records`` (the same queries in the same order as
+    ``base.records``): ``helped`` (right only with sequences), ``hurt`` (right only single
+    frame), ``right`` (both) or ``wrong`` (neither).
+    """
+
+    base: RunData
+    run: RunData
+    outcome: list[str]
+
+    def counts(self, condition: str | None = None) -> dict[str, int]:
+        """Queries per outcome, of one condition or (None) all of them."""
+        out = dict.fromkeys(OUTCOMES, 0)
+        for r, o in zip(self.run.records, self.outcome, strict=True):
+            if condition is None or r.gt.condition == condition:
+                out[o] += 1
+        return out
+
+
+HELPED, HURT, RIGHT, WRONG = "helped", "hurt", "right", "wrong"
+OUTCOMES = (HELPED, HURT, RIGHT, WRONG)
+
+
+def sequence_effects(runs: Sequence[RunData]) -> list[SequenceEffect]:
+    """Each sequence run against the first single-frame run, when the report has both
+    (known from their localized logs' ``sequence_length``); none otherwise."""
+    base = next((r for r in runs if r.sequence_length is not None and r.sequence_length <= 1), None)
+    if base is None:
+        return []
+    out: list[SequenceEffect] = []
+    for run in runs:
+        if run.sequence_length is None or run.sequence_length <= 1:
+            continue
+        if [r.gt.name for r in run.records] != [r.gt.name for r in base.records]:
+            log.warning("%s and %s score different queries; their sequence effect is not shown", base.label, run.label)
+            continue
+        outcome = []
+        for b, s in zip(base.records, run.records, strict=True):
+            outcome.append(RIGHT if b.place_hit and s.place_hit else HELPED if s.place_hit else
+                           HURT if b.place_hit else WRONG)
+        out.append(SequenceEffect(base, run, outcome))
+    return out
 
 
 def worst_failures(

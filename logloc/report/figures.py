@@ -16,13 +16,23 @@ from numpy.typing import NDArray
 from logloc.evaluation import Thresholds, threshold_column, thresholds_of
 from logloc.evaluation.metrics import ALL
 from logloc.mapdb.mapdb import MapDB
-from logloc.report.data import ImageKey, QueryRecord, RunData
+from logloc.report.data import (
+    HELPED,
+    HURT,
+    RIGHT,
+    WRONG,
+    ImageKey,
+    QueryRecord,
+    RunData,
+    SequenceEffect,
+)
 
 log = logging.getLogger(__name__)
 
 DPI = 100
 TRAJECTORY_PX = (800, 640)
 CURVES_PX = (720, 480)
+SEQUENCE_EFFECT_PX = (800, 720)
 FAILURES_WIDTH_PX = 900
 FAILURE_ROW_PX = 240
 FAILURES_TITLE_PX = 40
@@ -244,3 +254,56 @@ def save_failures(
         grid[0][1].set_axis_off()
         grid[0][2].set_axis_off()
     return _save(fig, path, f"{run.label}: worst failures, query | matched | correct map image")
+
+
+_OUTCOME_STYLE = {  # outcome: (colour, marker size, label)
+    HELPED: ("#1a9850", 30, "helped: right only with the sequence"),
+    HURT: ("#d73027", 30, "hurt: right only single frame"),
+    RIGHT: ("#9e9e9e", 8, "right either way"),
+    WRONG: ("#252525", 8, "wrong either way"),
+}
+
+
+def save_sequence_effect(path: Path, effect: SequenceEffect, mp: MapDB) -> FigureFile:
+    """Where a sequence run's place matches differ from the single-frame run's: the query
+    ground truth from above and along each query log's time, coloured by outcome."""
+    run = effect.run
+    map_xyz = np.concatenate([c.positions for c in mp.cameras.values()])
+    gt_xyz = np.stack([r.gt.world_from_camera.t_xyz for r in run.records])
+    ax0, ax1 = plane_axes(np.concatenate([map_xyz, gt_xyz]))
+    fig = _figure(SEQUENCE_EFFECT_PX)
+    top, along = fig.subplots(2, 1, height_ratios=(3, 1))
+    for cam in mp.cameras.values():
+        top.plot(cam.positions[:, ax0], cam.positions[:, ax1], "-", color="#dcdcdc", lw=4,
+                 solid_capstyle="round", zorder=1)
+    # time along each query log, logs one after the other
+    t = np.zeros(len(run.records))
+    offset, first = 0.0, {}
+    for i, r in enumerate(run.records):
+        key = r.gt.log_path
+        if key not in first:
+            offset = float(t[:i].max()) + 1.0 if i else 0.0
+            first[key] = (r.gt.stamp_ns, offset)
+        t0, off = first[key]
+        t[i] = off + (r.gt.stamp_ns - t0) / 1e9
+    outcome = np.asarray(effect.outcome)
+    counts = effect.counts()
+    for row, name in enumerate((WRONG, RIGHT, HURT, HELPED)):  # the differences drawn last, on top
+        colour, size, label = _OUTCOME_STYLE[name]
+        sel = outcome == name
+        top.scatter(gt_xyz[sel, ax0], gt_xyz[sel, ax1], color=colour, s=size, edgecolors="none",
+                    zorder=2 + row, label=f"{label} ({counts[name]})")
+        along.scatter(t[sel], np.full(int(sel.sum()), row), color=colour, s=120, marker="|", linewidths=1.2)
+    names = "xyz"
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel(f"{names[ax0]} (m)")
+    top.set_ylabel(f"{names[ax1]} (m)")
+    net = 100.0 * (counts[HELPED] - counts[HURT]) / max(len(run.records), 1)
+    top.set_title(f"{run.label} against {effect.base.label}: recall@1 {net:+.1f} points")
+    top.grid(True, lw=0.3, alpha=0.5)
+    top.legend(loc="best", fontsize=8, framealpha=0.85)
+    along.set_yticks(range(4), [WRONG, RIGHT, HURT, HELPED])
+    along.set_ylim(-0.7, 3.7)
+    along.set_xlabel("query log time (s)" if len(first) == 1 else "query log time (s), logs one after the other")
+    along.grid(True, axis="x", lw=0.3, alpha=0.5)
+    return _save(fig, path, f"{run.label} against {effect.base.label}: where the sequence helped and hurt")

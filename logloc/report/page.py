@@ -24,17 +24,28 @@ from logloc.io.posefile import read_poses
 from logloc.mapdb import load_map
 from logloc.mapdb.mapdb import MapDB
 from logloc.report.data import (
+    HELPED,
+    HURT,
+    OUTCOMES,
     ImageKey,
     QueryRecord,
     RunData,
+    SequenceEffect,
     localized_per_run,
     map_source_logs,
     read_images,
     run_labels,
     score_run,
+    sequence_effects,
     worst_failures,
 )
-from logloc.report.figures import FigureFile, save_curves, save_failures, save_trajectory
+from logloc.report.figures import (
+    FigureFile,
+    save_curves,
+    save_failures,
+    save_sequence_effect,
+    save_trajectory,
+)
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +149,7 @@ def write_report(
         score_run(name, p, truth, mp, loc)
         for name, p, loc in zip(run_names, poses, per_run_localized, strict=True)
     ]
+    effects = sequence_effects(runs)
     failures: list[list[QueryRecord]] = []
     failed_counts: list[int] = []
     for run in runs:
@@ -168,17 +180,27 @@ def write_report(
                     failed=n_failed,
                 )
             )
-        page = render_page(runs, figs, mp, gt_logs, title=title, map_sources=sources)
+        number = {id(r): i for i, r in enumerate(runs, start=1)}
+        effect_figs = [save_sequence_effect(tmp / f"run{number[id(e.run)]}_sequence_effect.png", e, mp)
+                       for e in effects]
+        page = render_page(runs, figs, mp, gt_logs, title=title, map_sources=sources,
+                           effects=list(zip(effects, effect_figs, strict=True)))
         (tmp / INDEX_NAME).write_text(page, encoding="utf-8")
-        (tmp / JSON_NAME).write_text(json.dumps(_report_json(runs, mp), indent=2) + "\n", encoding="utf-8")
+        (tmp / JSON_NAME).write_text(json.dumps(_report_json(runs, mp, effects), indent=2) + "\n", encoding="utf-8")
         (tmp / MARKER_NAME).write_text(f"logloc {__version__} report\n", encoding="utf-8")
-    all_figs = [f for rf in figs for f in (rf.curves, rf.trajectory, rf.failures)]
+    all_figs = [f for rf in figs for f in (rf.curves, rf.trajectory, rf.failures)] + effect_figs
     log.info("report %s: %d runs, %d figures", out, len(runs), len(all_figs))
     return ReportSummary(out / INDEX_NAME, out, all_figs, run_names)
 
 
-def _report_json(runs: Sequence[RunData], mp: MapDB) -> dict[str, Any]:
-    return {
+def _effect_json(e: SequenceEffect) -> dict[str, Any]:
+    conditions = sorted({r.gt.condition for r in e.run.records})
+    return {"run": e.run.label, "single_frame": e.base.label, "sequence_length": e.run.sequence_length,
+            "counts": {**{c: e.counts(c) for c in conditions}, ALL: e.counts()}}
+
+
+def _report_json(runs: Sequence[RunData], mp: MapDB, effects: Sequence[SequenceEffect] = ()) -> dict[str, Any]:
+    out: dict[str, Any] = {
         "logloc_version": __version__,
         "map": {"path": str(mp.path), "method_id": mp.method_id, "images": mp.size},
         "runs": [
@@ -188,6 +210,29 @@ def _report_json(runs: Sequence[RunData], mp: MapDB) -> dict[str, Any]:
             for r in runs
         ],
     }
+    if effects:
+        out["sequence_effects"] = [_effect_json(e) for e in effects]
+    return out
+
+
+def sequence_effect_table_html(effects: Sequence[SequenceEffect]) -> str:
+    """Per condition and sequence run: queries whose place match the sequence made right
+    (helped) or wrong (hurt) against single frames, the net change of recall@1, and the rest."""
+    conditions = sorted({r.gt.condition for e in effects for r in e.run.records})
+    rows = []
+    for c in [*conditions, ALL]:
+        for i, e in enumerate(effects):
+            n = e.counts(None if c == ALL else c)
+            total = sum(n.values())
+            if not total:
+                continue
+            net = 100.0 * (n[HELPED] - n[HURT]) / total
+            cls = " ".join(x for x in ("all" if c == ALL else "", "first" if i == 0 else "") if x)
+            rows.append((cls, [_e(c) if i == 0 else "", _e(e.run.label), _e(e.base.label), str(total),
+                               *(str(n[o]) for o in OUTCOMES), f"{net:+.1f}"]))
+    head = ["condition", "sequence run", "single frame", "queries", "helped", "hurt", "right both",
+            "wrong both", "R@1 net points"]
+    return _table(head, rows)
 
 
 def _e(v: object) -> str:
@@ -299,6 +344,7 @@ def render_page(
     *,
     title: str | None = None,
     map_sources: Sequence[Path] = (),
+    effects: Sequence[tuple[SequenceEffect, FigureFile]] = (),
 ) -> str:
     """The HTML page; figures are referenced by file name, so the folder is self-contained."""
     title = title or ("logloc evaluation: " + ", ".join(r.label for r in runs))
@@ -337,6 +383,12 @@ def render_page(
     out += [f"<section><h3>{_e(f.label)}</h3>{_img(f.curves)}</section>" for f in figs]
     out += ["</div>", "<h2>Where on the route</h2>", '<div class="figs">']
     out += [f"<section><h3>{_e(f.label)}</h3>{_img(f.trajectory)}</section>" for f in figs]
+    if effects:
+        out += ["</div>", "<h2>Where sequences helped and where they hurt</h2>",
+                '<p class="meta">Each sequence run against the single-frame run, query by query, by '
+                "recall@1's rule (the best map match within 25 m of the ground truth).</p>",
+                sequence_effect_table_html([e for e, _ in effects]), '<div class="figs">']
+        out += [f"<section><h3>{_e(e.run.label)}</h3>{_img(f)}</section>" for e, f in effects]
     out += ["</div>", "<h2>Worst failures</h2>", '<div class="figs">']
     for f in figs:
         caption = (
