@@ -181,6 +181,11 @@ class Localization:
     inliers: int = 0
     reprojection_error: float = float("nan")
     sequence_length: int = 0  # query frames of the sequence that chose the match; 0: single frame
+    correspondences: int = 0
+
+
+def _float_or_nan(v: Any) -> float:
+    return float("nan") if v is None else float(v)
 
 
 def _names_by_log(path: str | os.PathLike[str]) -> bool:
@@ -221,8 +226,8 @@ def read_localizations(paths: Iterable[str | Path]) -> dict[str, Localization]:
             out[QueryKey.of(camera_name(ns), stamp, log_id).name] = Localization(
                 str(_msg.get(msg, "map_camera") or camera_name(ns)), stamps, positions,
                 None if _msg.get(msg, "refined") is None else bool(_msg.get(msg, "refined")),
-                int(_msg.get(msg, "inliers") or 0), float(_msg.get(msg, "reprojection_error") or float("nan")),
-                int(_msg.get(msg, "sequence_length") or 0),
+                int(_msg.get(msg, "inliers") or 0), _float_or_nan(_msg.get(msg, "reprojection_error")),
+                int(_msg.get(msg, "sequence_length") or 0), int(_msg.get(msg, "correspondences") or 0),
             )
             found += 1
         if not found:

@@ -15,9 +15,10 @@ from numpy.typing import NDArray
 from logloc.errors import LoglocError, UsageError
 from logloc.evaluation import QueryResult, evaluate, query_errors
 from logloc.evaluation.ground_truth import Estimates, GroundTruth
+from logloc.evaluation.metrics import ALL
 from logloc.io import _msg
 from logloc.io.log import open_log
-from logloc.io.mcap_logloc import read_localizations
+from logloc.io.mcap_logloc import Localization, read_localizations
 from logloc.io.posefile import read_poses
 from logloc.mapdb.mapdb import MapCamera, MapDB
 from logloc.types import Pose
@@ -26,6 +27,18 @@ log = logging.getLogger(__name__)
 
 ImageKey = tuple[str, int]
 """(camera name, header stamp in ns) of one image."""
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The 6-DoF refinement's outcome for one query, as its localized log records it, and the
+    pose retrieval alone gave it (None where that is not known)."""
+
+    refined: bool
+    inliers: int
+    correspondences: int
+    reprojection_error_px: float
+    retrieval_world_from_camera: Pose | None
 
 
 @dataclass(frozen=True)
@@ -44,6 +57,7 @@ class QueryRecord:
     matched: ImageKey | None
     correct: ImageKey | None
     first_hit_rank: int | None = None  # rank of the first retrieved map image within reach
+    refinement: Refinement | None = None
 
     @property
     def place_hit(self) -> bool:
@@ -68,6 +82,10 @@ class RunData:
     log_table: pl.DataFrame | None = None  # per query log, when there are several
     # the longest sequence of the localized log's matches (0: single frame; None: no localized log)
     sequence_length: int | None = None
+    # From the localized log's refinement fields, when it has them: the same queries scored
+    # with their retrieval-only poses, and the outcome per condition (refinement_table).
+    retrieval: RunData | None = None
+    refinement_table: pl.DataFrame | None = None
 
 
 def _map_camera_for(mp: MapDB, camera: str) -> MapCamera:
@@ -101,27 +119,45 @@ def score_run(
 ) -> RunData:
     """Score one pose file: the per-condition table and one record per query.
 
+    When the localized logs record refinement outcomes (localize with a map that holds
+    local features), the run also carries the same queries scored with their retrieval-only
+    poses (``retrieval``) and the outcome per condition (``refinement_table``).
+
     Raises:
         PoseFileError: the pose file is missing or malformed.
         LogReadError: a localized log cannot be read.
     """
     est = Estimates(read_poses(poses_path))
     locs = read_localizations(localized) if localized else {}
+    estimates = [est.get(g) for g in truth]
+    est.warn_unmatched(truth, poses_path)
+    refinements = _refinements(truth, estimates, locs, mp, localized)
+    run = _score(label, Path(poses_path), [Path(p) for p in localized], truth, estimates, locs, mp, refinements)
+    if any(r is not None for r in refinements):
+        retrieval = [None if r is None else r.retrieval_world_from_camera for r in refinements]
+        run.retrieval = _score(f"{label}: retrieval only", Path(poses_path), run.localized, truth, retrieval, locs, mp,
+                               [None] * len(truth))
+        run.refinement_table = refinement_table(run, run.retrieval)
+    return run
+
+
+def _score(label: str, poses_path: Path, localized: list[Path], truth: Sequence[GroundTruth],
+           estimates: Sequence[Pose | None], locs: dict[str, Localization], mp: MapDB,
+           refinements: Sequence[Refinement | None]) -> RunData:
     results = [
         QueryResult(
             name=g.name, condition=g.condition, gt_world_from_camera=g.world_from_camera,
-            est_world_from_camera=est.get(g),
+            est_world_from_camera=e,
             retrieved_positions=locs[g.name].matched_positions if g.name in locs else None,
             log=g.log,
         )
-        for g in truth
+        for g, e in zip(truth, estimates, strict=True)
     ]
-    est.warn_unmatched(truth, poses_path)
     table = evaluate(results)
     log_table = evaluate(results, by=("log",)) if len({g.log for g in truth}) > 1 else None
     errors = query_errors(results)
     records: list[QueryRecord] = []
-    for g, r, row in zip(truth, results, errors.iter_rows(named=True), strict=True):
+    for g, r, row, ref in zip(truth, results, errors.iter_rows(named=True), refinements, strict=True):
         matched: ImageKey | None = None
         loc = locs.get(g.name)
         if loc is not None and loc.matched_stamps_ns:
@@ -135,11 +171,11 @@ def score_run(
                 gt=g, est_world_from_camera=r.est_world_from_camera,
                 pos_err_m=row["pos_err_m"], rot_err_deg=row["rot_err_deg"],
                 matched=matched, correct=nearest_map_image(mp, g.camera, g.world_from_camera),
-                first_hit_rank=row["first_hit_rank"],
+                first_hit_rank=row["first_hit_rank"], refinement=ref,
             )
         )
     seq = max((loc.sequence_length for loc in locs.values()), default=0) if localized else None
-    return RunData(label, Path(poses_path), [Path(p) for p in localized], table, records, results, log_table, seq)
+    return RunData(label, poses_path, localized, table, records, results, log_table, seq)
 
 
 @dataclass(frozen=True)
@@ -188,6 +224,92 @@ def sequence_effects(runs: Sequence[RunData]) -> list[SequenceEffect]:
                            HURT if b.place_hit else WRONG)
         out.append(SequenceEffect(base, run, outcome))
     return out
+
+
+def _map_pose(mp: MapDB, camera: str, stamp_ns: int) -> Pose | None:
+    cam = mp.cameras.get(camera)
+    if cam is None:
+        return None
+    i = int(np.searchsorted(cam.stamps_ns, stamp_ns))
+    if i >= len(cam) or int(cam.stamps_ns[i]) != stamp_ns:
+        hits = np.flatnonzero(cam.stamps_ns == stamp_ns)  # stamps of several traversals need not be sorted
+        if hits.size == 0:
+            return None
+        i = int(hits[0])
+    return cam.world_from_camera(i)
+
+
+def _refinements(truth: Sequence[GroundTruth], estimates: Sequence[Pose | None], locs: dict[str, Localization],
+                 mp: MapDB, localized: Sequence[str | Path]) -> list[Refinement | None]:
+    """Each query's refinement outcome from its Localization message; None where the log has
+    none (or was written before refinement existed).
+
+    The retrieval-only pose of a query that was not refined is the pose it was given; that
+    of a refined query is the pose of its best-matched map image, which is what localize's
+    default ``--pose-from top1`` gives. Where the unrefined queries show another
+    ``--pose-from`` (their pose is not their best map image's), this is said once.
+    """
+    out: list[Refinement | None] = []
+    off_top1 = 0
+    missing = 0
+    for g, e in zip(truth, estimates, strict=True):
+        loc = locs.get(g.name)
+        if loc is None or loc.refined is None:
+            out.append(None)
+            continue
+        top1 = _map_pose(mp, loc.map_camera, loc.matched_stamps_ns[0]) if loc.matched_stamps_ns else None
+        if loc.refined:
+            retrieval = top1
+            missing += top1 is None
+        else:
+            retrieval = e
+            if e is not None and top1 is not None and (
+                    np.linalg.norm(e.t_xyz - top1.t_xyz) > 1e-3 or abs(abs(float(e.q_wxyz @ top1.q_wxyz)) - 1.0) > 1e-8):
+                off_top1 += 1
+        out.append(Refinement(bool(loc.refined), loc.inliers, loc.correspondences, loc.reprojection_error, retrieval))
+    where = ", ".join(map(str, localized))
+    if off_top1:
+        log.warning("%s: %d unrefined queries do not have their best map image's pose (localize --pose-from "
+                    "other than top1?); the retrieval-only poses of refined queries are their best map image's",
+                    where, off_top1)
+    if missing:
+        log.warning("%s: the best map image of %d refined queries is not in the map %s; their retrieval-only "
+                    "pose is unknown and counts as not localized", where, missing, mp.path)
+    return out
+
+
+def refinement_table(run: RunData, retrieval: RunData) -> pl.DataFrame:
+    """Per condition (and ``all``): queries with a recorded outcome, how many were refined,
+    the refined queries' median inliers, correspondences and reprojection error (px), and how
+    many of them moved closer to / farther from the ground truth than their retrieval pose."""
+    rows: dict[str, list[tuple[QueryRecord, QueryRecord]]] = {}
+    for r, q in zip(run.records, retrieval.records, strict=True):
+        if r.refinement is not None:
+            rows.setdefault(r.gt.condition, []).append((r, q))
+            rows.setdefault(ALL, []).append((r, q))
+
+    def med(v: list[float]) -> float | None:
+        f = [x for x in v if math.isfinite(x)]
+        return float(np.median(f)) if f else None
+
+    out = []
+    for cond in [*sorted(c for c in rows if c != ALL), ALL]:
+        pairs = rows.get(cond, [])
+        ref = [(r, q) for r, q in pairs if r.refinement is not None and r.refinement.refined]
+        closer = sum(1 for r, q in ref if r.pos_err_m is not None and (q.pos_err_m is None or r.pos_err_m < q.pos_err_m))
+        farther = sum(1 for r, q in ref if q.pos_err_m is not None and (r.pos_err_m is None or r.pos_err_m > q.pos_err_m))
+        out.append({
+            "condition": cond, "queries": len(pairs), "refined": len(ref),
+            "refined_share": len(ref) / len(pairs) if pairs else None,
+            "median_inliers": med([float(r.refinement.inliers) for r, _ in ref if r.refinement]),
+            "median_correspondences": med([float(r.refinement.correspondences) for r, _ in ref if r.refinement]),
+            "median_reprojection_error_px": med([r.refinement.reprojection_error_px for r, _ in ref if r.refinement]),
+            "closer": closer, "farther": farther,
+        })
+    schema = {"condition": pl.Utf8, "queries": pl.Int64, "refined": pl.Int64, "refined_share": pl.Float64,
+              "median_inliers": pl.Float64, "median_correspondences": pl.Float64,
+              "median_reprojection_error_px": pl.Float64, "closer": pl.Int64, "farther": pl.Int64}
+    return pl.DataFrame(out, schema=schema)
 
 
 def worst_failures(

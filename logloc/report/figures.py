@@ -6,6 +6,7 @@ import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -170,9 +171,14 @@ def save_curves(path: Path, run: RunData) -> FigureFile:
     ]
     if len(by_condition) > 1:
         curves.append((ALL, everything, "black", "--", 2.2))
+    retrieval_rows: dict[str, dict[str, Any]] = {}
+    if run.retrieval is not None:
+        # the same queries with their retrieval-only poses: what refinement changed
+        curves.append((f"{ALL}, retrieval only", [r.sort_error for r in run.retrieval.records], "#888888", ":", 2.2))
+        retrieval_rows = {f"{row['condition']}, retrieval only": row for row in run.retrieval.table.iter_rows(named=True)}
     for name, errs, color, style, lw in curves:
         ax.plot(grid, 100.0 * _cumulative(errs, grid), style, color=color, lw=lw, label=f"{name} ({len(errs)})")
-        row = rows.get(name)
+        row = rows.get(name) or retrieval_rows.get(name)
         if row is not None:
             shares = [row[threshold_column(m, d)] for m, d in thresholds]
             ax.plot([m for m, _ in thresholds], [100.0 * (s or 0.0) for s in shares], "o",

@@ -206,7 +206,9 @@ def _report_json(runs: Sequence[RunData], mp: MapDB, effects: Sequence[SequenceE
         "runs": [
             {"label": r.label, "poses": str(r.poses_path), "localized": [str(p) for p in r.localized],
              "evaluation": to_json(r.table),
-             **({"per_log": to_json(r.log_table)["groups"]} if r.log_table is not None else {})}
+             **({"per_log": to_json(r.log_table)["groups"]} if r.log_table is not None else {}),
+             **({"retrieval_only": to_json(r.retrieval.table), "refinement": r.refinement_table.to_dicts()}
+                if r.retrieval is not None and r.refinement_table is not None else {})}
             for r in runs
         ],
     }
@@ -306,6 +308,31 @@ def comparison_table_html(runs: Sequence[RunData], group: str = "condition", tab
     return _table([group, "run", *head], rows)
 
 
+def refinement_table_html(runs: Sequence[RunData]) -> str:
+    """The refinement outcome per condition (a run column with several runs): queries,
+    refined share, the refined queries' median inliers / correspondences / reprojection error,
+    and how many refined poses moved closer to or farther from the truth than retrieval's."""
+    several = len(runs) > 1
+    head = ["condition", *(["run"] if several else []), "queries", "refined", "refined %", "median inliers",
+            "median correspondences", "median reproj. px", "closer", "farther"]
+    per_run = [{r["condition"]: r for r in run.refinement_table.to_dicts()} if run.refinement_table is not None else {}
+               for run in runs]
+    values = [v for v in dict.fromkeys(v for g in per_run for v in g) if v != ALL]
+    rows = []
+    for v in [*values, ALL]:
+        for i, (run, groups) in enumerate(zip(runs, per_run, strict=True)):
+            r = groups.get(v)
+            if r is None:
+                continue
+            cls = " ".join(c for c in ("all" if v == ALL else "", "first" if several and i == 0 else "") if c)
+            cells = [_e(v) if i == 0 or not several else "", *([_e(run.label)] if several else []),
+                     str(r["queries"]), str(r["refined"]), _pct(r["refined_share"]), _num(r["median_inliers"], 0),
+                     _num(r["median_correspondences"], 0), _num(r["median_reprojection_error_px"], 2),
+                     str(r["closer"]), str(r["farther"])]
+            rows.append((cls, cells))
+    return _table(head, rows)
+
+
 def _img(f: FigureFile) -> str:
     return (
         f'<img class="figure" src="{_e(f.name)}" width="{f.width}" height="{f.height}" '
@@ -373,6 +400,19 @@ def render_page(
         out.append(f"<li><b>{_e(run.label)}</b>: poses <code>{_e(run.poses_path)}</code>; localized log {loc}</li>")
     out += ["</ul>", "<h2>Results per condition</h2>"]
     out.append(table_html(runs[0].table) if n == 1 else comparison_table_html(runs))
+    refined = [r for r in runs if r.retrieval is not None]
+    if refined:
+        out.append("<h2>Refined vs retrieval-only</h2>")
+        out.append('<p class="meta">The same queries with the pose retrieval alone gave them, from the '
+                   "refinement outcome each localized log records: a query marked as not refined kept its "
+                   "retrieval pose, which is its estimate; a refined query's retrieval pose is the pose of "
+                   "its best-matched map image (localize's default --pose-from top1). Closer / farther "
+                   "count the refined queries whose position error is smaller / larger than with their "
+                   "retrieval pose.</p>")
+        pairs = [x for r in refined for x in (r, r.retrieval) if x is not None]
+        out.append(comparison_table_html(pairs))
+        out.append("<h3>Refinement outcome</h3>")
+        out.append(refinement_table_html(refined))
     log_tables = [r.log_table for r in runs]
     if all(t is not None for t in log_tables):
         out.append("<h2>Results per query log</h2>")

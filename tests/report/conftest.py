@@ -23,6 +23,7 @@ class Run:
     localized: Path
     poses: Path
     half_poses: Path  # the first half of the pose file: the rest count as not localized
+    retrieval_poses: Path  # localize --retrieval-poses of the same run
 
 
 @pytest.fixture(scope="session")
@@ -33,10 +34,12 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     map_log = next(p for p in paths if p.name.startswith("map_"))
     query = next(p for p in paths if p.name.startswith("query_"))
     build_map([map_log], folder / "map.mcap", method="thumbnail")
-    localize([query], folder / "map.mcap", folder / "loc.mcap", folder / "poses.txt")
+    localize([query], folder / "map.mcap", folder / "loc.mcap", folder / "poses.txt",
+             retrieval_poses_path=folder / "retrieval.txt")
     lines = (folder / "poses.txt").read_text().splitlines()
     (folder / "half.txt").write_text("\n".join(lines[: len(lines) // 2]) + "\n")
-    return Run(folder, map_log, query, folder / "map.mcap", folder / "loc.mcap", folder / "poses.txt", folder / "half.txt")
+    return Run(folder, map_log, query, folder / "map.mcap", folder / "loc.mcap", folder / "poses.txt", folder / "half.txt",
+               folder / "retrieval.txt")
 
 
 @pytest.fixture(scope="session")
