@@ -112,7 +112,7 @@ def _opencv(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, 
         confidence=0.9999, flags=cv2.SOLVEPNP_AP3P)
     if not ok or inl is None or len(inl) < _MIN_POINTS:
         return None
-    idx = inl.reshape(-1)
+    idx = np.asarray(inl, dtype=np.intp).reshape(-1)
     rvec, tvec = cv2.solvePnPRefineLM(xyz[idx], px[idx], k, None, rvec, tvec)
     rot, _ = cv2.Rodrigues(rvec)
     return Pose.from_rt(rot, tvec.reshape(3))
