@@ -36,7 +36,8 @@ class _DepthStream:
         self._last_log_ns = -(2**62)
         self._done = False
 
-    def at(self, stamp_ns: int, log_time_ns: int) -> NDArray[np.float32] | None:
+    def at(self, stamp_ns: int, log_time_ns: int) -> tuple[NDArray[np.float32], str] | None:
+        """The depth image (metres) nearest the stamp within the tolerance and its frame_id."""
         from logloc.io import _msg
         from logloc.io.images import decode_depth
 
@@ -57,7 +58,7 @@ class _DepthStream:
             return None
         raw = self._buf[best][1]
         try:
-            return decode_depth(raw.canonical_type, raw.decoded)
+            return decode_depth(raw.canonical_type, raw.decoded), _msg.frame_id(raw.decoded)
         except LoglocError as err:
             log.warning("%s: depth image at %d ns not used: %s", raw.topic, best, err)
             return None
@@ -77,6 +78,7 @@ class MapFeatureExtractor:
         self._scaled: dict[str, CameraModel] = {}
         self._depth: dict[str, _DepthStream] = {}
         self._use_depth = use_depth
+        self._unregistered: set[str] = set()
         self._window = (None if start_ns is None else start_ns - _DEPTH_WAIT_NS,
                         None if end_ns is None else end_ns + _DEPTH_WAIT_NS)
 
@@ -115,11 +117,26 @@ class MapFeatureExtractor:
         depth_pts = np.zeros((0, 3), np.float32)
         stream = self._depth.get(frame.camera)
         if stream is not None and len(feats):
-            depth = stream.at(frame.stamp_ns, frame.log_time_ns)
-            if depth is not None:
-                depth_pts = lift_depth(model, frame.world_from_camera, feats.keypoints, depth)
+            got = stream.at(frame.stamp_ns, frame.log_time_ns)
+            if got is not None and self._registered(frame, got[1]):
+                depth_pts = lift_depth(model, frame.world_from_camera, feats.keypoints, got[0])
         return FeatureRecord(frame.stamp_ns, frame.frame_id, frame.topic, self.extractor.name, feats,
                              np.zeros(0, np.int32), depth_pts)
+
+    def _registered(self, frame: ImageFrame, depth_frame_id: str) -> bool:
+        """Whether a depth image is registered to the colour camera: lifting keypoints with
+        the colour intrinsics needs depth in the colour camera's frame (a driver's
+        ``aligned_depth_to_color`` / ``depth_registered`` stream). Depth in another optical
+        frame (raw depth of a stereo or ToF sensor beside the colour camera) is not used: the
+        camera's points are triangulated instead, said once."""
+        if not depth_frame_id or not frame.frame_id or depth_frame_id == frame.frame_id:
+            return True
+        if frame.camera not in self._unregistered:
+            self._unregistered.add(frame.camera)
+            log.warning("%s: depth of map camera '%s' is in frame '%s', not the colour image's '%s' (not "
+                        "registered to it), so its map points are triangulated, not lifted from depth",
+                        frame.source or frame.topic, frame.camera, depth_frame_id, frame.frame_id)
+        return False
 
     def model_of(self, name: str) -> CameraModel | None:
         """The camera's model at its images' size (None: retrieval-only or not seen)."""

@@ -138,3 +138,66 @@ def test_lift_depth_gives_world_points() -> None:
     pc = wfc.inverse().transform_points(pw[1:2].astype(np.float64))
     np.testing.assert_allclose(cam.project(pc)[0], kps[1:2], atol=1e-3)
     assert np.isnan(pw[2]).all() and np.isnan(pw[3]).all()  # no depth; at a depth edge
+
+
+def _depth_of(images: list[MapImage], points: np.ndarray, rng: np.random.Generator, noise: float = 0.0) -> None:
+    """Give each image the lifted point of each of its keypoints (the true point, its depth
+    off by a relative ``noise``), as lift_depth would from a registered depth image."""
+    for im in images:
+        pc_all = im.world_from_camera.inverse().transform_points(points)
+        px, _ = im.camera.project(pc_all)
+        # which true point each keypoint came from: the one projecting onto it
+        d = np.linalg.norm(im.features.keypoints[:, None].astype(np.float64) - px[None], axis=2)
+        src = np.argmin(d, axis=1)
+        pc = pc_all[src] * (1.0 + noise * rng.standard_normal(src.size))[:, None]
+        im.xyz_depth = im.world_from_camera.transform_points(pc).astype(np.float32)
+
+
+def test_depth_tracks_merge_views_and_need_no_parallax() -> None:
+    """Depth images are matched like mono ones: a point seen by several depth images is one
+    point (so covisibility works), and depth needs no triangulation angle."""
+    rng = np.random.default_rng(8)
+    cam = camera_model(CameraInfo(640, 480, K))
+    pts = rng.uniform([-10, -3, 8], [10, 3, 40], (300, 3))
+    wfc = [Pose.from_rt(np.eye(3), [0.0, 0.0, z]) for z in (0.0, 0.001, 0.002)]  # no parallax
+    images = _views_of(pts, [cam] * 3, wfc, rng)
+    _depth_of(images, pts, rng)
+    rec = reconstruct(images, TriangulationConfig(single_view_depth=False))
+    assert rec.stats["depth_tracks"] > 250 and rec.points.shape[0] == rec.stats["depth_tracks"]
+    assert (rec.observations() == 3).mean() > 0.9  # one point per scene point, seen by all three
+    d = np.min(np.linalg.norm(rec.points[:, None] - pts[None], axis=2), axis=1)
+    assert np.percentile(d, 99) < 1e-3
+
+
+def test_depth_consensus_rejects_wrong_depth() -> None:
+    """One view's depth far off (a foreground edge, an unregistered pixel) loses to the views
+    that agree; that observation is dropped from the track, and single-view points remain
+    for keypoints no other image matched."""
+    rng = np.random.default_rng(9)
+    cam = camera_model(CameraInfo(640, 480, K))
+    pts = rng.uniform([-10, -3, 8], [10, 3, 40], (200, 3))
+    wfc = [Pose.from_rt(_yaw(a), [x, 0.0, 0.0]) for a, x in ((0, 0.0), (2, 1.5), (-3, 3.0))]
+    images = _views_of(pts, [cam] * 3, wfc, rng)
+    _depth_of(images, pts, rng, noise=0.002)
+    wrong = images[1].xyz_depth.copy()
+    pc = images[1].world_from_camera.inverse().transform_points(wrong.astype(np.float64))
+    images[1].xyz_depth = images[1].world_from_camera.transform_points(pc * 0.6).astype(np.float32)  # 40% short
+    rec = reconstruct(images, TriangulationConfig(single_view_depth=True))
+    seen = rec.point_ids[1] >= 0
+    # image 1's keypoints still see the right points, through the other views' depth
+    got = rec.points[rec.point_ids[0][rec.point_ids[0] >= 0]]
+    d = np.min(np.linalg.norm(got[:, None] - pts[None], axis=2), axis=1)
+    assert np.percentile(d, 95) < 0.05 * 40
+    assert np.median(d) < 0.1
+    # and its wrong lifted points were not averaged into the tracks
+    obs = rec.observations()
+    assert (obs[rec.point_ids[1][seen]] <= 2).mean() > 0.8
+
+
+def test_lift_depth_samples_between_pixels() -> None:
+    """On a slanted plane, depth at a subpixel keypoint is interpolated, not the nearest pixel's."""
+    cam = camera_model(CameraInfo(64, 48, (50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1)))
+    u = np.arange(64, dtype=np.float32)
+    depth = np.broadcast_to(10.0 + 0.01 * u, (48, 64)).astype(np.float32).copy()
+    pw = lift_depth(cam, Pose.identity(), np.array([[20.4, 10.0]], np.float32), depth)
+    assert pw[0, 2] == pytest.approx(10.204, abs=1e-4)

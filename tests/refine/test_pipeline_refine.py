@@ -203,3 +203,35 @@ def test_fleet_localize_equals_single_process(synth: dict[str, Path], mono_map: 
     with pytest.raises(UsageError, match="retrieval-poses"):
         fleet.localize([q], mono_map, tmp_path / "c.mcap", tmp_path / "c.txt", executor="local",
                        retrieval_poses_path=tmp_path / "cr.txt")
+
+
+def test_depth_in_another_frame_is_not_lifted(caplog: pytest.LogCaptureFixture) -> None:
+    """Depth that is not registered to the colour camera (another optical frame) would put
+    points in the wrong place: it is left out, said once, and the camera triangulated."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(2)
+    info = CameraInfo(64, 48, (50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1), (0.0,) * 5, "plumb_bob")
+    frames = [ImageFrame("cam0", "/cam0", "/cam0/image_raw", i, i, "cam0_optical",
+                         rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), camera_info=info,
+                         world_from_camera=Pose.identity()) for i in range(3)]
+
+    def depth_log(frame_id: str) -> object:
+        data = np.full((48, 64), 5.0, "<f4").tobytes()
+        raws = [SimpleNamespace(log_time_ns=i, topic="/cam0/depth/image_raw", canonical_type="sensor_msgs/Image",
+                                decoded={"header": {"stamp": {"sec": 0, "nanosec": i}, "frame_id": frame_id},
+                                         "height": 48, "width": 64, "encoding": "32FC1", "is_bigendian": 0,
+                                         "step": 64 * 4, "data": data}) for i in range(3)]
+        return SimpleNamespace(messages=lambda topics, start=None, end=None: iter(raws))
+
+    cams = [SimpleNamespace(name="cam0", depth_topic="/cam0/depth/image_raw")]
+    same = MapFeatureExtractor(depth_log("cam0_optical"), cams)
+    lifted = [same.record(f) for f in frames]
+    for r in lifted:
+        assert r is not None and len(r.features) and r.depth_points.shape == (len(r.features), 3)
+        assert np.isfinite(r.depth_points[:, 2]).any()
+    other = MapFeatureExtractor(depth_log("cam0_depth_optical"), cams)
+    with caplog.at_level(logging.WARNING):
+        recs = [other.record(f) for f in frames]
+    assert all(r is not None and r.depth_points.shape == (0, 3) for r in recs)
+    assert sum("not registered" in r.getMessage() for r in caplog.records) == 1
