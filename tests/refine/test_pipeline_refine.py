@@ -100,8 +100,12 @@ def test_depth_map_lifts_points_and_refines(synth: dict[str, Path], tmp_path: Pa
     build_map([synth["rgbd"]], mp, method=METHOD)
     cam = load_map(mp).cameras["cam0"]
     assert cam.local is not None
-    # depth gives every kept keypoint its own point
-    assert cam.local.points.shape[0] == cam.local.keypoint_count > 30 * 50
+    # every kept keypoint has a point; points that several depth images see are one point
+    # (tracks, as in a mono map), the others keep their own lifted point
+    obs = cam.local.observations()
+    assert cam.local.keypoint_count > 30 * 50 and all((ids >= 0).all() for ids in cam.local.point_ids)
+    assert (obs >= 2).sum() > 100 and cam.local.points.shape[0] < cam.local.keypoint_count
+    assert int(obs.sum()) == cam.local.keypoint_count
     s = localize([synth["query"]], mp, tmp_path / "r.mcap", tmp_path / "r.txt")
     assert s.refined["cam0"] >= 12
     assert _row(evaluate(tmp_path / "r.txt", [synth["query"]]))["0.5m_5deg"] >= 0.5
