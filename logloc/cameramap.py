@@ -19,7 +19,6 @@ from logloc.errors import MapError, UsageError
 log = logging.getLogger(__name__)
 
 _NAME_RE = re.compile(r"^[^\s=,]+$")
-_SAID: set[tuple[str, str, tuple[str, ...]]] = set()  # one-camera notes already logged
 
 
 def parse_camera_map(pairs: Iterable[str] | None) -> dict[str, str]:
@@ -86,11 +85,13 @@ def map_camera_for_queries(
     map_cameras: Sequence[str],
     camera_map: Mapping[str, str],
     map_path: object,
+    said: set[object] | None = None,
 ) -> dict[str, str]:
     """The map camera each query camera (name, namespace, topic) is matched against.
 
     A pairing wins; else the map camera of the same name; else, when the map has exactly
-    one camera, that one (logged once, as a warning, so it shows on stderr).
+    one camera, that one (logged as a warning, so it shows on stderr; once per ``said`` set,
+    a run's ``logloc.stages.RunContext.said``, so a fleet worker's jobs share the note).
 
     Raises:
         UsageError: a pairing names no query camera.
@@ -116,9 +117,10 @@ def map_camera_for_queries(
         else:
             raise MapError(f"{map_path}: query camera '{name}' is missing from the map (map cameras: {choices}); "
                            f"pair it with --camera-map {name}=MAP_CAMERA")
-    said = (str(map_path), map_cameras[0] if map_cameras else "", tuple(served))
-    if served and said not in _SAID:  # once per process: a fleet's jobs share the note
-        _SAID.add(said)
+    note = (str(map_path), map_cameras[0] if map_cameras else "", tuple(served))
+    if served and (said is None or note not in said):
+        if said is not None:
+            said.add(note)
         log.warning("%s: the map's only camera '%s' serves query camera%s %s", map_path, map_cameras[0],
                     "s" if len(served) > 1 else "", ", ".join(f"'{s}'" for s in served))
     return out

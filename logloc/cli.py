@@ -8,8 +8,9 @@ import logging
 import math
 import sys
 import traceback
-from collections.abc import Callable, Sequence
-from typing import Any, TypeVar, cast
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 from logloc import __version__
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL, LoglocError
@@ -17,7 +18,6 @@ from logloc.progress import Progress
 
 log = logging.getLogger("logloc")
 
-Handler = Callable[[argparse.Namespace], int]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,19 +97,34 @@ def _add_method_options(p: argparse.ArgumentParser) -> None:
                    help="set an option of the descriptor method, e.g. pca_dim=256 (listed below)")
 
 
+def _drive(args: argparse.Namespace, stage: Any, inputs: Sequence[str], outputs: Any, label: str) -> tuple[Any, Any]:
+    """The stage's summary and the fleet's (None for a single-process run): the stage run
+    once in this process, or through logloc.fleet when a fleet flag is given."""
+    from logloc.stages import run_once
+
+    with _progress(args, label) as progress:
+        if not _wants_fleet(args):
+            return run_once(stage, inputs, outputs, progress), None
+        from logloc.fleet import run_fleet
+
+        fleet = run_fleet(stage, inputs, outputs, executor=args.executor or ("ray" if args.address else "local"),
+                          address=args.address, resume=args.resume, run_dir=args.run_dir,
+                          segment_s=args.segment, progress=progress)
+    return fleet.result, fleet
+
+
 def _cmd_describe(args: argparse.Namespace) -> int:
-    from logloc.pipeline import describe
+    from logloc.stages import DescribeConfig, DescribeStage, Files
 
-    describe = _fleet_or_local(args, describe)
-
-    with _progress(args, "describe") as progress:
-        summary = describe(
-            args.logs, args.output, method=args.method, map_path=args.map,
-            method_options=_method_options(args),
-            cameras=args.camera, every_n=args.every_n, progress=progress, strict=args.strict,
-        )
+    config = DescribeConfig(method=args.method, method_options=_method_options(args) or {}, map_path=args.map,
+                            cameras=_cameras(args), every_n=args.every_n, strict=args.strict)
+    summary, fleet = _drive(args, DescribeStage(config), args.logs, Files(Path(args.output)), "describe")
     print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id}){_damaged_note(summary.damaged)}")
-    return EXIT_OK
+    return _fleet_exit(args, fleet)
+
+
+def _cameras(args: argparse.Namespace) -> tuple[str, ...] | None:
+    return tuple(args.camera) if args.camera else None
 
 
 def _damaged_note(damaged: dict[str, dict[str, int]] | None) -> str:
@@ -122,66 +137,50 @@ def _damaged_note(damaged: dict[str, dict[str, int]] | None) -> str:
 
 
 def _cmd_build_map(args: argparse.Namespace) -> int:
-    from logloc.pipeline import build_map
+    from logloc.stages import BuildMapConfig, BuildMapStage, Files
 
-    build_map = _fleet_or_local(args, build_map)
-
-    with _progress(args, "build-map") as progress:
-        summary = build_map(
-            args.logs, args.output, method=args.method, pose_topic=args.pose_topic,
-            method_options=_method_options(args),
-            world_frame=args.world_frame, cameras=args.camera, every_n=args.every_n,
-            min_distance_m=args.min_distance, progress=progress, strict=args.strict,
-            local_features=args.local_features,
-            **_camera_map_kw(args, args.logs),
-        )
+    config = BuildMapConfig(method=args.method, method_options=_method_options(args) or {},
+                            pose_topic=args.pose_topic, world_frame=args.world_frame, cameras=_cameras(args),
+                            every_n=args.every_n, min_distance_m=args.min_distance, strict=args.strict,
+                            local_features=args.local_features, camera_map=_camera_map(args, args.logs))
+    summary, fleet = _drive(args, BuildMapStage(config), args.logs, Files(Path(args.output)), "build-map")
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
     extra += _damaged_note(summary.damaged)
     print(f"{summary.path}: map of {frames} images ({summary.method_id}){extra}")
-    return EXIT_OK
+    return _fleet_exit(args, fleet)
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from logloc.pipeline import localize
+    from logloc.io.posefile import log_ids
+    from logloc.stages import Files, LocalizeConfig, LocalizeStage
 
-    localize = _fleet_or_local(args, localize)
-
-    with _progress(args, "localize") as progress:
-        summary = localize(
-            args.queries, args.map, args.output, args.poses, pose_format=args.pose_format,
-            top_k=args.top_k, method=args.method, cameras=args.camera, progress=progress,
-            sequence=args.sequence, two_sided=args.two_sided, odometry_topic=args.odometry_topic,
-            pose_from=args.pose_from,
-            pose_k=args.pose_k, index=args.index, index_storage=args.index_storage, strict=args.strict,
-            refine=args.refine, **({"retrieval_poses_path": args.retrieval_poses} if args.retrieval_poses else {}),
-            **_camera_map_kw(args, args.queries), **_name_by_kw(args, args.queries),
-        )
+    config = LocalizeConfig(
+        map_path=args.map, pose_format=args.pose_format, top_k=args.top_k, method=args.method,
+        cameras=_cameras(args), sequence=args.sequence, two_sided=args.two_sided,
+        odometry_topic=args.odometry_topic, pose_from=args.pose_from, pose_k=args.pose_k, index=args.index,
+        index_storage=args.index_storage, strict=args.strict, refine=args.refine,
+        camera_map=_camera_map(args, args.queries), name_by=args.name_by,
+        # the ids of all query logs (a fleet job sees one)
+        log_names=log_ids(args.queries) if args.name_by == "log" else {},
+        retrieval_poses=args.retrieval_poses is not None,
+    )
+    outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
+    summary, fleet = _drive(args, LocalizeStage(config), args.queries, outputs, "localize")
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
-    refined = getattr(summary, "refined", None) or {}
-    note = f" ({sum(refined.values())} refined to 6-DoF)" if refined else ""
+    note = f" ({sum(summary.refined.values())} refined to 6-DoF)" if summary.refined else ""
     print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"
           f"{_damaged_note(summary.damaged)}")
-    return EXIT_OK
+    return _fleet_exit(args, fleet)
 
 
-def _camera_map_kw(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, Any]:
-    """``camera_map`` for the pipeline when --camera-map is given (fleet configs stay as they
-    were without it), checked against all the logs before a fleet run splits them."""
+def _camera_map(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, str]:
+    """--camera-map's pairs, checked against all the logs before a fleet run splits them."""
     from logloc.cameramap import check_logs, parse_camera_map
 
     pairs = parse_camera_map(args.camera_map)
     check_logs(logs, pairs)
-    return {"camera_map": pairs} if pairs else {}
-
-
-def _name_by_kw(args: argparse.Namespace, queries: Sequence[str]) -> dict[str, Any]:
-    """``name_by`` for localize, with the log ids of all query logs (a fleet job sees one)."""
-    if args.name_by != "log":
-        return {}
-    from logloc.io.posefile import log_ids
-
-    return {"name_by": "log", "log_names": log_ids(queries)}
+    return pairs
 
 
 def _add_camera_map(p: argparse.ArgumentParser, what: str) -> None:
@@ -267,15 +266,15 @@ def _cmd_train_seg(args: argparse.Namespace) -> int:
 
 
 def _cmd_segment(args: argparse.Namespace) -> int:
-    from logloc.segment import segment
+    from logloc.stages import Files, SegmentConfig, SegmentStage
 
-    with _progress(args, "segment") as progress:
-        summary = segment(args.logs, args.output, checkpoint=args.checkpoint, cameras=args.camera,
-                          every_n=args.every_n, colour=not args.no_colour, threads=args.threads,
-                          progress=progress)
+    config = SegmentConfig(checkpoint=args.checkpoint, cameras=_cameras(args), every_n=args.every_n,
+                           colour=not args.no_colour, threads=args.threads, strict=args.strict)
+    summary, fleet = _drive(args, SegmentStage(config), args.logs, Files(Path(args.output)), "segment")
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
-    print(f"{summary.path}: segmented {counts} ({summary.checkpoint_id}, {summary.images_per_s:.1f} images/s)")
-    return EXIT_OK
+    print(f"{summary.path}: segmented {counts} ({summary.checkpoint_id}, {summary.images_per_s:.1f} images/s)"
+          f"{_damaged_note(summary.damaged)}")
+    return _fleet_exit(args, fleet)
 
 
 # -- fleet runs (logloc.fleet): --executor, --address, --resume, --run-dir ------------------
@@ -307,7 +306,7 @@ def _add_strict(p: argparse.ArgumentParser) -> None:
 
 
 def _add_fleet_options(p: argparse.ArgumentParser) -> None:
-    """Fleet flags for a pipeline command; any of them routes it through logloc.fleet."""
+    """Fleet flags for a stage's command; any of them routes it through logloc.fleet."""
     g = p.add_argument_group("fleet (one job per log or segment; any of these runs it through logloc.fleet)")
     g.add_argument("--executor", default=None, choices=["local", "ray"],
                    help="where jobs run: local (this process) or ray (actors; pip install 'logloc[fleet]')")
@@ -316,42 +315,15 @@ def _add_fleet_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--run-dir", default=None, help="folder for part files and manifest.json (default OUTPUT.run)")
     g.add_argument("--segment", type=float, default=None, metavar="SECONDS",
                    help="cut logs longer than this (log time) into one job per SECONDS-long segment")
-    p.set_defaults(func=_with_fleet_exit(p.get_default("func")))
 
 
 def _wants_fleet(args: argparse.Namespace) -> bool:
     return bool(args.executor or args.address or args.resume or args.run_dir or args.segment is not None)
 
 
-_PipelineFn = TypeVar("_PipelineFn", bound=Callable[..., object])
-
-
-def _fleet_or_local(args: argparse.Namespace, fn: _PipelineFn) -> _PipelineFn:
-    """``fn`` itself (the default path), or its logloc.fleet twin when a fleet flag is given."""
-    if not _wants_fleet(args):
-        return fn
-    from logloc import fleet
-
-    fleet_fn = getattr(fleet, fn.__name__)
-
-    def run(*a: object, **kw: object) -> object:
-        summary = fleet_fn(*a, executor=args.executor or ("ray" if args.address else "local"),
-                           address=args.address, resume=args.resume, run_dir=args.run_dir,
-                           segment_s=args.segment, **kw)
-        args.fleet_summary = summary
-        return summary.result
-
-    return cast(_PipelineFn, run)
-
-
-def _with_fleet_exit(handler: Handler) -> Handler:
+def _fleet_exit(args: argparse.Namespace, summary: Any) -> int:
     """After a fleet run, name each failed log on stderr and exit EXIT_PARTIAL if any failed."""
-
-    def wrapped(args: argparse.Namespace) -> int:
-        code = handler(args)
-        summary = getattr(args, "fleet_summary", None)
-        if summary is None or code != EXIT_OK:
-            return code
+    if summary is not None:
         from logloc.fleet import failure_lines
 
         for line in failure_lines(summary.failed):
@@ -373,8 +345,7 @@ def _with_fleet_exit(handler: Handler) -> Handler:
         if any(r.internal for r in summary.failed):
             return EXIT_INTERNAL
         return EXIT_PARTIAL if summary.failed else EXIT_OK
-
-    return wrapped
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -555,8 +526,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
     p.add_argument("--every-n", type=_positive_int, default=1, help="use every N-th frame")
     p.add_argument("--no-colour", action="store_true", help="write only the class-id channel")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default: torch's choice)")
+    _add_strict(p)
     p.set_defaults(func=_cmd_segment)
+    _add_fleet_options(p)
 
     from logloc.training.cli import add_train_command
 

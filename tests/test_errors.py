@@ -13,6 +13,7 @@ from logloc.errors import KIND_EMPTY, KIND_NOT_FOUND, LoglocError, LogReadError,
 from logloc.io.log import NO_POSES, open_log
 from logloc.io.posefile import PoseFileError, read_poses
 from logloc.mapdb import load_map
+from logloc.stages.method import fit_robustly
 from tests.logfactory import simple_spec, write_log
 
 
@@ -53,7 +54,7 @@ def test_fleet_fit_leaves_out_the_log_the_error_names(tmp_path: Path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(good[0].read_bytes()[:2000])  # opens, then fails inside its first chunk
     m = create_method("densevlad", long_side=32, k=4, kmeans_iterations=2)
-    fleet._fit_once(m, [good[0], bad, good[1]], None, 8, NO_POSES)  # by err.path, not by text
+    fit_robustly(m, [good[0], bad, good[1]], None, 8, NO_POSES)  # by err.path, not by text
     assert m.fitted
 
 

@@ -17,6 +17,9 @@ from mcap.reader import make_reader
 from logloc import fleet, pipeline
 from logloc.cli import main
 from logloc.distributed import LocalExecutor
+from logloc.fleet.manifest import locked
+from logloc.stages import localize as stage_localize
+from logloc.stages import parts as stage_parts
 from tests.logfactory import FrameSpec, LogSpec, line_poses, simple_spec, smooth_image, write_log
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +70,7 @@ def test_fleet_map_equals_build_map_message_for_message(tmp_path: Path, logs: li
 def test_merge_in_rounds_keeps_the_order(tmp_path: Path, logs: list[Path], monkeypatch: pytest.MonkeyPatch) -> None:
     more = [*logs, write_log(tmp_path / "logs", "ros2-mcap", traversal(1, shift_s=0.02), name="t3"),
             write_log(tmp_path / "logs", "foxglove-mcap", traversal(0, shift_s=0.03), name="t4")]
-    monkeypatch.setattr(fleet, "MAX_OPEN_PARTS", 2)  # 5 parts: merged 2 + 2 + 1, then again
+    monkeypatch.setattr(stage_parts, "MAX_OPEN_PARTS", 2)  # 5 parts: merged 2 + 2 + 1, then again
     pipeline.build_map(more, tmp_path / "ref.mcap", method="thumbnail")
     fleet.build_map(more, tmp_path / "fleet.mcap", method="thumbnail")
     assert dump_mcap(tmp_path / "fleet.mcap") == dump_mcap(tmp_path / "ref.mcap")
@@ -212,7 +215,7 @@ def test_sigkill_mid_run_then_resume_gives_identical_outputs(tmp_path: Path) -> 
 
 def test_run_folder_is_locked(tmp_path: Path, logs: list[Path]) -> None:
     rd = tmp_path / "rd"
-    with fleet._locked(rd), pytest.raises(fleet.FleetError, match="another fleet run"):
+    with locked(rd), pytest.raises(fleet.FleetError, match="another fleet run"):
         fleet.build_map(logs, tmp_path / "m.mcap", method="thumbnail", run_dir=rd)
 
 
@@ -331,15 +334,14 @@ def test_localize_workers_load_the_map_once(tmp_path: Path, long_logs: list[Path
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     pipeline.build_map(long_logs[:1], tmp_path / "map.mcap", method="thumbnail")
     loads: list[str] = []
-    real = fleet.load_map
+    real = stage_localize.load_map
 
     def counting(path: str | Path) -> Any:
         loads.append(str(path))
         return real(path)
 
-    monkeypatch.setattr(fleet, "load_map", counting)
-    monkeypatch.setattr(pipeline, "load_map", counting)
+    monkeypatch.setattr(stage_localize, "load_map", counting)
     s = fleet.localize(long_logs, tmp_path / "map.mcap", tmp_path / "l.mcap", tmp_path / "p.txt",
                        segment_s=0.7, executor=LocalExecutor())
     assert len(s.jobs) == 11
-    assert len(loads) == 2  # checked once up front, loaded once by the one worker
+    assert len(loads) == 1  # loaded once up front; the in-process worker uses that one

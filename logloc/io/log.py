@@ -121,6 +121,7 @@ class CameraStats:
     subsampled_out: int = 0
     without_pose: int = 0
     pose_source: str = ""
+    world_frame: str = ""  # the frame the poses are in (a pose topic's header frame, --world-frame)
     # damaged images skipped, by reason (logloc.io.images.DAMAGE_*, "message")
     damaged: dict[str, int] = field(default_factory=dict)
 
@@ -496,6 +497,7 @@ class Log:
         with_labels: bool = False,
         decode: bool = True,
         strict: bool = False,
+        pose_passes: PosePasses | None = None,
     ) -> FrameStream:
         """Decoded frames of the chosen cameras in log-time order, as a ``FrameStream``
         whose ``stats`` count what the pass kept, skipped and could not use.
@@ -506,14 +508,16 @@ class Log:
         cannot be decoded (garbage, empty or cut-off bytes, a raw size that disagrees with
         its data, a decoder warning of damaged data) is skipped and counted per camera and
         reason; ``strict`` raises instead. ``decode=False`` gives frames with an empty image
-        (for pose-only passes).
+        (for pose-only passes). ``pose_passes`` keeps the pose pass for a later call on the
+        same log (``PosePasses``).
         """
         cams = self.select_cameras(cameras)
         stats = FrameStats()
-        resolver = _resolver(self, cams, poses) if poses.enabled else None
+        resolver = (pose_passes or PosePasses()).resolver(self, cams, poses) if poses.enabled else None
         if resolver is not None:
             for c in cams:
                 stats.cameras[c.name].pose_source = resolver.describe(c)
+                stats.cameras[c.name].world_frame = resolver.world_frame(c)
         return FrameStream(stats, self._frames(cams, select, resolver, stats, with_labels, decode, strict))
 
     def _frames(
@@ -748,16 +752,26 @@ def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
     )
 
 
-# The last pose pass, kept for the next frames() call on the same unchanged files, cameras and
-# PoseSpec: the time segments of one long log (fleet jobs on one worker, one after another)
-# then read its poses once, not once per segment. One entry, dropped before another is
-# built, so memory stays that of one log's poses.
-_resolver_cache: dict[tuple[Any, ...], _PoseResolver] = {}
-
-
 def log_files(path: Path) -> list[Path]:
     """The files a log consists of: itself, or every file of a folder (rosbag2), sorted."""
     return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+
+
+def file_stats(path: Path) -> dict[str, int]:
+    """Size and mtime of a log (every file of a rosbag2 folder): cheap change detection.
+
+    Raises:
+        LogReadError: the log cannot be stat'ed.
+    """
+    try:
+        files = log_files(path)
+        return {
+            "size": sum(p.stat().st_size for p in files),
+            "mtime_ns": max((p.stat().st_mtime_ns for p in files), default=0),
+            "files": len(files),
+        }
+    except OSError as err:
+        raise LogReadError(f"{path}: cannot stat: {err.strerror or err}", path=path) from err
 
 
 def content_fingerprint(path: Path) -> str:
@@ -795,16 +809,26 @@ def _file_stamps(paths: Sequence[str | Path]) -> tuple[tuple[str, int, int], ...
     return tuple(out)
 
 
-def _resolver(log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
-    files = _file_stamps(log_.paths)
-    if not files:
-        return _PoseResolver(log_, cams, spec)
-    key = (files, tuple((c.name, c.namespace, c.topic) for c in cams), spec)
-    hit = _resolver_cache.get(key)
-    if hit is None:
-        _resolver_cache.clear()
-        hit = _resolver_cache[key] = _PoseResolver(log_, cams, spec)
-    return hit
+class PosePasses:
+    """The last pose pass, kept for the next ``frames()`` call on the same unchanged files,
+    cameras and PoseSpec: the time segments of one long log (fleet jobs on one worker, one
+    after another) then read its poses once, not once per segment. One entry, dropped
+    before another is built, so memory stays that of one log's poses. A worker's
+    ``logloc.stages.RunContext`` holds one; ``frames()`` without one reads poses afresh."""
+
+    def __init__(self) -> None:
+        self._key: tuple[Any, ...] | None = None
+        self._resolver: _PoseResolver | None = None
+
+    def resolver(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
+        files = _file_stamps(log_.paths)
+        if not files:
+            return _PoseResolver(log_, cams, spec)
+        key = (files, tuple((c.name, c.namespace, c.topic) for c in cams), spec)
+        if self._key != key or self._resolver is None:
+            self._key, self._resolver = None, None  # drop the old pass before building the next
+            self._resolver, self._key = _PoseResolver(log_, cams, spec), key
+        return self._resolver
 
 
 class _PoseResolver:
@@ -890,6 +914,17 @@ class _PoseResolver:
         if spec.world_frame is not None and not self.tf.has_frame(spec.world_frame):
             raise PoseError(f"{log_.name}: world frame '{spec.world_frame}' is not in the TF tree",
                             path=log_.path, kind=KIND_NOT_FOUND)
+
+    def world_frame(self, cam: CameraStream) -> str:
+        """The frame a camera's poses are in: its pose topic's header frame, the given world
+        frame, else the root of the TF tree when it has one root ("" when unknown)."""
+        t = self.topic_for.get(cam.name)
+        if t:
+            return self.world_frame_of_topic.get(t, "").lstrip("/")
+        if self.spec.world_frame:
+            return self.spec.world_frame.lstrip("/")
+        roots = {f for f in self.tf.frames() if self.tf.parent(f) is None}
+        return next(iter(roots)).lstrip("/") if len(roots) == 1 else ""
 
     def describe(self, cam: CameraStream) -> str:
         t = self.topic_for.get(cam.name)

@@ -64,7 +64,7 @@ def augment_image(image: NDArray[np.uint8], rng: np.random.Generator,
     if cfg.contrast or cfg.brightness:
         c = 1.0 + rng.uniform(-cfg.contrast, cfg.contrast)
         b = rng.uniform(-cfg.brightness, cfg.brightness)
-        x = (x - 0.5) * c + 0.5 + b
+        x = ((x - 0.5) * c + 0.5 + b).astype(np.float32)
     if cfg.p_haze and rng.random() < cfg.p_haze:
         a = rng.uniform(0.15, 0.55)
         x = (1 - a) * x + a * rng.uniform(0.6, 0.95)

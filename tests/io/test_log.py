@@ -114,17 +114,17 @@ def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypa
             super().__init__(*a)
 
     monkeypatch.setattr(log_module, "_PoseResolver", Counting)
-    monkeypatch.setattr(log_module, "_resolver_cache", {})
+    passes = log_module.PosePasses()  # a worker's, kept across its jobs (logloc.stages.RunContext)
     spec = simple_spec(6)
     path = write_log(tmp_path, fmt, spec)
     stamps = [f.stamp_ns for f in spec.frames]
     with open_log(path) as lg:
-        a = [f.world_from_camera for f in lg.frames(None, FrameFilter(end_ns=stamps[3]))]
+        a = [f.world_from_camera for f in lg.frames(None, FrameFilter(end_ns=stamps[3]), pose_passes=passes)]
     with open_log(path) as lg:  # the next segment of the same log: no second pose pass
-        b = [f.world_from_camera for f in lg.frames(None, FrameFilter(start_ns=stamps[3]))]
+        b = [f.world_from_camera for f in lg.frames(None, FrameFilter(start_ns=stamps[3]), pose_passes=passes)]
     assert len(built) == 1 and all(p is not None for p in a + b)
     with open_log(path) as lg:  # another PoseSpec is another pass
-        list(lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8)))
+        list(lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8), pose_passes=passes))
     assert len(built) == 2
     # The same path rewritten with other poses: its new poses, never the cached ones.
     moved = replace(spec, frames=[replace(f, world_from_camera=Pose(f.world_from_camera.q_wxyz,
@@ -136,8 +136,11 @@ def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypa
         shutil.rmtree(path)
     assert write_log(tmp_path, fmt, moved) == path
     with open_log(path) as lg:
-        c = [f.world_from_camera for f in lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8))]
+        c = [f.world_from_camera for f in lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8), pose_passes=passes)]
     assert len(built) == 3
+    with open_log(path) as lg:  # without a PosePasses, every pass reads the poses afresh
+        list(lg.frames(poses=PoseSpec(max_gap_ns=7 * 10**8)))
+    assert len(built) == 4
     assert all(np.allclose(n.t_xyz, o.t_xyz + 100.0) for n, o in zip(c, a + b, strict=True))
 
 

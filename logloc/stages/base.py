@@ -1,0 +1,174 @@
+"""The shape every stage has, and the single-process driver.
+
+A stage (describe, build-map, localize, segment) is a ``Stage`` subclass built from its
+frozen config dataclass:
+
+- ``check(inputs, outputs)``: refuse bad arguments before any work;
+- ``prepare(inputs, cache)``: the whole-input step before the per-log work (a DenseVLAD
+  fit over all logs, the map's method check); returns the payload every worker gets once;
+- ``run(ctx, inputs, window, part)``: the work over some logs, or one time window of one,
+  into part files (``Files``); returns a JSON-able record of counts;
+- ``merge(payload, parts, outputs, ...)``: the parts into the stage's outputs, written
+  beside the stage's own output format, with room for a whole-output step (build-map
+  triangulates the whole map there).
+
+``run_once`` is the single-process pipeline: run once over all the inputs, then merge;
+``logloc.fleet`` plans jobs (one per log or time segment), keeps a manifest and runs them on
+an Executor, then calls the same merge. Per-worker caches live in the ``RunContext``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import tempfile
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Generic, TypeVar
+
+from logloc.io.atomic import check_output
+from logloc.io.log import PosePasses
+from logloc.stages.common import ProgressFn, no_progress
+
+C = TypeVar("C")
+
+
+@dataclass(frozen=True)
+class Window:
+    """Which images of the inputs a run covers: log time in [start_ns, end_ns) (None:
+    unbounded). ``several``: the window is one of several time segments of a log, so it
+    may hold no image at all (the log as a whole is judged when the fleet run ends)."""
+
+    start_ns: int | None = None
+    end_ns: int | None = None
+    several: bool = False
+
+    def __post_init__(self) -> None:
+        if self.start_ns is not None and self.end_ns is not None and self.end_ns <= self.start_ns:
+            from logloc.errors import UsageError
+
+            raise UsageError(f"empty time window: end {self.end_ns} ns is not after start {self.start_ns} ns")
+
+
+WHOLE = Window()
+
+
+@dataclass(frozen=True)
+class Files:
+    """A stage's files: its MCAP, and for localize the pose file(s). The same shape for a
+    run's part and for the final outputs."""
+
+    mcap: Path
+    poses: Path | None = None
+    retrieval_poses: Path | None = None
+
+    def all(self) -> list[Path]:
+        return [p for p in (self.mcap, self.poses, self.retrieval_poses) if p is not None]
+
+
+@dataclass
+class RunContext:
+    """What a worker sets up once and keeps for all its jobs: the stage's payload (the
+    descriptor method's state, ...), objects built from it (``cache``), the maps it loaded,
+    the last pose pass (the time segments of one log read its poses once), and the notes
+    said once per run (not once per job)."""
+
+    payload: Any = None
+    progress: ProgressFn = no_progress  # images done, images expected (single-process runs)
+    cache: dict[str, Any] = field(default_factory=dict)
+    pose_passes: PosePasses = field(default_factory=PosePasses)
+    said: set[Any] = field(default_factory=set)
+
+    def once(self, key: str, build: Callable[[], Any]) -> Any:
+        """``build()``, made on first use and kept (a model, a map, a search index)."""
+        if key not in self.cache:
+            self.cache[key] = build()
+        return self.cache[key]
+
+    def say_once(self, key: Any) -> bool:
+        """True the first time ``key`` is asked about in this context."""
+        if key in self.said:
+            return False
+        self.said.add(key)
+        return True
+
+
+class Stage(ABC, Generic[C]):
+    """One stage of logloc, built from its config (see the module docstring)."""
+
+    name: ClassVar[str]
+    # What a log whose every time segment was empty fails with (None: empty is fine).
+    empty_log_error: ClassVar[str | None] = None
+    # The parts' file kinds (a localize part also has pose files).
+    part_suffixes: ClassVar[tuple[str, ...]] = (".mcap",)
+
+    def __init__(self, config: C) -> None:
+        self.config = config
+
+    def check(self, inputs: Sequence[Path], outputs: Files) -> None:
+        """Refuse bad arguments and unwritable outputs before any work (default: outputs)."""
+        from logloc.stages.common import check_outputs
+
+        check_outputs(inputs, *outputs.all())
+
+    def prepare(self, inputs: Sequence[Path], cache: Path | None = None, resume: bool = False) -> Any:
+        """The whole-input step before the runs; its result is every worker's payload.
+        ``cache`` is a folder where a fleet run may keep it for ``resume``."""
+        return None
+
+    def fleet_config(self, payload: Any) -> dict[str, Any]:
+        """The config as the fleet manifest records it, with what ``prepare`` made of it (a
+        change redoes every job)."""
+        return {}
+
+    def for_workers(self) -> Stage[C]:
+        """This stage as it travels to fleet workers (a describe or build-map run sends the
+        method as state bytes in the payload, not as an object in every job)."""
+        return self
+
+    def part(self, folder: Path, stem: str) -> Files:
+        """The part files of a run named ``stem`` in ``folder``."""
+        return Files(folder / f"{stem}.mcap")
+
+    @abstractmethod
+    def run(self, ctx: RunContext, inputs: Sequence[Path], window: Window, part: Files) -> dict[str, Any]:
+        """The work over ``inputs`` (merged by log time) within ``window``, into ``part``;
+        returns counts (JSON-able; ``count``: the images worked on)."""
+
+    @abstractmethod
+    def merge(self, payload: Any, parts: Sequence[tuple[Files, dict[str, Any]]], outputs: Files, *,
+              scratch: Path, move: bool = False) -> Any:
+        """The parts, in input order, into ``outputs``; returns the stage's summary.
+        ``move``: the parts are temporary and may be moved onto the outputs."""
+
+
+def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
+             progress: ProgressFn = no_progress) -> Any:
+    """The single-process pipeline: check, prepare, run once over all inputs, merge.
+
+    The part files go to a hidden temporary folder beside the output, removed afterwards
+    (on success the parts are moved or merged into the outputs; on failure nothing is left).
+    """
+    paths = [Path(p) for p in inputs]
+    stage.check(paths, outputs)
+    payload = stage.prepare(paths)
+    ctx = RunContext(payload, progress)
+    out = check_output(outputs.mcap)
+    folder = out.parent
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name[:180]}.", suffix=".run", dir=folder))
+    try:
+        part = stage.part(tmp, "part")
+        info = stage.run(ctx, paths, WHOLE, part)
+        return stage.merge(payload, [(part, info)], outputs, scratch=tmp / "scratch", move=True)
+    except BaseException:
+        if created:
+            shutil.rmtree(tmp, ignore_errors=True)
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
