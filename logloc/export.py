@@ -24,6 +24,7 @@ from typing import Any
 from logloc.errors import MapError, UsageError
 from logloc.io.atomic import atomic_folder
 from logloc.mapdb import load_map
+from logloc.types import QueryKey
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +107,7 @@ def export_colmap(map_path: str | Path, out_dir: str | Path) -> ExportSummary:
         for i in range(len(cam)):
             camera_from_world = cam.world_from_camera(i).inverse()
             values = [*camera_from_world.q_wxyz, *camera_from_world.t_xyz]
-            image_name = f"{name}/{int(cam.stamps_ns[i]) // 1000}.jpg"
+            image_name = QueryKey.of(name, int(cam.stamps_ns[i])).name
             images.append(" ".join([str(len(images) // 2 + 1), *map(_num, values), str(cam_id), image_name]))
             images.append("")  # no 2-D points
     n_images = len(images) // 2

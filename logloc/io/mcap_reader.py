@@ -727,8 +727,11 @@ class McapLog:
 
 
 def _describe(err: BaseException) -> str:
+    """The reader's error as a phrase; a CRC failure (by its type, not its text) says so."""
+    from mcap.stream_reader import CRCValidationError
+
     text = str(err) or type(err).__name__
-    if "crc" in text.lower():
+    if isinstance(err, CRCValidationError):
         return f"a chunk fails its CRC ({text})"
     return text
 

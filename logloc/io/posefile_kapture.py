@@ -27,7 +27,7 @@ import numpy as np
 
 from logloc.errors import LoglocError, UsageError
 from logloc.io.atomic import atomic_folder
-from logloc.types import CameraInfo, Pose
+from logloc.types import CameraInfo, Pose, QueryKey
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +174,7 @@ def read_kapture(path: str | os.PathLike[str]) -> list[tuple[str, int, Pose]]:
         poses[(stamp, f[1])] = camera_from_world.inverse()
     recs = root / RECORDS_CAMERA
     if not recs.is_file():
-        return [(f"{dev}/{stamp // 1000}.jpg", stamp, p) for (stamp, dev), p in poses.items()]
+        return [(QueryKey.of(dev, stamp).name, stamp, p) for (stamp, dev), p in poses.items()]
     out = []
     for n, f in _rows(recs):
         if len(f) != 3:
