@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import logging
-import math
-from collections import Counter, defaultdict
+from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,19 +20,31 @@ from logloc.errors import (
     ImageDecodeError,
     LoglocError,
     LogReadError,
-    PoseError,
     UsageError,
 )
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
+from logloc.io.files import content_fingerprint, file_stats, log_files
+from logloc.io.frames import (
+    ALL_FRAMES,
+    AUTO_POSES,
+    DEFAULT_MAX_GAP_NS,
+    NO_POSES,
+    CameraStats,
+    CameraStream,
+    FrameFilter,
+    FrameStats,
+    FrameStream,
+    PoseSpec,
+)
+from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
 from logloc.io.topics import aux_role, camera_name, camera_namespace
-from logloc.types import CameraInfo, ImageFrame, Pose
+from logloc.types import CameraInfo, ImageFrame
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MAX_GAP_NS = 1_000_000_000
 _BAG_MAGIC = b"#ROSBAG V2.0"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -45,141 +54,6 @@ _LABEL_WAIT_NS = 2_000_000_000
 # Images looked at for a camera's size before giving up (a damaged first image is skipped).
 _PROBE_TRIES = 20
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
-
-
-@dataclass(frozen=True)
-class CameraStream:
-    """A camera found in a log: an image topic and what belongs to it."""
-
-    name: str
-    namespace: str
-    topic: str
-    type: str  # canonical type of the image topic
-    count: int
-    camera_info_topic: str | None = None
-    labels_topic: str | None = None
-    depth_topic: str | None = None
-    width: int | None = None
-    height: int | None = None
-
-
-@dataclass(frozen=True)
-class PoseSpec:
-    """Where frame poses come from.
-
-    ``topic``: a pose topic (PoseStamped, PoseWithCovarianceStamped, Odometry, PoseInFrame,
-    FrameTransform). ``world_frame``: chain /tf + /tf_static from this frame to each image's
-    frame_id. Neither: pick automatically (a pose topic in the camera's namespace, else the
-    TF tree from its root, else the log's only pose topic). ``max_gap_ns`` bounds the time
-    between the two pose samples an image stamp is interpolated between.
-    """
-
-    topic: str | None = None
-    world_frame: str | None = None
-    max_gap_ns: int = DEFAULT_MAX_GAP_NS
-    enabled: bool = True
-
-
-NO_POSES = PoseSpec(enabled=False)
-
-
-@dataclass(frozen=True)
-class FrameFilter:
-    """Which frames of the chosen cameras a ``frames()`` pass gives out.
-
-    ``start_ns``/``end_ns``: images of log time in [start_ns, end_ns) (poses still come
-    from the whole log). ``every_n``: every n-th image of each camera. ``min_interval_ns``
-    and ``min_distance_m``: skip an image closer in time / position to the last one kept.
-    ``require_pose``: drop images without a pose (they are still counted).
-    """
-
-    start_ns: int | None = None
-    end_ns: int | None = None
-    every_n: int = 1
-    min_interval_ns: int = 0
-    min_distance_m: float = 0.0
-    require_pose: bool = False
-
-    def __post_init__(self) -> None:
-        if isinstance(self.every_n, bool) or int(self.every_n) != self.every_n or self.every_n < 1:
-            raise UsageError(f"--every-n must be a whole number >= 1, got {self.every_n}")
-        if not math.isfinite(self.min_distance_m) or self.min_distance_m < 0:
-            raise UsageError(f"--min-distance must be a finite distance >= 0 m, got {self.min_distance_m}")
-        if self.min_interval_ns < 0:
-            raise UsageError(f"minimum interval must be >= 0 ns, got {self.min_interval_ns}")
-        if self.start_ns is not None and self.end_ns is not None and self.end_ns <= self.start_ns:
-            raise UsageError(f"empty time window: end {self.end_ns} ns is not after start {self.start_ns} ns")
-
-
-ALL_FRAMES = FrameFilter()
-
-
-@dataclass
-class CameraStats:
-    messages: int = 0
-    yielded: int = 0
-    subsampled_out: int = 0
-    without_pose: int = 0
-    pose_source: str = ""
-    world_frame: str = ""  # the frame the poses are in (a pose topic's header frame, --world-frame)
-    # damaged images skipped, by reason (logloc.io.images.DAMAGE_*, "message")
-    damaged: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def damaged_total(self) -> int:
-        return sum(self.damaged.values())
-
-
-@dataclass
-class FrameStats:
-    """Counts from one frames() pass, per camera name."""
-
-    cameras: dict[str, CameraStats] = field(default_factory=lambda: defaultdict(CameraStats))
-
-    @property
-    def without_pose(self) -> int:
-        return sum(c.without_pose for c in self.cameras.values())
-
-    @property
-    def yielded(self) -> int:
-        return sum(c.yielded for c in self.cameras.values())
-
-    @property
-    def damaged(self) -> int:
-        return sum(c.damaged_total for c in self.cameras.values())
-
-    def damaged_by_camera(self) -> dict[str, dict[str, int]]:
-        """{camera: {reason: count}} of the cameras that had damaged images."""
-        return {n: dict(sorted(c.damaged.items())) for n, c in sorted(self.cameras.items()) if c.damaged}
-
-    def summary(self) -> str:
-        parts = []
-        for name, c in sorted(self.cameras.items()):
-            s = f"{name}: {c.yielded} frames"
-            if c.without_pose:
-                s += f", {c.without_pose} without pose"
-            if c.subsampled_out:
-                s += f", {c.subsampled_out} skipped by subsampling"
-            if c.damaged:
-                s += f", {c.damaged_total} damaged skipped (" + ", ".join(
-                    f"{k}: {v}" for k, v in sorted(c.damaged.items())) + ")"
-            parts.append(s)
-        return "; ".join(parts) if parts else "no frames"
-
-
-class FrameStream:
-    """The frames of one ``Log.frames()`` pass; ``stats`` fills in as they are read and is
-    complete once the stream is exhausted."""
-
-    def __init__(self, stats: FrameStats, frames: Iterator[ImageFrame]) -> None:
-        self.stats = stats
-        self._frames = frames
-
-    def __iter__(self) -> Iterator[ImageFrame]:
-        return self._frames
-
-    def __next__(self) -> ImageFrame:
-        return next(self._frames)
 
 
 def _sniff(path: Path) -> bytes:
@@ -493,7 +367,7 @@ class Log:
         cameras: Iterable[str] | None = None,
         select: FrameFilter = ALL_FRAMES,
         *,
-        poses: PoseSpec = PoseSpec(),
+        poses: PoseSpec = AUTO_POSES,
         with_labels: bool = False,
         decode: bool = True,
         strict: bool = False,
@@ -752,219 +626,8 @@ def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
     )
 
 
-def log_files(path: Path) -> list[Path]:
-    """The files a log consists of: itself, or every file of a folder (rosbag2), sorted."""
-    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-
-
-def file_stats(path: Path) -> dict[str, int]:
-    """Size and mtime of a log (every file of a rosbag2 folder): cheap change detection.
-
-    Raises:
-        LogReadError: the log cannot be stat'ed.
-    """
-    try:
-        files = log_files(path)
-        return {
-            "size": sum(p.stat().st_size for p in files),
-            "mtime_ns": max((p.stat().st_mtime_ns for p in files), default=0),
-            "files": len(files),
-        }
-    except OSError as err:
-        raise LogReadError(f"{path}: cannot stat: {err.strerror or err}", path=path) from err
-
-
-def content_fingerprint(path: Path) -> str:
-    """A digest that changes when a log's content does, cheap where the format allows.
-
-    An indexed MCAP file: its data section CRC (from the data end record) or else every
-    chunk's CRC, plus its summary section, read in a few small reads. Otherwise (ROS 1
-    bags, rosbag2 sqlite3, MCAP files without CRCs): the sha256 of every byte. Used to
-    tell a log rewritten with its size and mtime kept from the one a part was made from.
-    """
-    from logloc.io.mcap_reader import mcap_fingerprint
-
-    h = hashlib.sha256()
-    for f in log_files(path):
-        fast = mcap_fingerprint(f) if f.suffix == ".mcap" else None
-        if fast is not None:
-            h.update(b"mcap-crc:" + fast)
-            continue
-        with f.open("rb") as stream:
-            while block := stream.read(1 << 20):
-                h.update(block)
-    return h.hexdigest()
-
-
-def _file_stamps(paths: Sequence[str | Path]) -> tuple[tuple[str, int, int], ...] | None:
-    """(path, size, mtime) of every file of the logs (a rosbag2 folder: each of its files)."""
-    out: list[tuple[str, int, int]] = []
-    try:
-        for p in map(Path, paths):
-            for f in log_files(p):
-                st = f.stat()
-                out.append((str(f.resolve()), st.st_size, st.st_mtime_ns))
-    except OSError:
-        return None
-    return tuple(out)
-
-
-class PosePasses:
-    """The last pose pass, kept for the next ``frames()`` call on the same unchanged files,
-    cameras and PoseSpec: the time segments of one long log (fleet jobs on one worker, one
-    after another) then read its poses once, not once per segment. One entry, dropped
-    before another is built, so memory stays that of one log's poses. A worker's
-    ``logloc.stages.RunContext`` holds one; ``frames()`` without one reads poses afresh."""
-
-    def __init__(self) -> None:
-        self._key: tuple[Any, ...] | None = None
-        self._resolver: _PoseResolver | None = None
-
-    def resolver(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> _PoseResolver:
-        files = _file_stamps(log_.paths)
-        if not files:
-            return _PoseResolver(log_, cams, spec)
-        key = (files, tuple((c.name, c.namespace, c.topic) for c in cams), spec)
-        if self._key != key or self._resolver is None:
-            self._key, self._resolver = None, None  # drop the old pass before building the next
-            self._resolver, self._key = _PoseResolver(log_, cams, spec), key
-        return self._resolver
-
-
-class _PoseResolver:
-    """Gives each image its world_from_camera pose from the source the PoseSpec picks."""
-
-    def __init__(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> None:
-        from logloc.io.poses import (
-            PoseSample,
-            PoseTrack,
-            TfBuffer,
-            is_static_tf_topic,
-            pose_samples,
-        )
-
-        self.spec = spec
-        self.log_name = log_.name
-        self._warned: set[str] = set()
-        sources = {s.topic: s for s in log_.pose_sources()}
-        pose_topics = [t for t, s in sources.items() if s.type_name in _msg.POSE_TYPES]
-        tf_topics = [t for t, s in sources.items() if s.type_name in _msg.TF_TYPES]
-        if spec.topic is not None and spec.topic not in sources:
-            choices = ", ".join(sorted(sources)) or "none"
-            raise PoseError(f"{log_.name}: no pose topic '{spec.topic}'; pose sources: {choices}", path=log_.path,
-                            kind=KIND_NOT_FOUND)
-
-        # Per camera: which pose topic (if any) to use.
-        self.topic_for: dict[str, str | None] = {}
-        for c in cams:
-            chosen: str | None = None
-            if spec.topic is not None:
-                chosen = spec.topic
-            elif spec.world_frame is None:
-                local = [t for t in pose_topics if t.startswith(c.namespace.rstrip("/") + "/")]
-                if local:
-                    chosen = sorted(local)[0]
-                elif not tf_topics and len(pose_topics) == 1:
-                    chosen = pose_topics[0]
-            self.topic_for[c.name] = chosen
-        wanted_pose_topics = {t for t in self.topic_for.values() if t}
-        # With a world frame or no pose topic, TF is needed; with a pose topic whose body
-        # frame is not the camera frame, TF links the two.
-        read = sorted(wanted_pose_topics | set(tf_topics))
-        self.tracks: dict[str, PoseTrack] = {t: PoseTrack() for t in wanted_pose_topics}
-        self.body_frame: dict[str, str] = {}
-        self.world_frame_of_topic: dict[str, str] = {}
-        self.tf = TfBuffer()
-        edges: dict[tuple[str, str], list[tuple[bool, PoseSample]]] = defaultdict(list)
-        # Unusable samples (zero or non-finite quaternions, messages that do not decode) are
-        # counted per file and topic and reported in one line each, not one per sample.
-        dropped: dict[tuple[str, str], Counter[str]] = defaultdict(Counter)
-        undecodable: Counter[tuple[str, str]] = Counter()
-        for raw in log_._merged(read):
-            static = is_static_tf_topic(raw.topic)
-            is_tf = raw.topic in tf_topics and raw.topic not in wanted_pose_topics
-            try:
-                msg = raw.decoded
-            except LogReadError as err:
-                if not undecodable[(raw.source, raw.topic)]:
-                    log.debug("%s", err)
-                undecodable[(raw.source, raw.topic)] += 1
-                continue
-            for sample in pose_samples(raw.canonical_type, msg, dropped[(raw.source, raw.topic)]):
-                if is_tf:
-                    edges[(sample.parent_frame, sample.child_frame)].append((static, sample))
-                else:
-                    self.tracks[raw.topic].add(sample.stamp_ns, sample.parent_from_child)
-                    if sample.child_frame:
-                        self.body_frame.setdefault(raw.topic, sample.child_frame)
-                    if sample.parent_frame:
-                        self.world_frame_of_topic.setdefault(raw.topic, sample.parent_frame)
-        for (source, topic), counts in sorted(dropped.items()):
-            if counts:
-                log.warning("%s: topic %s: %d pose samples dropped (zero or non-finite values; %s)",
-                            source, topic, sum(counts.values()),
-                            ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())))
-        for (source, topic), n in sorted(undecodable.items()):
-            log.warning("%s: topic %s: %d pose messages do not decode; skipped", source, topic, n)
-        for samples in edges.values():
-            # Foxglove logs have no /tf_static: an edge sent once is taken as static.
-            single = len(samples) == 1
-            for static, sample in samples:
-                self.tf.add(sample, static=static or single)
-        if spec.world_frame is not None and not self.tf.has_frame(spec.world_frame):
-            raise PoseError(f"{log_.name}: world frame '{spec.world_frame}' is not in the TF tree",
-                            path=log_.path, kind=KIND_NOT_FOUND)
-
-    def world_frame(self, cam: CameraStream) -> str:
-        """The frame a camera's poses are in: its pose topic's header frame, the given world
-        frame, else the root of the TF tree when it has one root ("" when unknown)."""
-        t = self.topic_for.get(cam.name)
-        if t:
-            return self.world_frame_of_topic.get(t, "").lstrip("/")
-        if self.spec.world_frame:
-            return self.spec.world_frame.lstrip("/")
-        roots = {f for f in self.tf.frames() if self.tf.parent(f) is None}
-        return next(iter(roots)).lstrip("/") if len(roots) == 1 else ""
-
-    def describe(self, cam: CameraStream) -> str:
-        t = self.topic_for.get(cam.name)
-        if t:
-            return f"pose topic {t}"
-        if self.spec.world_frame:
-            return f"tf from {self.spec.world_frame}"
-        if self.tf.frames():
-            return "tf from the root of the image frame's tree"
-        return "none"
-
-    def pose(self, cam: CameraStream, frame_id: str, stamp_ns: int) -> Pose | None:
-        gap = self.spec.max_gap_ns
-        topic = self.topic_for.get(cam.name)
-        fid = frame_id.lstrip("/")
-        if topic is not None:
-            world_from_body = self.tracks[topic].interpolate(stamp_ns, gap)
-            if world_from_body is None:
-                return None
-            body = self.body_frame.get(topic, "").lstrip("/")
-            if not body or not fid or body == fid:
-                return world_from_body
-            body_from_camera = self.tf.lookup(body, fid, stamp_ns, gap)
-            if body_from_camera is None:
-                if topic not in self._warned:
-                    self._warned.add(topic)
-                    log.warning(
-                        "%s: no transform from %s (pose of %s) to image frame %s; "
-                        "using the body pose as the camera pose",
-                        self.log_name, body, topic, fid,
-                    )
-                return world_from_body
-            return world_from_body @ body_from_camera
-        if not fid:
-            return None
-        world = self.spec.world_frame
-        if world is None:
-            if not self.tf.has_frame(fid):
-                return None
-            world = fid
-            while (parent := self.tf.parent(world)) is not None:
-                world = parent
-        return self.tf.lookup(world.lstrip("/"), fid, stamp_ns, gap)
+__all__ = [  # the readers' API, wherever its parts live
+    "ALL_FRAMES", "AUTO_POSES", "DEFAULT_MAX_GAP_NS", "NO_POSES", "CameraStats", "CameraStream", "FrameFilter",
+    "FrameStats", "FrameStream", "Log", "PosePasses", "PoseSpec", "camera_info_from_message", "content_fingerprint",
+    "file_stats", "log_files", "open_log",
+]

@@ -1,4 +1,9 @@
-"""MCAP backend: ROS 2 (cdr), ROS 1, Foxglove protobuf and JSON channels via mcap's readers."""
+"""MCAP backend: ROS 2 (cdr), ROS 1, Foxglove protobuf and JSON channels via mcap's readers.
+
+One cohesive thing, kept in one module past the 600-line guideline: the indexed read, the
+chunk-by-chunk recovery (a chunk failing its CRC skipped, a damaged summary falling back to a
+linear scan of the data section) and the CRC fingerprint share one view of the file's records.
+"""
 
 from __future__ import annotations
 

@@ -164,7 +164,9 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
         part = stage.part(tmp, "part")
         info = stage.run(ctx, paths, WHOLE, part)
         return stage.merge(payload, [(part, info)], outputs, scratch=tmp / "scratch", move=True)
-    except BaseException:
+    except BaseException as err:
+        if isinstance(err, OSError) and err.filename is not None and Path(str(err.filename)).is_relative_to(tmp):
+            err.filename = str(out)  # a full disk while writing a part: name the output the user gave
         if created:
             shutil.rmtree(tmp, ignore_errors=True)
             with contextlib.suppress(OSError):

@@ -57,6 +57,24 @@ def test_segmented_long_log_on_ray_equals_the_pipeline(ray_session: Any, tmp_pat
     assert dump_mcap(tmp_path / "ray.mcap") == dump_mcap(tmp_path / "ref.mcap")
 
 
+def test_segment_stage_on_ray_equals_the_pipeline(ray_session: Any, tmp_path: Path) -> None:
+    # segment is a stage like the others: its fleet run on Ray actors (the checkpoint goes to
+    # each actor by path) writes the single-process output message for message
+    import torch
+
+    from logloc.models.segmentation import PSPNet, Segmenter, preset
+    from logloc.synth import CLASSES, PALETTE
+
+    torch.manual_seed(0)
+    ckpt = Segmenter(PSPNet(preset("cpu", len(CLASSES))), CLASSES, PALETTE, (48, 32)).save(tmp_path / "tiny.pt")
+    logs = [write_log(tmp_path, "ros2-mcap", traversal(0, n=12), name="a"),
+            write_log(tmp_path, "ros1-bag", traversal(1), name="b")]
+    s = fleet.segment(logs, tmp_path / "ray.mcap", checkpoint=ckpt, threads=1, executor="ray", segment_s=0.5)
+    assert s.counts() == {"done": 5} and s.result.frames == {"cam0": 20}
+    pipeline.segment(logs, tmp_path / "ref.mcap", checkpoint=ckpt, threads=1)
+    assert dump_mcap(tmp_path / "ray.mcap")["messages"] == dump_mcap(tmp_path / "ref.mcap")["messages"]
+
+
 def test_ray_session_keeps_its_actors_across_maps(ray_session: Any) -> None:
     from logloc.distributed.ray_executor import RayExecutor
 

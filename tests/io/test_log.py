@@ -104,16 +104,17 @@ def test_pose_interpolated_between_samples_and_gap_bound(tmp_path: Path) -> None
 def test_pose_pass_is_reused_for_the_same_unchanged_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                         fmt: str) -> None:
     from logloc.io import log as log_module
+    from logloc.io import pose_pass
 
     built: list[str] = []
-    real = log_module._PoseResolver
+    real = pose_pass._PoseResolver
 
     class Counting(real):  # type: ignore[misc,valid-type]
         def __init__(self, *a: object) -> None:
             built.append("pass")
             super().__init__(*a)
 
-    monkeypatch.setattr(log_module, "_PoseResolver", Counting)
+    monkeypatch.setattr(pose_pass, "_PoseResolver", Counting)
     passes = log_module.PosePasses()  # a worker's, kept across its jobs (logloc.stages.RunContext)
     spec = simple_spec(6)
     path = write_log(tmp_path, fmt, spec)
