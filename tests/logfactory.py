@@ -192,11 +192,13 @@ def _write_mcap_ros(path: Path, spec: LogSpec, ros1: bool, chunk_size: int = 64 
         w.finish()
 
 
-def _write_rosbags(path: Path, spec: LogSpec, kind: str) -> Path:
+def _write_rosbags(path: Path, spec: LogSpec, kind: str, bag_chunk_bytes: int | None = None) -> Path:
     if kind == "ros1-bag":
         from rosbags.rosbag1 import Writer as Writer1
 
         ctx: Any = Writer1(path)
+        if bag_chunk_bytes is not None:  # the writer's own knob: a chunk closes past this size
+            ctx.chunk_threshold = bag_chunk_bytes
         ts, ros1 = TS1, True
     else:
         from rosbags.rosbag2 import StoragePlugin

@@ -28,6 +28,9 @@ OP_MSG_DATA = 0x02
 OP_BAG_HEADER = 0x03
 OP_CHUNK = 0x05
 OP_CONNECTION = 0x07
+# The bag header record is padded so that the first record after it starts here (the ROS
+# bag format's 4096-byte header): where its own lengths are damaged, reading resumes there.
+FIRST_RECORD_AT = len(MAGIC) + 4096
 # Largest record logloc reads (as for MCAP): a longer one is damage, not data.
 MAX_RECORD_BYTES = 1 << 30
 
@@ -64,10 +67,12 @@ def _records(buf: bytes | memoryview, start: int = 0) -> Iterator[tuple[dict[str
         pos = data_start + dlen
 
 
-def _file_records(f: Any) -> Iterator[tuple[dict[str, bytes], bytes]]:
-    """Top-level records read from a file one at a time; the record the cut falls in is
-    given with the data there is (its chunk may still hold whole messages)."""
+def _file_records(f: Any) -> Iterator[tuple[int, dict[str, bytes], bytes]]:
+    """(offset, header fields, data) of the top-level records, read from a file one at a
+    time; the record the cut falls in is given with the data there is (its chunk may still
+    hold whole messages)."""
     while True:
+        at = f.tell()
         raw = f.read(4)
         if len(raw) < 4:
             return
@@ -91,9 +96,23 @@ def _file_records(f: Any) -> Iterator[tuple[dict[str, bytes], bytes]]:
                         getattr(f, "name", "bag"), f.tell() - 4, dlen)
             return
         data = f.read(dlen)
-        yield header, data
+        yield at, header, data
         if len(data) < dlen:
             return
+
+
+def _past_bag_header(f: Any) -> None:
+    """Position ``f`` after the bag header record: past its own lengths when they read as a
+    bag header, else at FIRST_RECORD_AT (a damaged length must not cost every record)."""
+    f.seek(len(MAGIC))
+    try:
+        _, header, _ = next(_file_records(f))
+        if header.get("op", b"")[:1] == bytes([OP_BAG_HEADER]):
+            return
+    except (StopIteration, ValueError, struct.error):
+        pass
+    log.debug("%s: damaged bag header record; reading on from byte %d", getattr(f, "name", "bag"), FIRST_RECORD_AT)
+    f.seek(FIRST_RECORD_AT)
 
 
 @dataclass
@@ -127,7 +146,8 @@ class RecoveredBag:
                 raise LogReadError(f"{path}: not a ROS 1 bag (bad magic)")
         self._conns: dict[int, _Conn] = {}
         self._stats: dict[int, list[int]] = {}
-        self.damaged_chunks = 0
+        # offset -> (first, last log time kept, messages lost (unknown), why), as the MCAP reader's
+        self.damaged_chunks: dict[int, tuple[int | None, int | None, int | None, str]] = {}
         count = 0
         for t, cid, _raw in self._walk():
             count += 1
@@ -156,8 +176,8 @@ class RecoveredBag:
 
     def _walk_records(self) -> Iterator[tuple[int, int, bytes]]:
         with self.path.open("rb") as f:
-            f.seek(len(MAGIC))
-            for header, payload in _file_records(f):
+            _past_bag_header(f)
+            for at, header, payload in _file_records(f):
                 op = header.get("op", b"\x00")[:1]
                 if op == bytes([OP_CHUNK]):
                     kind = header.get("compression", b"none")
@@ -175,7 +195,10 @@ class RecoveredBag:
                         for h2, p2 in _records(inner):
                             got.extend(self._record(h2, p2))
                     except (ValueError, KeyError, struct.error, UnicodeDecodeError) as err:
-                        self.damaged_chunks += 1
+                        times = [t for t, _, _ in got]
+                        self.damaged_chunks[at] = (min(times, default=None), max(times, default=None), None,
+                                                   f"a damaged record inside the chunk; {len(got)} messages "
+                                                   "before it kept")
                         log.debug("%s: damaged record inside a chunk (%s); %d messages before it kept",
                                   self.path, err, len(got))
                     yield from got

@@ -138,15 +138,28 @@ def bag_truncations(folder: Path, n: int) -> Iterator[Outcome]:
 
 
 def bag_flips(folder: Path, n: int) -> Iterator[Outcome]:
-    """ROS 1 bags: no traceback (frames lost are not accounted: bags carry no CRCs)."""
-    src = write_log(folder, "ros1-bag", simple_spec(N_FRAMES), name="original")
+    """ROS 1 bags: no traceback, and no frame lost outside the chunk the byte fell in (bags
+    carry no CRCs, so a flip inside a chunk may cost any of that chunk's frames; a flip in
+    the header or the index may cost none). Chunks of ~8 kB, so the bag has several."""
+    src = logfactory._write_rosbags(folder / "original.bag", simple_spec(N_FRAMES), "ros1-bag", bag_chunk_bytes=8192)
     data = src.read_bytes()
+    from rosbags.rosbag1 import Reader
+
+    with Reader(src) as r:
+        infos = [(ci.pos, ci.start_time, ci.end_time) for ci in r.chunk_infos]
+    # a chunk runs to the next chunk, the last one to its index records (before the next chunk)
+    bounds = [(p, nxt) for (p, _, _), nxt in zip(infos, [*(q for q, _, _ in infos[1:]), len(data)], strict=True)]
+    stamps = {f.stamp_ns for f in simple_spec(N_FRAMES).frames}
     for at in _offsets(len(data), n, 13):
         bad = bytearray(data)
         bad[at] ^= 0xFF
         path = folder / "flip.bag"
         path.write_bytes(bytes(bad))
-        yield read_stamps(path, f"bag byte {at} flipped")
+        out = read_stamps(path, f"bag byte {at} flipped")
+        hit = [k for k, (lo, hi) in enumerate(bounds) if lo <= at < hi]
+        allowed = {s for s in stamps if hit and infos[hit[0]][1] <= s <= infos[hit[0]][2]}
+        out.lost_beyond = len((stamps - allowed) - set(out.got))
+        yield out
 
 
 def bad_frames(folder: Path) -> Iterator[Outcome]:
