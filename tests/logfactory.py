@@ -51,7 +51,8 @@ class LogSpec:
     raw_encoding: str = "rgb8"
     compressed_format: str = "jpeg"  # "jpeg" or "png"
     camera_info: bool = True
-    pose_topic: bool = True  # /<ns>/pose PoseStamped in frame "world"
+    pose_topic: bool = True  # /<ns>/pose PoseStamped in frame world_frame
+    world_frame: str = "world"  # the pose topic's and /tf's parent frame (ROS writers)
     tf: bool = False  # /tf world->base_link per frame, /tf_static base_link->cam0_optical
     base_from_camera: Pose = field(default_factory=Pose.identity)
     frame_id: str = "cam0_optical"
@@ -154,11 +155,11 @@ def ros_messages(spec: LogSpec, ros1: bool) -> list[tuple[str, str, int, Any]]:
         if pose is None:
             continue
         if spec.pose_topic:
-            msg = t["geometry_msgs/msg/PoseStamped"](header=_header(ts, ros1, s, "world"), pose=_pose_msg(ts, pose))
+            msg = t["geometry_msgs/msg/PoseStamped"](header=_header(ts, ros1, s, spec.world_frame), pose=_pose_msg(ts, pose))
             out.append((f"{ns}/pose", "geometry_msgs/msg/PoseStamped", s, msg))
         if spec.tf:
             world_from_base = pose @ spec.base_from_camera.inverse()
-            msg = t["tf2_msgs/msg/TFMessage"](transforms=[_transform(ts, ros1, s, "world", "base_link", world_from_base)])
+            msg = t["tf2_msgs/msg/TFMessage"](transforms=[_transform(ts, ros1, s, spec.world_frame, "base_link", world_from_base)])
             out.append(("/tf", "tf2_msgs/msg/TFMessage", s, msg))
     for s, pose in spec.odometry:
         msg = t["nav_msgs/msg/Odometry"](

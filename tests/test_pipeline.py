@@ -204,3 +204,31 @@ def test_tum_pose_file_evaluates_like_vl(tmp_path: Path, map_and_query: tuple[Pa
         row = table.filter(table["condition"] == "all").to_dicts()[0]
         shares.append((row["localized"], row["0.25m_2deg"]))
     assert shares == [(12, 1.0), (12, 1.0)]
+
+
+def test_map_world_frame_is_the_pose_sources_and_evaluate_warns_on_another(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import dataclasses
+    import json as json_
+
+    from mcap.reader import make_reader
+
+    from logloc.mapdb import load_map
+
+    maplog = write_log(tmp_path / "m", "ros2-mcap", dataclasses.replace(simple_spec(8), world_frame="map"))
+    query = write_log(tmp_path / "q", "ros1-bag", dataclasses.replace(simple_spec(8), world_frame="odom"))
+    mp = tmp_path / "map.mcap"
+    build_map([maplog], mp, method="thumbnail")
+    assert load_map(mp).cameras["cam0"].world_frame == "map"  # map_pose frame_id
+    with mp.open("rb") as f:
+        meta = next(m for m in make_reader(f).iter_metadata() if m.name == "logloc.map")
+    assert [c["world_frame"] for c in json_.loads(meta.metadata["cameras"])] == ["map"]
+    loc, poses = tmp_path / "loc.mcap", tmp_path / "poses.txt"
+    localize([query], mp, loc, poses)
+    with caplog.at_level("WARNING", logger="logloc"):
+        evaluate(poses, [query], localized=[loc])
+    assert "ground-truth poses are in frame odom, the localized poses in the map's frame map" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="logloc"):
+        evaluate(poses, [maplog], localized=[loc])
+    assert "two frames" not in caplog.text

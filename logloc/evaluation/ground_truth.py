@@ -67,13 +67,14 @@ def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], s
 
 def read_ground_truth(
     gt_logs: Sequence[str | Path], *, gt_topic: str | None = None, gt_world_frame: str | None = None,
-    regions: bool = False, name_by: str = "camera",
+    regions: bool = False, name_by: str = "camera", frames_seen: set[str] | None = None,
 ) -> list[GroundTruth]:
     """The posed images of the query logs, first log first; an image seen twice counts once.
 
     ``regions`` also names each image's region of the synthetic world (None for other logs).
     ``name_by="log"`` keys them ``<log id>/<camera>/<stamp_us>.jpg`` (localize --name-by log),
-    so the same camera and microsecond in two logs are two queries.
+    so the same camera and microsecond in two logs are two queries. ``frames_seen`` gathers
+    the frames the ground-truth poses are in (a pose topic's header frame, the TF root).
 
     Raises:
         LogReadError: a log cannot be read, or no image of any log has a pose.
@@ -88,7 +89,10 @@ def read_ground_truth(
         with open_log([path]) as lg:
             condition = log_condition(lg)
             region_of = _region_fn(lg.metadata().get(SYNTH_METADATA)) if regions else None
-            for f in lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False):
+            stream = lg.frames(None, FrameFilter(require_pose=True), poses=spec, decode=False)
+            if frames_seen is not None:
+                frames_seen.update(c.world_frame for c in stream.stats.cameras.values() if c.world_frame)
+            for f in stream:
                 key = QueryKey.of(f.camera, f.stamp_ns, lid if by_log else "")
                 if key in seen or f.world_from_camera is None:
                     continue

@@ -47,7 +47,8 @@ def evaluate(
     records = read_localizations(localized) if localized else {}
     retrieved = {k: v.matched_positions for k, v in records.items()}
     kw: dict[str, Any] = {"gt_topic": gt_topic, "gt_world_frame": gt_world_frame, "regions": "region" in by}
-    truth = read_ground_truth(gt_logs, name_by=name_by or "camera", **kw)
+    gt_frames: set[str] = set()
+    truth = read_ground_truth(gt_logs, name_by=name_by or "camera", frames_seen=gt_frames, **kw)
     if name_by is None and detect_name_by(entries, truth) == "log":  # localize --name-by log
         truth = read_ground_truth(gt_logs, name_by="log", **kw)
     results = [
@@ -59,4 +60,23 @@ def evaluate(
         for g in truth
     ]
     est.warn_unmatched(truth, poses_path)
+    _warn_other_frame(gt_frames, localized, gt_logs)
     return score(results, by=tuple(by))
+
+
+def _warn_other_frame(gt_frames: set[str], localized: Sequence[str | Path], gt_logs: Sequence[str | Path]) -> None:
+    """Warn when the ground truth's poses name another frame than the localized poses (the
+    map's world frame): the scores then compare positions in two frames."""
+    from logloc.io import _msg
+    from logloc.io.mcap_logloc import read_logloc_messages
+
+    est_frames: set[str] = set()
+    for p in localized:
+        for _ns, _t, msg in read_logloc_messages(p, "pose"):
+            if fid := (_msg.frame_id(msg) or "").lstrip("/"):
+                est_frames.add(fid)
+            break
+    if gt_frames and est_frames and not gt_frames & est_frames:
+        log.warning("%s: ground-truth poses are in frame %s, the localized poses in the map's frame %s: "
+                    "the scores compare positions in two frames", ", ".join(map(str, gt_logs)),
+                    ", ".join(sorted(gt_frames)), ", ".join(sorted(est_frames)))
