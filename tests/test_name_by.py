@@ -62,12 +62,16 @@ def test_colliding_names_across_fleet_jobs_are_refused(fleet: dict[str, Path], t
     assert not list(out.iterdir())  # neither pose file nor localized log left behind
 
 
-def test_kapture_in_a_fleet_run_is_refused_clearly(fleet: dict[str, Path], tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    assert _localize(fleet, tmp_path, "--name-by", "log", "--pose-format", "kapture",
-                     "--executor", "local", "--run-dir", str(tmp_path / "run")) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "kapture is for single-process runs" in err[0], err
+def test_kapture_in_a_fleet_run_equals_the_single_process_one(fleet: dict[str, Path], tmp_path: Path) -> None:
+    pytest.importorskip("kapture")
+    one, many = tmp_path / "one", tmp_path / "many"
+    one.mkdir()
+    many.mkdir()
+    assert _localize(fleet, one, "--name-by", "log", "--pose-format", "kapture") == 0
+    assert _localize(fleet, many, "--name-by", "log", "--pose-format", "kapture",
+                     "--executor", "local", "--run-dir", str(tmp_path / "run")) == 0
+    a, b = read_poses(one / "poses.txt"), read_poses(many / "poses.txt")
+    assert sorted(e.name for e in a) == sorted(e.name for e in b) and len(a) == 12
 
 
 def test_name_by_log_localizes_and_evaluates_each_robot(fleet: dict[str, Path], tmp_path: Path,

@@ -13,7 +13,6 @@ from mcap.reader import make_reader
 
 from logloc import fleet
 from logloc.cli import main
-from logloc.errors import UsageError
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
 from logloc.mapdb import load_map
@@ -198,15 +197,14 @@ def test_sequence_pick_is_refined(synth: dict[str, Path], mono_map: Path, tmp_pa
 
 def test_fleet_localize_equals_single_process(synth: dict[str, Path], mono_map: Path, tmp_path: Path) -> None:
     q = synth["query"]
-    single = localize([q], mono_map, tmp_path / "a.mcap", tmp_path / "a.txt")
+    single = localize([q], mono_map, tmp_path / "a.mcap", tmp_path / "a.txt", retrieval_poses_path=tmp_path / "ar.txt")
     s = fleet.localize([q], mono_map, tmp_path / "b.mcap", tmp_path / "b.txt", executor="local", segment_s=2.0,
-                       run_dir=tmp_path / "run")
+                       run_dir=tmp_path / "run", retrieval_poses_path=tmp_path / "br.txt")
     assert not s.failed and len(s.jobs) > 1
     assert s.result.refined == single.refined
     assert (tmp_path / "a.txt").read_bytes() == (tmp_path / "b.txt").read_bytes()
-    with pytest.raises(UsageError, match="retrieval-poses"):
-        fleet.localize([q], mono_map, tmp_path / "c.mcap", tmp_path / "c.txt", executor="local",
-                       retrieval_poses_path=tmp_path / "cr.txt")
+    # the retrieval-only poses are a part file like the others: the same lines as one process
+    assert (tmp_path / "ar.txt").read_bytes() == (tmp_path / "br.txt").read_bytes()
 
 
 def test_depth_in_another_frame_is_not_lifted(caplog: pytest.LogCaptureFixture) -> None:
