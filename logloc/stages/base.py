@@ -20,6 +20,10 @@ an Executor, then calls the same merge. Per-worker caches live in the ``RunConte
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import glob
+import logging
+import os
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
@@ -33,6 +37,7 @@ from logloc.io.log import PosePasses
 from logloc.stages.common import ProgressFn, no_progress
 
 C = TypeVar("C")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -145,7 +150,7 @@ class Stage(ABC, Generic[C]):
 
 
 def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
-             progress: ProgressFn = no_progress) -> Any:
+             progress: ProgressFn | None = no_progress) -> Any:
     """The single-process pipeline: check, prepare, run once over all inputs, merge.
 
     The part files go to a hidden temporary folder beside the output, removed afterwards
@@ -154,12 +159,16 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
     paths = [Path(p) for p in inputs]
     stage.check(paths, outputs)
     payload = stage.prepare(paths)
-    ctx = RunContext(payload, progress)
+    ctx = RunContext(payload, progress or no_progress)
     out = check_output(outputs.mcap)
     folder = out.parent
     created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name[:180]}.", suffix=".run", dir=folder))
+    prefix = f".{out.name[:180]}."
+    _remove_stale_run_folders(folder, prefix)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".run", dir=folder))
+    lock = os.open(tmp / ".lock", os.O_CREAT | os.O_RDWR, 0o600)
+    fcntl.flock(lock, fcntl.LOCK_EX)  # a live run's folder: never taken for a killed run's
     try:
         part = stage.part(tmp, "part")
         info = stage.run(ctx, paths, WHOLE, part)
@@ -174,3 +183,24 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
         raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        os.close(lock)
+
+
+def _remove_stale_run_folders(folder: Path, prefix: str) -> None:
+    """Delete the part folders (``.<output>.*.run``) that killed runs of the same output left;
+    a folder whose run is alive holds its lock and is kept."""
+    for d in folder.glob(f"{glob.escape(prefix)}*.run"):
+        try:
+            fd = os.open(d / ".lock", os.O_RDWR)
+        except OSError:
+            continue  # not a run folder of ours, or one still being made
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        try:
+            shutil.rmtree(d, ignore_errors=True)
+            log.info("removed %s, left by an interrupted run", d)
+        finally:
+            os.close(fd)

@@ -237,3 +237,27 @@ def test_unwritable_folder_as_a_user() -> None:
         assert leftovers(locked, set()) == []
     finally:
         shutil.rmtree(base, ignore_errors=True)
+
+
+def test_part_folder_of_a_killed_single_process_run_is_removed(tmp_path: Path, logs: dict[str, Path],
+                                                              capfd: pytest.CaptureFixture[str]) -> None:
+    """A single-process run writes its parts to '.<output>.<rand>.run/' beside the output; a
+    SIGKILL leaves it, and the next run of the same output removes it (not a live one's)."""
+    import fcntl
+    import os
+
+    out = tmp_path / "map3.mcap"
+    stale = tmp_path / f".{out.name}.k1ll3d00.run"
+    stale.mkdir()
+    (stale / ".lock").write_text("")
+    (stale / "part.mcap").write_bytes(b"half a part")
+    live = tmp_path / f".{out.name}.l1ve0000.run"
+    live.mkdir()
+    fd = os.open(live / ".lock", os.O_CREAT | os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        assert run_cli(capfd, "build-map", logs["map_log"], "-o", out, "--method", "thumbnail").code == 0
+        assert not stale.exists() and live.exists() and out.exists()
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(f".{out.name}")) == [live.name]
+    finally:
+        os.close(fd)
