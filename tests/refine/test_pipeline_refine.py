@@ -94,9 +94,15 @@ def test_refinement_beats_retrieval_on_fine_thresholds(synth: dict[str, Path], m
     assert all(v.refined is False for v in read_localizations([tmp_path / "n.mcap"]).values())
 
 
-def test_depth_map_lifts_points_and_refines(synth: dict[str, Path], tmp_path: Path) -> None:
-    mp = tmp_path / "rgbd.map.mcap"
+@pytest.fixture(scope="module")
+def rgbd_map(synth: dict[str, Path]) -> Path:
+    mp = synth["dir"] / "rgbd.map.mcap"
     build_map([synth["rgbd"]], mp, method=METHOD)
+    return mp
+
+
+def test_depth_map_lifts_points_and_refines(synth: dict[str, Path], rgbd_map: Path, tmp_path: Path) -> None:
+    mp = rgbd_map
     cam = load_map(mp).cameras["cam0"]
     assert cam.local is not None
     # every kept keypoint has a point; points that several depth images see are one point
@@ -117,6 +123,16 @@ def test_fleet_map_equals_single_process_map(synth: dict[str, Path], mono_map: P
     assert not s.failed
     assert len(s.jobs) > 1  # several time segments, one triangulation in the merge
     assert out.read_bytes() == mono_map.read_bytes()
+
+
+def test_fleet_rgbd_map_equals_single_process_map(synth: dict[str, Path], rgbd_map: Path, tmp_path: Path) -> None:
+    """Depth images are matched across the whole map too: jobs carry their lifted points to
+    the merge, which builds the tracks once."""
+    out = tmp_path / "fleet.map.mcap"
+    s = fleet.build_map([synth["rgbd"]], out, method=METHOD, executor="local", segment_s=2.0,
+                        run_dir=tmp_path / "run")
+    assert not s.failed and len(s.jobs) > 1
+    assert out.read_bytes() == rgbd_map.read_bytes()
 
 
 def test_retrieval_only_map_and_refine_request(synth: dict[str, Path], tmp_path: Path,
@@ -178,6 +194,9 @@ def test_refinement_on_ros1_and_foxglove_logs(fmt: str, tmp_path: Path) -> None:
     assert rc == 0
     cam = load_map(mp).cameras["cam0"]
     assert cam.local is not None and cam.local.points.shape[0] > 100
+    obs = cam.local.observations()
+    # the depth stream was read: shared points (tracks) and lifted points no other image saw
+    assert (obs >= 2).sum() > 50 and (obs == 1).sum() > 50
     rc = main(["localize", str(paths[1]), "--map", str(mp), "-o", str(tmp_path / "l.mcap"),
                "--poses", str(tmp_path / "l.txt")])
     assert rc == 0
