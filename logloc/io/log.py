@@ -40,7 +40,7 @@ from logloc.io.frames import (
 )
 from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
-from logloc.io.topics import aux_role, camera_name, camera_namespace
+from logloc.io.topics import aux_role, camera_name, camera_namespace, registered_depth
 from logloc.types import CameraInfo, ImageFrame
 
 log = logging.getLogger(__name__)
@@ -260,7 +260,20 @@ class Log:
                 if role is None:
                     primary[camera_namespace(t.topic)].append(t)
                 elif role[0] != "logloc":
-                    aux[(role[1], role[0])] = t.topic
+                    key = (role[1], role[0])
+                    # depth registered to the colour camera wins over raw depth beside it
+                    if key not in aux or (role[0] == "depth" and registered_depth(t.topic)
+                                          and not registered_depth(aux[key])):
+                        aux[key] = t.topic
+            for (parent, role_name), topic in sorted(aux.items()):
+                # '/camera/depth_registered/...' beside the only camera '/camera/rgb' is that
+                # camera's registered depth (an RGB-D driver's layout); raw depth there is in
+                # the depth sensor's own frame, and with several cameras it is no one's
+                if parent in primary or not registered_depth(topic):
+                    continue
+                under = [ns for ns in primary if ns.startswith(parent.rstrip("/") + "/")]
+                if len(under) == 1:
+                    aux.setdefault((under[0], role_name), topic)
             info_by_ns: dict[str, str] = {}
             for t in topics:
                 if t.canonical_type in _msg.CAMERA_INFO_TYPES and t.count:

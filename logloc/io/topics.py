@@ -20,6 +20,7 @@ AUX_ROLES: dict[str, str] = {
     "depth_registered": "depth",
 }
 LOGLOC_SEGMENT = "logloc"
+_REGISTERED_DEPTH_PREFIXES = ("aligned_depth_to_", "depth_to_")
 
 
 def camera_namespace(topic: str) -> str:
@@ -51,7 +52,22 @@ def aux_role(topic: str) -> tuple[str, str] | None:
     ns_parts = [p for p in camera_namespace(topic).split("/") if p]
     if len(ns_parts) >= 2 and ns_parts[-1] in AUX_ROLES:
         return AUX_ROLES[ns_parts[-1]], "/" + "/".join(ns_parts[:-1])
+    # Depth registered to a sibling colour camera, as RGB-D drivers name it:
+    # '/camera/aligned_depth_to_color/image_raw' (RealSense) -> ('depth', '/camera/color'),
+    # '/depth_to_rgb/image_raw' (Azure Kinect) -> ('depth', '/rgb').
+    if ns_parts:
+        last = ns_parts[-1]
+        for prefix in _REGISTERED_DEPTH_PREFIXES:
+            if last.startswith(prefix) and len(last) > len(prefix):
+                return "depth", "/" + "/".join([*ns_parts[:-1], last[len(prefix):]])
     return None
+
+
+def registered_depth(topic: str) -> bool:
+    """Whether a depth topic says by its name that it is registered to a colour camera."""
+    ns_parts = [p for p in camera_namespace(topic).split("/") if p]
+    return bool(ns_parts) and (ns_parts[-1] == "depth_registered"
+                               or any(ns_parts[-1].startswith(p) for p in _REGISTERED_DEPTH_PREFIXES))
 
 
 def logloc_topic(namespace: str, leaf: str) -> str:
