@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Speed and size of 6-DoF refinement at 640x480 and the default --top-k: build-map images/s
 with and without local features (mono map: the depth stream removed, so the map is
-triangulated), localize query images/s with and without refinement, map bytes per image.
+triangulated) and of the RGB-D map (depth tracks), localize query images/s with and without
+refinement (and refined against the RGB-D map), map bytes per image.
 
 Runs the public API in process on a synthetic map and query traversal (rendering is not
 timed). Timings on a shared machine are noisy: keep --frames small and run it twice.
@@ -61,13 +62,24 @@ def main() -> None:
             local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
             rows.append((f"build-map, local features {lf}", a.frames / dt, out.stat().st_size / a.frames,
                          local / a.frames))
-        for refine in ("none", "auto"):
+        # the map log as recorded, with its depth stream: depth tracks instead of triangulation
+        out = work / "map_rgbd.mcap"
+        t = time.perf_counter()
+        build_map([paths[0]], out, method=a.method)
+        dt = time.perf_counter() - t
+        maps["rgbd"] = out
+        sizes = topic_bytes(out)
+        local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
+        rows.append(("build-map, local features sift, RGB-D", a.frames / dt, out.stat().st_size / a.frames,
+                     local / a.frames))
+        for name, refine, mp in (("", "none", "sift"), ("", "auto", "sift"), (", RGB-D map", "auto", "rgbd")):
             t = time.perf_counter()
-            s = localize([paths[1]], maps["sift"], work / f"loc_{refine}.mcap", work / f"loc_{refine}.txt",
+            s = localize([paths[1]], maps[mp], work / f"loc_{refine}_{mp}.mcap", work / f"loc_{refine}_{mp}.txt",
                          top_k=a.top_k, refine=refine)
             dt = time.perf_counter() - t
             n = sum(s.queries.values())
-            rows.append((f"localize, refine {refine} ({sum(s.refined.values())}/{n} refined)", n / dt, None, None))
+            rows.append((f"localize{name}, refine {refine} ({sum(s.refined.values())}/{n} refined)", n / dt, None,
+                         None))
     print(f"640x480, {a.frames} frames, method {a.method}, --top-k {a.top_k}")
     print(f"{'run':46} {'images/s':>9} {'map B/img':>10} {'local B/img':>12}")
     for name, ips, b, lb in rows:
