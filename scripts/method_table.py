@@ -65,6 +65,8 @@ def main() -> int:
     ap.add_argument("--synth-frames", type=int, default=120)
     ap.add_argument("--work", default="/tmp/logloc-method-table")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", default=None,
+                    help="hybrid checkpoint to score (default: the shipped one)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -91,12 +93,13 @@ def main() -> int:
     print("| method | corridor | Nordland held-out (25 m) | synthetic seasons (25 m) | synthetic (5 m) | id |")
     print("|---|---|---|---|---|---|")
     for name in args.methods.split(","):
-        method = create_method(name)
+        opts = {"weights": args.weights} if name == "hybrid" and args.weights else {}
+        method = create_method(name, **opts)
         corr = float(np.mean(np.abs(_nearest(method, refs, queries) - np.arange(len(queries))) <= 2))
-        method = create_method(name)
+        method = create_method(name, **opts)
         nb = _nearest(method, summer, winter)
         nord = float(np.mean(np.abs(pos[nb] - pos) <= 25.0))
-        method = create_method(name)
+        method = create_method(name, **opts)
         if method.needs_fit:
             method.fit(list(ref.images))  # once, on the map traversal, as build-map does
         from logloc.descriptors import pairwise_distances
