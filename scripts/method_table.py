@@ -8,7 +8,8 @@
 - synthetic seasons (``logloc synth`` world seed 0, never trained on: the overcast map
   traversal against every query traversal, within 25 m and within 5 m).
 
-Methods: every registered one (``--methods`` to choose; hybrid = the shipped checkpoint).
+Methods: every registered one (``--methods`` to choose; hybrid = the shipped checkpoint, or
+``--weights FILE``).
 Densevlad fits its vocabulary on each set's database images. Not a test.
 
     python scripts/method_table.py [--methods thumbnail,densevlad,hybrid] [--synth-frames 120]
