@@ -152,7 +152,7 @@ def real(args: argparse.Namespace) -> int:
           f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
           f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters); {args.budget:g} min "
           f"of training per lambda1, {torch.get_num_threads()} torch thread(s)")
-    print(f"{'lambda1':>7} {'epochs':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
+    print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
     for lam in (float(v) for v in args.lambdas.split(",")):
         cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
         out = work / f"hybrid_l{lam:.1f}.pt"
@@ -166,7 +166,9 @@ def real(args: argparse.Namespace) -> int:
         d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
         single, seq = recalls(d, pos, 10)
         best = max((hh["val_recall_at_1"] for hh in history), default=float("nan"))
-        print(f"{lam:7.1f} {len(history):6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
+        # A time budget on a shared machine buys different amounts of training: say how much.
+        tuples = sum(int(hh["tuples"]) for hh in history)
+        print(f"{lam:7.1f} {len(history):6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
               flush=True)
     return 0
 
