@@ -20,6 +20,11 @@ classes are stored in each model), then scored on the held-out split (images-143
 10-frame sequences). Nothing is tuned on the held-out split.
 
     python scripts/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
+
+On a machine shared with other work, equal minutes buy unequal training (the semantic
+branch also halves the steps a minute buys); ``--equal-tuples N`` trains every lambda1 on
+exactly N tuples instead (one epoch, no time limit), and the table says how many tuples
+each run got either way.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ def main() -> int:
     ap.add_argument("--real", action="store_true", help="Nordland instead of synthetic logs")
     ap.add_argument("--segmenter", default=None, help="--real: the cluster segmenter checkpoint")
     ap.add_argument("--budget", type=float, default=6.0, help="--real: training minutes per lambda1")
+    ap.add_argument("--equal-tuples", type=int, default=0,
+                    help="--real: train each lambda1 on exactly this many tuples (one epoch) "
+                         "instead of for --budget minutes: equal training on a loaded machine")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
                          "again (a run cut off after its training)")
@@ -131,7 +139,7 @@ def real(args: argparse.Namespace) -> int:
         raise SystemExit("--real needs --segmenter SEG.pt (scripts/train_seg_nordland.py)")
     seg_path = str(Path(args.segmenter).resolve())
     seg = load_segmenter(seg_path)
-    work = Path(args.work) / "real"
+    work = Path(args.work) / (f"real_t{args.equal_tuples}" if args.equal_tuples else "real")
     work.mkdir(parents=True, exist_ok=True)
     base = preset("cpu")
     w, h = base.model.width, base.model.height
@@ -150,18 +158,24 @@ def real(args: argparse.Namespace) -> int:
     pos = np.array([_nordland.position_m(n) for n in held])
     print(f"train: nordland {train_names[0]} .. {train_names[-1]} (summer + winter, "
           f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
-          f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters); {args.budget:g} min "
-          f"of training per lambda1, {torch.get_num_threads()} torch thread(s)")
+          f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters); "
+          + (f"{args.equal_tuples} tuples" if args.equal_tuples else f"{args.budget:g} min")
+          + f" of training per lambda1, {torch.get_num_threads()} torch thread(s)")
     print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
     for lam in (float(v) for v in args.lambdas.split(",")):
-        cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
+        if args.equal_tuples:
+            cfg = preset("cpu", epochs=1, tuples_per_epoch=args.equal_tuples,
+                         model={"lambda1": lam, "segmenter": seg_path})
+        else:
+            cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
         out = work / f"hybrid_l{lam:.1f}.pt"
         if args.reuse and out.exists():
             from logloc.training.checkpoint import load_checkpoint
 
             history = load_checkpoint(resume_path(out)).history
         else:
-            history = train([], out, cfg, traversals=[travs], time_budget_s=60.0 * args.budget).history
+            budget_s = None if args.equal_tuples else 60.0 * args.budget
+            history = train([], out, cfg, traversals=[travs], time_budget_s=budget_s).history
         method = HybridDescriptor(weights=str(out))
         d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
         single, seq = recalls(d, pos, 10)
