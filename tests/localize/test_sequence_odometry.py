@@ -91,3 +91,14 @@ def test_odometry_topic_carries_sequences_through_speed_changes(
     # runs in log time, where the random speeds break every straight path
     assert by_time < single
     assert by_odometry >= 0.9, (single, by_time, by_odometry)
+
+
+def test_missing_odometry_topic_exits_2(odometry_logs: tuple[Path, dict[str, Path], np.ndarray], tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    root, queries, _ = odometry_logs
+    out = tmp_path / "o.mcap"
+    assert main(["localize", str(queries["ros2-mcap"]), "--map", str(root / "map.mcap"), "-o", str(out),
+                 "--poses", str(tmp_path / "p.txt"), "--sequence", "10", "--odometry-topic", "/odom"]) == 2
+    err = capsys.readouterr().err
+    assert "no pose topic '/odom'" in err and "/wheel/odom" in err  # the sources are listed
+    assert not out.exists()
