@@ -9,9 +9,14 @@ every map place weighs alike whatever the descriptor's distance scale:
 
 1. along the map: (d - local mean) / local std over ``contrast_window`` cells (SeqSLAM's
    local contrast enhancement);
-2. per map cell: against a running mean and std of that cell over the last
-   ``column_window`` query frames (a place that is near to every query — a hub — no
-   longer wins every sum).
+2. per map cell: against a running mean and std of that cell over the query's last
+   ``column_window`` cells of travel (a place that is near to every query — a hub — no
+   longer wins every sum); measured in travel, not frames, so that a query at a lower frame
+   rate does not keep statistics from further back along the route.
+
+A path through the window reads each frame's row at a fractional cell (a query frame
+seldom lies on a map image: another frame rate, another speed), interpolated between the
+two cells around it.
 
 A frame's match is the end of the straight path through the window with the lowest mean
 normalised distance. Paths are lines in the query's own clock: log time by default (so a
@@ -63,12 +68,20 @@ class SequenceConfig:
         reverse: also search the negated velocities (a log driven the other way).
         clock: "time" (query log time) or "frame" (query frame index), without odometry.
         contrast_window: half-width (cells) of the along-map normalisation; 0 turns it off.
-        column_window: query frames of each map cell's running statistics; 0 turns it off.
+        column_window: map cells of travel (see ``column_by_distance``) that each map cell's
+            running statistics cover; 0 turns it off.
         stop_ratio: a frame this close to the previous (relative to the map's median step
             distance) counts as standing still; 0 turns stop handling off.
         odometry_drift: relative odometry error allowed (paths at scales 1 ± drift).
         ends: map cells per frame whose paths are scored (the best by normalised distance);
             0 scores every cell.
+        speed_prior: penalty per unit of |ln v| added to a path's mean normalised distance
+            (a weak preference for the map's own speed; not with odometry).
+        interpolate: a path between two cells reads both, weighted by nearness (False: the
+            cell its offset rounds to).
+        column_by_distance: ``column_window`` counts map cells the query travelled (its clock
+            times the map's speed), so a query at another frame rate keeps statistics over
+            the same stretch of route; False counts frames.
     """
 
     length: int
@@ -82,6 +95,8 @@ class SequenceConfig:
     odometry_drift: float = 0.1
     ends: int = 64
     speed_prior: float = 0.2
+    interpolate: bool = True
+    column_by_distance: bool = True
 
     def validate(self) -> None:
         if self.length < 1:
@@ -268,6 +283,7 @@ class SequenceMatcher(Generic[Token]):
         self._col_mean = np.zeros(m, np.float64)
         self._col_var = np.zeros(m, np.float64)
         self._col_n = 0
+        self._col_weight = 0.0
         self._carry: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         v = np.asarray(config.velocities, dtype=np.float64)
         self._velocities = np.concatenate([v, -v]) if config.reverse else v
@@ -279,15 +295,23 @@ class SequenceMatcher(Generic[Token]):
         self._trav_cell = np.cumsum(starts).astype(np.int64)
         self._contrast = _ContrastWindows(self._valid, config.contrast_window)
 
-    def _normalise(self, d: NDArray[np.float32]) -> NDArray[np.float32]:
+    def _normalise(self, d: NDArray[np.float32], cells: float) -> NDArray[np.float32]:
+        """The frame's row normalised along the map, then per cell; ``cells``: map cells the
+        query has travelled since the frame before (as its clock measures it)."""
         row = np.asarray(d, dtype=np.float64)[self._gather]
         z = self._contrast(row)
         w = self.config.column_window
         if w > 0:
             n = self._col_n
             out = (z - self._col_mean) / np.sqrt(np.maximum(self._col_var, 1e-12)) if n >= 5 else z
-            # running statistics: exact means over the first w frames, exponential after
-            a = 1.0 / min(n + 1, w)
+            if self.config.column_by_distance:
+                # running statistics over the last ``w`` cells travelled, not frames (at a
+                # lower frame rate as many frames span more of the route and would go
+                # stale): each frame's weight decays with the distance travelled since
+                self._col_weight = self._col_weight * math.exp(-max(cells, 0.0) / w) + 1.0
+                a = 1.0 / self._col_weight
+            else:  # exact means over the first w frames, exponential after
+                a = 1.0 / min(n + 1, w)
             delta = z - self._col_mean
             self._col_mean += a * delta
             self._col_var = (1 - a) * (self._col_var + a * delta * delta)
@@ -319,16 +343,32 @@ class SequenceMatcher(Generic[Token]):
         else:
             slopes = self._velocities
         dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
-        off = np.rint(slopes[:, None] * dt[None, :]).astype(np.int64)  # (V, L)
+        exact = slopes[:, None] * dt[None, :]  # (V, L) cells from the end, fractional
+        if self.config.interpolate:
+            # a frame between two cells (a query rate or speed that is not the map's) reads
+            # both, weighted by nearness, rather than the one its offset rounds to
+            off = np.floor(exact).astype(np.int64)
+            frac = (exact - off).astype(np.float32)
+        else:
+            off = np.rint(exact).astype(np.int64)
+            frac = np.zeros_like(exact, dtype=np.float32)
         own_trav = self._trav_cell[cells][None, :]
         total = np.zeros((slopes.shape[0], cells.shape[0]), np.float32)
-        for u, r in enumerate(rows):
-            j = cells[None, :] + off[:, u : u + 1]  # (V, E)
-            jc = np.clip(j, 0, m - 1)
+
+        def read(z: NDArray[np.float32], j: NDArray[np.int64]) -> NDArray[np.float32]:
             # outside the grid, in a gap or on another traversal counts as neutral (0 after
             # normalisation): a path never runs from one traversal into another
+            jc = np.clip(j, 0, m - 1)
             own = (j == jc) & (self._trav_cell[jc] == own_trav) & self._valid[jc]
-            total += np.where(own, r.z[jc], 0.0)
+            return np.where(own, z[jc], np.float32(0.0))
+
+        for u, r in enumerate(rows):
+            j = cells[None, :] + off[:, u : u + 1]  # (V, E)
+            f = frac[:, u : u + 1]
+            if f.any():
+                total += (1 - f) * read(r.z, j) + f * read(r.z, j + 1)
+            else:
+                total += read(r.z, j)
         mean = total / self.config.length  # (V, E)
         if self.config.speed_prior > 0 and not (me.odometry and all(r.odometry for r in rows)):
             mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(self._velocities)))[:, None]
@@ -364,13 +404,16 @@ class SequenceMatcher(Generic[Token]):
             raise UsageError(f"distance row of {d.shape[0]} map images for a route of {len(self.route)}")
         if odometry_m is not None:
             clock = float(odometry_m)
+            per_cell = self.route.cell_m
         else:
             if self._last_stamp is not None and not still:
                 self._clock += (stamp_ns - self._last_stamp) / 1e9 if self.config.clock == CLOCK_TIME else 1.0
             clock = self._clock
+            per_cell = self.route.cell_m / self.route.speed_mps if self.config.clock == CLOCK_TIME else 1.0
+        cells = abs(clock - self._rows[-1].clock) / per_cell if self._rows and per_cell > 0 else 0.0
         self._last_stamp = stamp_ns
         self._frames += 1
-        self._rows.append(_Row(token, self._normalise(d), clock, odometry_m is not None))
+        self._rows.append(_Row(token, self._normalise(d, cells), clock, odometry_m is not None))
         lag = self.config.lag
         while len(self._rows) > self.config.length:
             self._rows.popleft()
