@@ -18,6 +18,9 @@ Rows of the side-by-side table:
   ``localize`` feeds it (full distance rows, the map's poses and stamps);
 - logloc single frame, ``--sequence 10`` (default) and 20, two-sided, frame clock.
 
+The table is printed and written to OUT_DIR/table.md; descriptors and maps are cached in
+OUT_DIR, so a second run only matches.
+
 Tune nothing here: the defaults were chosen on images-00010..14300 only.
 
     python scripts/eval_sequence.py OUT_DIR [--methods densevlad,thumbnail] [--seed 0]
@@ -193,6 +196,8 @@ def main() -> int:
             ("seq10 - contrast 10 only (old)", replace(base, column_window=0, contrast_window=10)),
             ("seq10 - v 0.8..1.2 fwd only", replace(base, velocities=(0.8, 0.9, 1.0, 1.1, 1.2), reverse=False)),
             ("seq10 - no stop detection", replace(base, stop_ratio=0.0)),
+            ("seq10 + cell interpolation", replace(base, interpolate=True)),
+            ("seq10 - per-cell stats over frames", replace(base, column_by_distance=False)),
         ]
         for qname, q in queries.items():
             qv = wvec[np.asarray(q)]
@@ -204,6 +209,11 @@ def main() -> int:
     print(f"\n{'matcher':<52} " + " ".join(f"{q:>22}" for q in qnames))
     for name, cells in table.items():
         print(f"{name:<52} " + " ".join(f"{cells.get(q, float('nan')):>22.3f}" for q in qnames))
+    md = ["| matcher | " + " | ".join(qnames) + " |", "|---|" + "---|" * len(qnames)]
+    md += [f"| {name} | " + " | ".join(f"{cells.get(q, float('nan')):.3f}" for q in qnames) + " |"
+           for name, cells in table.items()]
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    print(f"# table: {out / 'table.md'}")
     return 0
 
 

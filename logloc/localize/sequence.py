@@ -14,9 +14,8 @@ every map place weighs alike whatever the descriptor's distance scale:
    longer wins every sum); measured in travel, not frames, so that a query at a lower frame
    rate does not keep statistics from further back along the route.
 
-A path through the window reads each frame's row at a fractional cell (a query frame
-seldom lies on a map image: another frame rate, another speed), interpolated between the
-two cells around it.
+A path through the window reads each frame's row at the cell its offset rounds to
+(optionally interpolated between the two around it, ``interpolate``).
 
 A frame's match is the end of the straight path through the window with the lowest mean
 normalised distance. Paths are lines in the query's own clock: log time by default (so a
@@ -77,8 +76,9 @@ class SequenceConfig:
             0 scores every cell.
         speed_prior: penalty per unit of |ln v| added to a path's mean normalised distance
             (a weak preference for the map's own speed; not with odometry).
-        interpolate: a path between two cells reads both, weighted by nearness (False: the
-            cell its offset rounds to).
+        interpolate: a path between two cells reads both, weighted by nearness, instead of
+            the cell its offset rounds to. Off by default: +1 to +1.5 points on Nordland, but
+            it cost the synthetic night query (stops, speed changes, reverse) 5 points.
         column_by_distance: ``column_window`` counts map cells the query travelled (its clock
             times the map's speed), so a query at another frame rate keeps statistics over
             the same stretch of route; False counts frames.
@@ -95,7 +95,7 @@ class SequenceConfig:
     odometry_drift: float = 0.1
     ends: int = 64
     speed_prior: float = 0.2
-    interpolate: bool = True
+    interpolate: bool = False
     column_by_distance: bool = True
 
     def validate(self) -> None:

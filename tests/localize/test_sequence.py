@@ -132,6 +132,28 @@ def test_query_at_another_frame_rate_with_gaps() -> None:
     assert results[1] >= results[0] - 0.05
 
 
+@pytest.mark.parametrize("by_distance", [True, False])
+def test_column_statistics_cover_travel_not_frames(by_distance: bool) -> None:
+    """Each map cell's running statistics forget at the rate the query travels: a query at
+    2.5 map spacings per frame keeps 2.5x fewer frames (the same stretch of route) than one
+    at the map's rate; counted in frames (the old way) both keep ``column_window`` frames."""
+    n, w = 300, 50
+    route = MapRoute.by_index(n)  # one metre and one second apart: one cell per second
+    rng = np.random.default_rng(0)
+    kept = []
+    for cells_per_frame in (1.0, 2.5):
+        m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=3, column_window=w,
+                                                                 column_by_distance=by_distance), route)
+        for k in range(600):
+            m.push(k, rng.random(n).astype(np.float32), int(k * cells_per_frame * 1e9))
+        kept.append(m._col_weight if by_distance else min(m._col_n, w))
+    if by_distance:
+        assert kept[0] == pytest.approx(1 / (1 - np.exp(-1.0 / w)), rel=1e-3)  # ~50 frames
+        assert kept[1] == pytest.approx(1 / (1 - np.exp(-2.5 / w)), rel=1e-3)  # ~20 frames
+    else:
+        assert kept == [w, w]
+
+
 def test_map_spacing_in_travelled_distance() -> None:
     """A map whose images are unevenly spaced: paths are straight in metres, not rows."""
     x = np.concatenate([np.arange(0, 100, 1.0), np.arange(100, 300, 2.0), np.arange(300, 400, 0.5)])

@@ -32,14 +32,7 @@ def motion_world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[s
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("condition", [
-    "sunny",
-    "night",
-    # measured +7.5 points (0.650 -> 0.725) before the speed prior went in; issue 14 stays open
-    # on it. strict: the day this passes, the mark must go.
-    pytest.param("snow+no_foliage+snow_cover",
-                 marks=pytest.mark.xfail(strict=True, reason="snow gains < 10 points (issue 14)")),
-])
+@pytest.mark.parametrize("condition", ["sunny", *WEAK])
 def test_sequences_with_stops_speed_changes_and_reversed_route(
         motion_world: tuple[Path, dict[str, Path]], condition: str) -> None:
     root, queries = motion_world
