@@ -65,6 +65,12 @@ def odometry_logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[
         odometry.append((stamp, Pose.from_rt(rz @ rot, rz @ np.array([odo[k], 0.0, 0.0]) + [3.0, -2.0, 0.0])))
     spec = LogSpec(frames, odometry=odometry, odometry_topic="/wheel/odom")
     queries = {fmt: write_log(root / fmt, fmt, spec, name="query") for fmt in ("ros2-mcap", "ros1-bag")}
+    # the same drive the other way round: the route backwards, its odometry as it plays
+    back = [FrameSpec(f.stamp_ns, g.image, g.world_from_camera) for f, g in zip(frames, frames[::-1], strict=True)]
+    back_odo = [(s, Pose.from_rt(rz @ rot, rz @ np.array([odo[-1] - o, 0.0, 0.0]) + [3.0, -2.0, 0.0]))
+                for (s, _), o in zip(odometry, odo[::-1], strict=True)]
+    queries["backwards"] = write_log(root / "backwards", "ros2-mcap",
+                                     LogSpec(back, odometry=back_odo, odometry_topic="/wheel/odom"), name="query")
     return root, queries, xs
 
 
@@ -91,6 +97,14 @@ def test_odometry_topic_carries_sequences_through_speed_changes(
     # runs in log time, where the random speeds break every straight path
     assert by_time < single
     assert by_odometry >= 0.9, (single, by_time, by_odometry)
+
+
+def test_odometry_on_a_route_driven_backwards(odometry_logs: tuple[Path, dict[str, Path], np.ndarray]) -> None:
+    root, queries, xs = odometry_logs
+    back = xs[::-1]
+    by_odometry = _recall(root, queries["backwards"], back, "back_odo", "--sequence", "10",
+                          "--odometry-topic", "/wheel/odom")
+    assert by_odometry >= 0.9, by_odometry
 
 
 def test_missing_odometry_topic_exits_2(odometry_logs: tuple[Path, dict[str, Path], np.ndarray], tmp_path: Path,
