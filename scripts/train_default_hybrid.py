@@ -63,6 +63,10 @@ def main() -> int:
     ap.add_argument("--synth-frames", type=int, default=240)
     ap.add_argument("--time-budget", type=float, default=75.0, help="minutes")
     ap.add_argument("--lambda1", type=float, default=1.0)
+    ap.add_argument("--segmenter", default=None,
+                    help="with --lambda1 below 1: this segmenter's classes feed the semantic branch "
+                         "(e.g. seg_nordland_corr.pt of scripts/train_seg_nordland.py) instead of "
+                         "step 1's untrained k-means classes")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-resume", action="store_true")
     ap.add_argument("--extra", default="", help="further `logloc train` options (quoted)")
@@ -96,6 +100,10 @@ def main() -> int:
     seg_out = Path(args.segmenter_out)
     model_cfg = PRESETS["cpu"].model
     semantic = args.lambda1 < 1.0
+    if semantic and args.segmenter:
+        seg_out = Path(args.segmenter).resolve()
+        if not seg_out.is_file():
+            raise SystemExit(f"{seg_out}: no such segmenter checkpoint")
     if semantic and not seg_out.exists():
         rng = np.random.default_rng(0)
         sample_names = [train_names[i] for i in np.sort(rng.choice(len(train_names), 300, replace=False))]
