@@ -7,7 +7,7 @@ import html
 import json
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -296,6 +296,15 @@ def comparison_table_html(runs: Sequence[RunData], group: str = "condition", tab
     tables = list(tables) if tables is not None else [r.table for r in runs]
     thresholds, recall_cols, head = _columns(tables)
     per_run = [{r.get(group): r for r in to_json(t)["groups"]} for t in tables]
+    rows = _rows_by_group(runs, per_run, True, lambda v, i, run, r: [
+        _e(v) if i == 0 else "", _e(run.label), *_number_cells(r, thresholds, recall_cols)])
+    return _table([group, "run", *head], rows)
+
+
+def _rows_by_group(runs: Sequence[RunData], per_run: Sequence[dict[Any, Any]], several: bool,
+                   cells: Callable[[Any, int, RunData, Any], list[str]]) -> list[tuple[str, list[str]]]:
+    """Table rows per group value (the groups in first-seen order, "all" last), one per run
+    that has the group; the first run's row of a group is marked to start the block."""
     values = [v for v in dict.fromkeys(v for g in per_run for v in g) if v != ALL]
     rows = []
     for v in [*values, ALL]:
@@ -303,9 +312,9 @@ def comparison_table_html(runs: Sequence[RunData], group: str = "condition", tab
             r = groups.get(v)
             if r is None:
                 continue
-            cls = " ".join(c for c in ("all" if v == ALL else "", "first" if i == 0 else "") if c)
-            rows.append((cls, [_e(v) if i == 0 else "", _e(run.label), *_number_cells(r, thresholds, recall_cols)]))
-    return _table([group, "run", *head], rows)
+            cls = " ".join(c for c in ("all" if v == ALL else "", "first" if several and i == 0 else "") if c)
+            rows.append((cls, cells(v, i, run, r)))
+    return rows
 
 
 def refinement_table_html(runs: Sequence[RunData]) -> str:
@@ -317,19 +326,11 @@ def refinement_table_html(runs: Sequence[RunData]) -> str:
             "median correspondences", "median reproj. px", "closer", "farther"]
     per_run = [{r["condition"]: r for r in run.refinement_table.to_dicts()} if run.refinement_table is not None else {}
                for run in runs]
-    values = [v for v in dict.fromkeys(v for g in per_run for v in g) if v != ALL]
-    rows = []
-    for v in [*values, ALL]:
-        for i, (run, groups) in enumerate(zip(runs, per_run, strict=True)):
-            r = groups.get(v)
-            if r is None:
-                continue
-            cls = " ".join(c for c in ("all" if v == ALL else "", "first" if several and i == 0 else "") if c)
-            cells = [_e(v) if i == 0 or not several else "", *([_e(run.label)] if several else []),
-                     str(r["queries"]), str(r["refined"]), _pct(r["refined_share"]), _num(r["median_inliers"], 0),
-                     _num(r["median_correspondences"], 0), _num(r["median_reprojection_error_px"], 2),
-                     str(r["closer"]), str(r["farther"])]
-            rows.append((cls, cells))
+    rows = _rows_by_group(runs, per_run, several, lambda v, i, run, r: [
+        _e(v) if i == 0 or not several else "", *([_e(run.label)] if several else []),
+        str(r["queries"]), str(r["refined"]), _pct(r["refined_share"]), _num(r["median_inliers"], 0),
+        _num(r["median_correspondences"], 0), _num(r["median_reprojection_error_px"], 2),
+        str(r["closer"]), str(r["farther"])])
     return _table(head, rows)
 
 
