@@ -51,6 +51,8 @@ CLOCK_FRAME = "frame"
 CLOCKS = (CLOCK_TIME, CLOCK_FRAME)
 DEFAULT_VELOCITIES = tuple(round(0.5 + 0.1 * i, 2) for i in range(16))  # 0.5 .. 2.0 x map speed
 DEFAULT_ODOMETRY_SCALES = (0.9, 0.95, 1.0, 1.05, 1.1)
+# At most this many speeds per direction however long a window spans (the cost is linear in it).
+_MAX_VELOCITIES = 64
 
 Token = TypeVar("Token")
 
@@ -287,6 +289,8 @@ class SequenceMatcher(Generic[Token]):
         self._carry: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         v = np.asarray(config.velocities, dtype=np.float64)
         self._velocities = np.concatenate([v, -v]) if config.reverse else v
+        self._dense: dict[int, NDArray[np.float64]] = {}
+        self._speeds = np.unique(np.abs(v))  # sorted, for _velocities_for
         drift = config.odometry_drift
         scales = np.linspace(1.0 - drift, 1.0 + drift, 5) if drift > 0 else np.ones(1)
         self._odo_scales = np.concatenate([scales, -scales])
@@ -294,6 +298,24 @@ class SequenceMatcher(Generic[Token]):
         starts = self._valid & ~np.concatenate([[False], self._valid[:-1]])
         self._trav_cell = np.cumsum(starts).astype(np.int64)
         self._contrast = _ContrastWindows(self._valid, config.contrast_window)
+
+    def _velocities_for(self, span: float) -> NDArray[np.float64]:
+        """The velocity set for a window spanning ``span`` map cells at velocity 1: the
+        configured one, made denser where its steps would put a path's far end more than one
+        cell from the nearest searched path (a query at a lower frame rate than the map
+        spans more of the route in its window, so the same steps in speed are coarser steps
+        in cells there). Cached per density."""
+        v = self._speeds
+        if v.shape[0] < 2 or span <= 0:
+            return self._velocities
+        n = int(math.ceil((v[-1] - v[0]) * span)) + 1
+        if n <= v.shape[0] or float(np.diff(v).max()) * span <= 1.0:
+            return self._velocities
+        n = min(n, _MAX_VELOCITIES)
+        if n not in self._dense:
+            d = np.linspace(v[0], v[-1], n)
+            self._dense[n] = np.concatenate([d, -d]) if self.config.reverse else d
+        return self._dense[n]
 
     def _normalise(self, d: NDArray[np.float32], cells: float) -> NDArray[np.float32]:
         """The frame's row normalised along the map, then per cell; ``cells``: map cells the
@@ -336,13 +358,14 @@ class SequenceMatcher(Generic[Token]):
         else:
             cells = np.arange(m)
         cells = cells[self._valid[cells]]
+        dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
+        velocities = self._velocities
         if me.odometry and all(r.odometry for r in rows):
             slopes = self._odo_scales / self.route.cell_m
-        elif self.config.clock == CLOCK_TIME:
-            slopes = self._velocities * (self.route.speed_mps / self.route.cell_m)
         else:
-            slopes = self._velocities
-        dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
+            per_unit = self.route.speed_mps / self.route.cell_m if self.config.clock == CLOCK_TIME else 1.0
+            velocities = self._velocities_for(float(np.abs(dt).max(initial=0.0)) * per_unit)
+            slopes = velocities * per_unit
         exact = slopes[:, None] * dt[None, :]  # (V, L) cells from the end, fractional
         if self.config.interpolate:
             # a frame between two cells (a query rate or speed that is not the map's) reads
@@ -371,7 +394,7 @@ class SequenceMatcher(Generic[Token]):
                 total += read(r.z, j)
         mean = total / self.config.length  # (V, E)
         if self.config.speed_prior > 0 and not (me.odometry and all(r.odometry for r in rows)):
-            mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(self._velocities)))[:, None]
+            mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(velocities)))[:, None]
         best_v = mean.argmin(axis=0)
         score = mean[best_v, np.arange(cells.shape[0])].astype(np.float32)
         if 0 < e < m:

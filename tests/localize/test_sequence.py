@@ -214,3 +214,20 @@ def test_local_contrast() -> None:
 def test_bad_config(kw: dict[str, object]) -> None:
     with pytest.raises(UsageError):
         SequenceConfig(**kw).validate()  # type: ignore[arg-type]
+
+
+def test_velocity_steps_are_at_most_a_cell_at_the_window_end() -> None:
+    """A window that spans more of the route (a query at a lower rate than the map) searches
+    a denser set of speeds: between two searched paths, the far end is at most one cell off."""
+    n = 400
+    route = MapRoute.from_poses(np.c_[np.arange(n, dtype=float), np.zeros((n, 2))], np.arange(n) * 100_000_000)
+    m = SequenceMatcher(SequenceConfig(length=10), route)
+    base = m._velocities_for(9.0)  # 10 frames at the map's rate: 0.9 s, 9 cells
+    assert base is m._velocities  # the configured 0.5..2.0 in 0.1 steps already suffice
+    dense = m._velocities_for(22.5)  # 10 frames at 4 Hz: 2.25 s, 22.5 cells
+    fwd = np.sort(dense[dense > 0])
+    assert fwd[0] == pytest.approx(0.5) and fwd[-1] == pytest.approx(2.0)
+    assert float(np.diff(fwd).max()) * 22.5 <= 1.0 + 1e-9
+    assert np.array_equal(dense[dense < 0], -dense[dense > 0])  # reverse kept
+    assert m._velocities_for(22.5) is dense  # made once per density
+    assert len(m._velocities_for(1e6)) == 2 * 64  # bounded however long the window
