@@ -106,8 +106,6 @@ class Stage(ABC, Generic[C]):
     name: ClassVar[str]
     # What a log whose every time segment was empty fails with (None: empty is fine).
     empty_log_error: ClassVar[str | None] = None
-    # The parts' file kinds (a localize part also has pose files).
-    part_suffixes: ClassVar[tuple[str, ...]] = (".mcap",)
 
     def __init__(self, config: C) -> None:
         self.config = config
