@@ -99,23 +99,6 @@ def default_run_dir(out: Path) -> Path:
     return out.with_name(out.name + ".run")
 
 
-def check_logs(logs: Sequence[str | Path]) -> list[Path]:
-    if not logs:
-        from logloc.errors import UsageError
-
-        raise UsageError("no log files given")
-    paths = [Path(p) for p in logs]
-    seen: dict[str, Path] = {}
-    for p in paths:
-        key = str(p.resolve())
-        if key in seen:
-            from logloc.errors import UsageError
-
-            raise UsageError(f"{p}: log given twice")
-        seen[key] = p
-    return paths
-
-
 def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *,
               executor: str | Executor = "local", address: str | None = None, resume: bool = False,
               run_dir: str | Path | None = None, segment_s: float | None = None,
@@ -127,7 +110,7 @@ def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *
         FleetError: every log failed (each named), or the run folder is in use.
         UsageError and the stage's own errors: bad arguments, found before any job runs.
     """
-    paths = check_logs(inputs)
+    paths = [Path(p) for p in inputs]
     seg_ns = segment_ns(segment_s)
     stage.check(paths, outputs)
     rd = Path(run_dir) if run_dir is not None else default_run_dir(outputs.mcap)
