@@ -158,6 +158,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     config = LocalizeConfig(
         map_path=args.map, pose_format=args.pose_format, top_k=args.top_k, method=args.method,
         cameras=_cameras(args), sequence=args.sequence, two_sided=args.two_sided,
+        sequence_search=args.sequence_search,
         odometry_topic=args.odometry_topic, pose_from=args.pose_from, pose_k=args.pose_k, index=args.index,
         index_storage=args.index_storage, strict=args.strict, refine=args.refine,
         camera_map=_camera_map(args, args.queries), name_by=args.name_by,
@@ -380,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     methods = ", ".join(available_methods())
     from logloc.localize.pose_from_neighbours import POSE_METHODS
     from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES
+    from logloc.localize.sequence import SEARCH_FLEX, SEARCHES
 
     p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_methods_help())
@@ -430,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)")
     p.add_argument("--two-sided", action="store_true",
                    help="offline: centre the --sequence window on each frame instead of ending it there")
+    p.add_argument("--sequence-search", default=SEARCH_FLEX, choices=list(SEARCHES),
+                   help="--sequence paths: flex (default) may change speed, stop and restart at any "
+                        "frame; lines are SeqSLAM's straight paths (always with --two-sided)")
     p.add_argument("--odometry-topic", default=None, metavar="T",
                    help="query pose topic of wheel/visual odometry: its travelled distance constrains "
                         "--sequence paths (never guessed; drift of a few percent is tolerated)")

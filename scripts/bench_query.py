@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from logloc.localize.search import NNIndex, faiss_available
-from logloc.localize.sequence import CameraSequencer, SequenceConfig
+from logloc.localize.sequence import SEARCH_FLEX, SEARCHES, SequenceConfig
+from logloc.localize.sequencer import CameraSequencer
 
 DIM = 1024
 PAPER_MS = {10_000: "31.42 (10,338 imgs)", 20_000: "52.17 (20,862 imgs)"}
@@ -99,16 +100,18 @@ def memory_floor_ms(db: np.ndarray) -> tuple[float, float]:
     return warm, statistics.median(cold) * 1e3
 
 
-def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: int) -> tuple[float, float]:
+def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: int,
+                       search: str = SEARCH_FLEX) -> tuple[float, float]:
     """ms per query of replay in localize's batches of 16: single frame (top-5 search) and
     with ``--sequence length`` (causal: the backend's rows for a batch, then the sequence
-    matcher per query, as localize runs it). Medians of 3 runs."""
+    matcher per query, as localize runs it, with the ``search`` named). Medians of 3 runs."""
     n = db.shape[0]
     positions = np.c_[np.arange(n, dtype=np.float64), np.zeros((n, 2))]  # the route: 1 m apart
     stamps = np.arange(n, dtype=np.int64) * 100_000_000
 
     def run() -> None:
-        sq: CameraSequencer[int] = CameraSequencer(SequenceConfig(length=length), db, "l1", positions, stamps)
+        sq: CameraSequencer[int] = CameraSequencer(SequenceConfig(length=length, search=search), db, "l1",
+                                                  positions, stamps)
         for a in range(0, q.shape[0], 16):  # localize's batches
             _, _, rows = index.search_rows(q[a : a + 16], 5)
             for j in range(rows.shape[0]):
@@ -172,11 +175,13 @@ def main() -> int:
             if n == 20_000 and backend == "quantized":
                 summary = {"replay": replay, "single": single, "floor": warm, "agree": agree}
             if backend == "quantized" and n <= 100_000 and args.sequence > 1:
-                base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence)
-                print(f"{n:>6} {'+seq' + str(args.sequence):>10} {'':>8} {'':>7} {'':>10} {seq:>12.3f} "
-                      f"{'':>11} {'':>19} {f'(single {base:.3f} in 16s)':>20}")
-                if n == 20_000:
-                    summary["seq_replay"], summary["batch_replay"] = seq, base
+                for search in SEARCHES:
+                    base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence, search)
+                    label = f"+seq{args.sequence} {search}"
+                    print(f"{n:>6} {label:>10} {'':>8} {'':>7} {'':>10} {seq:>12.3f} "
+                          f"{'':>11} {'':>19} {f'(single {base:.3f} in 16s)':>20}")
+                    if n == 20_000:
+                        summary[f"seq_replay_{search}"], summary["batch_replay"] = seq, base
             sys.stdout.flush()
             del index
             gc.collect()
@@ -186,10 +191,12 @@ def main() -> int:
     if summary:
         print(f"ms_per_query_20k_replay={summary['replay']:.3f} ms_per_query_20k_single={summary['single']:.2f} "
               f"floor_ms_20k={summary['floor']:.2f} top1_agreement={summary['agree']:.4f}")
-        if "seq_replay" in summary:
-            print(f"ms_per_query_20k_sequence_replay={summary['seq_replay']:.3f} "
-                  f"ms_per_query_20k_single_in_16s={summary['batch_replay']:.3f} "
-                  f"sequence_adds_ms={summary['seq_replay'] - summary['batch_replay']:.3f}")
+        for search in SEARCHES:
+            if f"seq_replay_{search}" in summary:
+                seq = summary[f"seq_replay_{search}"]
+                print(f"ms_per_query_20k_sequence_replay_{search}={seq:.3f} "
+                      f"ms_per_query_20k_single_in_16s={summary['batch_replay']:.3f} "
+                      f"sequence_{search}_adds_ms={seq - summary['batch_replay']:.3f}")
     return 0
 
 

@@ -16,7 +16,8 @@ Rows of the side-by-side table:
 - logloc's search with each fix of issue 14 switched off in turn (the diagnosis), on the
   map built by ``build_map`` with the method named, fed through ``CameraSequencer`` as
   ``localize`` feeds it (full distance rows, the map's poses and stamps);
-- logloc single frame, ``--sequence 10`` (default) and 20, two-sided, frame clock.
+- logloc single frame, ``--sequence 10`` (default: the variable-speed search) and 20, the
+  straight-line search, two-sided, frame clock.
 
 The table is printed and written to OUT_DIR/table.md; descriptors and maps are cached in
 OUT_DIR, so a second run only matches.
@@ -41,7 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _nordland as N
 
 from logloc.descriptors import DEFAULT_METHOD, pairwise_distances
-from logloc.localize.sequence import CLOCK_FRAME, CameraSequencer, SequenceConfig, local_contrast
+from logloc.localize.sequence import CLOCK_FRAME, SEARCH_LINES, SequenceConfig, local_contrast
+from logloc.localize.sequencer import CameraSequencer
 from logloc.mapdb import load_map
 from logloc.pipeline import build_map
 
@@ -190,7 +192,10 @@ def main() -> int:
             ("single frame", SequenceConfig(length=1)),
             ("seq10 (default)", base),
             ("seq20", replace(base, length=20)),
-            ("seq10 two-sided", replace(base, two_sided=True)),
+            ("seq10 lines", replace(base, search=SEARCH_LINES)),
+            ("seq10 lines, no column prior", replace(base, search=SEARCH_LINES, column_prior=0.0)),
+            ("seq20 lines", replace(base, search=SEARCH_LINES, length=20)),
+            ("seq10 two-sided (lines)", replace(base, two_sided=True)),
             ("seq10 frame clock", replace(base, clock=CLOCK_FRAME)),
             ("seq10 - no per-place norm", replace(base, column_window=0)),
             ("seq10 - contrast 10 only (old)", replace(base, column_window=0, contrast_window=10)),

@@ -14,19 +14,31 @@ every map place weighs alike whatever the descriptor's distance scale:
    longer wins every sum); measured in travel, not frames, so that a query at a lower frame
    rate does not keep statistics from further back along the route.
 
-A path through the window reads each frame's row at the cell its offset rounds to
-(optionally interpolated between the two around it, ``interpolate``).
+The per-cell statistics start from the row normalisation's own mean 0 and variance 1,
+worth ``column_prior`` frames: from its first few frames a cell's statistics would be
+mostly the query's own match there (the true place would lose its dip) with a variance
+near 0.
 
-A frame's match is the end of the straight path through the window with the lowest mean
-normalised distance. Paths are lines in the query's own clock: log time by default (so a
-query recorded at another frame rate or with gaps is searched at the right speeds), or
-frame index; velocities span ``velocities`` times the map's median speed, in both
-directions unless ``reverse`` is off (a log driven the other way matches). A query frame
-that looks the same as the one before (descriptor distance under ``stop_ratio`` times the
-map's median step) does not advance the clock: a stopped robot stays on its place without
-a zero velocity, which would let a look-alike place collect every frame of the window.
-With odometry (the query's travelled distance per frame), paths follow it within
-``odometry_drift``, either direction.
+Two searches (``search``):
+
+- ``flex`` (the default, logloc.localize.sequence_flex): paths that may change speed, stop
+  and start again at any frame, a Viterbi search with forgetting over the map's cells. It
+  keeps no window of rows, costs a few sliding minima per frame, and is causal only.
+- ``lines``: SeqSLAM's straight paths through the window; a path reads each frame's row at
+  the cell its offset rounds to (optionally interpolated between the two around it,
+  ``interpolate``). Two-sided mode always uses it.
+
+A frame's match is the end of the best path. Paths run in the query's own clock: log time
+by default (so a query recorded at another frame rate or with gaps is searched at the
+right speeds), or frame index; speeds span ``velocities`` times the map's median speed, in
+both directions unless ``reverse`` is off (a log driven the other way matches). A query
+frame that looks the same as the one before (descriptor distance under ``stop_ratio`` times
+the map's median step, or the query's own median step where that is smaller: a query in
+another condition or at a higher rate changes less from frame to frame) counts as taken at
+a stop: a flexible path may stand still there, a straight one is searched both with the
+clock standing still and running on (a stopped robot, or a scene that only looks alike:
+a tunnel, fog, a station stop the map's poses record as travel). With odometry (the query's
+travelled distance per frame), paths follow it within ``odometry_drift``, either direction.
 
 Causal mode (the default) ends the window at the frame, so its match is given as the log
 plays; two-sided mode centres the window, each result half a window late. Memory is the
@@ -45,10 +57,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
+from logloc.localize.sequence_flex import FlexPaths
 
 CLOCK_TIME = "time"
 CLOCK_FRAME = "frame"
 CLOCKS = (CLOCK_TIME, CLOCK_FRAME)
+SEARCH_LINES = "lines"
+SEARCH_FLEX = "flex"
+SEARCHES = (SEARCH_LINES, SEARCH_FLEX)
 DEFAULT_VELOCITIES = tuple(round(0.5 + 0.1 * i, 2) for i in range(16))  # 0.5 .. 2.0 x map speed
 DEFAULT_ODOMETRY_SCALES = (0.9, 0.95, 1.0, 1.05, 1.1)
 # At most this many speeds per direction however long a window spans (the cost is linear in it).
@@ -84,6 +100,12 @@ class SequenceConfig:
         column_by_distance: ``column_window`` counts map cells the query travelled (its clock
             times the map's speed), so a query at another frame rate keeps statistics over
             the same stretch of route; False counts frames.
+        column_prior: frames' worth of weight of the per-cell statistics' prior (mean 0,
+            variance 1); 0: none (statistics from the fifth frame on, as they come).
+        search: ``flex`` (variable-speed paths) or ``lines`` (straight ones); two-sided
+            mode always searches lines.
+        flex_penalty: ``flex``: cost per frame (in normalised distance) of an advance more
+            than 1.25x off the clock's; between 0.5x and 2x (``velocities``) it is allowed.
     """
 
     length: int
@@ -99,12 +121,17 @@ class SequenceConfig:
     speed_prior: float = 0.2
     interpolate: bool = False
     column_by_distance: bool = True
+    column_prior: float = 5.0
+    search: str = SEARCH_FLEX
+    flex_penalty: float = 0.6
 
     def validate(self) -> None:
         if self.length < 1:
             raise UsageError(f"--sequence must be >= 1 frames, got {self.length}")
         if not self.velocities or not all(math.isfinite(v) and v > 0 for v in self.velocities):
             raise UsageError(f"sequence velocities must be positive numbers, got {self.velocities}")
+        if self.search not in SEARCHES:
+            raise UsageError(f"unknown sequence search '{self.search}'; choose one of: {', '.join(SEARCHES)}")
         if self.clock not in CLOCKS:
             raise UsageError(f"unknown sequence clock '{self.clock}'; choose one of: {', '.join(CLOCKS)}")
         for name in ("contrast_window", "column_window", "ends"):
@@ -215,8 +242,9 @@ class SequenceMatch(Generic[Token]):
 class _Row(Generic[Token]):
     token: Token
     z: NDArray[np.float32]  # (M,) normalised cell distances, 0 in the gaps
-    clock: float  # the query's clock (s, frames, or m of odometry)
+    clock: float  # the query's clock (s, frames, or m of odometry), still through stops
     odometry: bool
+    plain: float = 0.0  # the same clock running through stops too
 
 
 def local_contrast(row: NDArray[np.float64], valid: NDArray[np.bool_], window: int) -> NDArray[np.float64]:
@@ -286,7 +314,9 @@ class SequenceMatcher(Generic[Token]):
         self._col_var = np.zeros(m, np.float64)
         self._col_n = 0
         self._col_weight = 0.0
-        self._carry: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
+        # the previous frame's best paths: end cells, slopes, clock of each, clocks then
+        self._carry: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], float, float] | None = None
+        self._plain = 0.0
         v = np.asarray(config.velocities, dtype=np.float64)
         self._velocities = np.concatenate([v, -v]) if config.reverse else v
         self._dense: dict[int, NDArray[np.float64]] = {}
@@ -298,6 +328,14 @@ class SequenceMatcher(Generic[Token]):
         starts = self._valid & ~np.concatenate([[False], self._valid[:-1]])
         self._trav_cell = np.cumsum(starts).astype(np.int64)
         self._contrast = _ContrastWindows(self._valid, config.contrast_window)
+        self._flex: FlexPaths | None = None
+        if config.search == SEARCH_FLEX and not config.two_sided:
+            # no advance may jump the closed cells between two traversals
+            edges = np.flatnonzero(np.diff(np.r_[0, (~self._valid).astype(np.int8), 0]))
+            inner = [int(b - a) for a, b in zip(edges[::2], edges[1::2], strict=True) if a > 0 and b < m]
+            jump = min(inner) - 1 if inner else m
+            self._flex = FlexPaths(self._valid, config.length, (float(v.min()), float(v.max())),
+                                   config.flex_penalty, config.reverse, jump)
 
     def _velocities_for(self, span: float) -> NDArray[np.float64]:
         """The velocity set for a window spanning ``span`` map cells at velocity 1: the
@@ -325,7 +363,16 @@ class SequenceMatcher(Generic[Token]):
         w = self.config.column_window
         if w > 0:
             n = self._col_n
-            out = (z - self._col_mean) / np.sqrt(np.maximum(self._col_var, 1e-12)) if n >= 5 else z
+            if self.config.column_prior > 0:
+                # shrunk towards the row normalisation's own mean 0 and variance 1 by
+                # ``column_prior`` frames' worth of weight: from a few frames a cell's
+                # statistics are mostly the query's own match there (a true place loses its
+                # dip) and their variance can be near 0 (a sum of huge values)
+                seen = n if not self.config.column_by_distance else self._col_weight
+                b = seen / (seen + self.config.column_prior)
+                out = (z - b * self._col_mean) / np.sqrt(b * self._col_var + (1 - b))
+            else:
+                out = (z - self._col_mean) / np.sqrt(np.maximum(self._col_var, 1e-12)) if n >= 5 else z
             if self.config.column_by_distance:
                 # running statistics over the last ``w`` cells travelled, not frames (at a
                 # lower frame rate as many frames span more of the route and would go
@@ -352,20 +399,49 @@ class SequenceMatcher(Generic[Token]):
             cells = np.argpartition(me.z, e - 1)[:e]
             if self._carry is not None:
                 # the paths that were best for the previous frame, carried on at their speed
-                prev_cells, prev_slopes, prev_clock = self._carry
-                ahead = np.rint(prev_cells + prev_slopes * (me.clock - prev_clock)).astype(np.int64)
+                prev_cells, prev_slopes, prev_plain, prev_clock, prev_plain_clock = self._carry
+                moved = np.where(prev_plain, me.plain - prev_plain_clock, me.clock - prev_clock)
+                ahead = np.rint(prev_cells + prev_slopes * moved).astype(np.int64)
                 cells = np.unique(np.concatenate([cells, ahead[(ahead >= 0) & (ahead < m)]]))
         else:
             cells = np.arange(m)
         cells = cells[self._valid[cells]]
         dt = np.array([r.clock - me.clock for r in rows])  # (L,) clock offsets from this frame
+        # Two motion hypotheses where the window holds a frame taken for a stop: the clock
+        # stood still there (the camera stopped), or it ran on (the scene only looked alike:
+        # a tunnel, fog, a featureless stretch, or a stop the map's poses also record as
+        # travel); each path takes the better. Without a stop in the window they are one.
+        dts = [dt]
+        plain_dt = np.array([r.plain - me.plain for r in rows])
+        if not np.array_equal(plain_dt, dt):
+            dts.append(plain_dt)
         velocities = self._velocities
-        if me.odometry and all(r.odometry for r in rows):
+        odometry = me.odometry and all(r.odometry for r in rows)
+        if odometry:
             slopes = self._odo_scales / self.route.cell_m
         else:
             per_unit = self.route.speed_mps / self.route.cell_m if self.config.clock == CLOCK_TIME else 1.0
-            velocities = self._velocities_for(float(np.abs(dt).max(initial=0.0)) * per_unit)
+            velocities = self._velocities_for(float(np.abs(dts[-1]).max(initial=0.0)) * per_unit)
             slopes = velocities * per_unit
+        means = [self._path_means(rows, cells, slopes, d) for d in dts]
+        mean = np.concatenate(means) if len(means) > 1 else means[0]  # (H * V, E)
+        if self.config.speed_prior > 0 and not odometry:
+            prior = self.config.speed_prior * np.abs(np.log(np.abs(velocities)))
+            mean = mean + np.tile(prior, len(dts))[:, None]
+        best = mean.argmin(axis=0)
+        score = mean[best, np.arange(cells.shape[0])].astype(np.float32)
+        if 0 < e < m:
+            keep = np.argpartition(score, min(e, score.shape[0]) - 1)[:e]
+            v = slopes.shape[0]
+            self._carry = (cells[keep].astype(np.float64), slopes[best[keep] % v], best[keep] >= v,
+                           me.clock, me.plain)
+        return score, cells.astype(np.int64)
+
+    def _path_means(self, rows: list[_Row[Token]], cells: NDArray[np.int64], slopes: NDArray[np.float64],
+                    dt: NDArray[np.float64]) -> NDArray[np.float32]:
+        """(V, E) mean normalised distance of the straight paths at ``slopes`` (cells per
+        clock unit) ending at ``cells``, the window's frames ``dt`` from the end."""
+        m = self.route.cells
         exact = slopes[:, None] * dt[None, :]  # (V, L) cells from the end, fractional
         if self.config.interpolate:
             # a frame between two cells (a query rate or speed that is not the map's) reads
@@ -392,18 +468,19 @@ class SequenceMatcher(Generic[Token]):
                 total += (1 - f) * read(r.z, j) + f * read(r.z, j + 1)
             else:
                 total += read(r.z, j)
-        mean = total / self.config.length  # (V, E)
-        if self.config.speed_prior > 0 and not (me.odometry and all(r.odometry for r in rows)):
-            mean = mean + self.config.speed_prior * np.abs(np.log(np.abs(velocities)))[:, None]
-        best_v = mean.argmin(axis=0)
-        score = mean[best_v, np.arange(cells.shape[0])].astype(np.float32)
-        if 0 < e < m:
-            keep = np.argpartition(score, min(e, score.shape[0]) - 1)[:e]
-            self._carry = (cells[keep].astype(np.float64), slopes[best_v[keep]], me.clock)
-        return score, cells.astype(np.int64)
+        return (total / self.config.length).astype(np.float32)
 
     def _match(self, pos: int, k: int) -> SequenceMatch[Token]:
         sc, cells = self._scores(pos)
+        return self._ranked(self._rows[pos].token, sc, cells, k)
+
+    def _ranked(self, token: Token, sc: NDArray[np.float32], cells: NDArray[np.int64], k: int) -> SequenceMatch[Token]:
+        """The ``k`` best distinct map images of cells scored ``sc`` (lower is better)."""
+        if cells.shape[0] > 4 * k + 64:  # only the best few cells can hold the k best images
+            ok = self._valid[cells]
+            cells, sc = cells[ok], sc[ok]
+            part = np.argpartition(sc, min(4 * k + 63, sc.shape[0] - 1))[: 4 * k + 64]
+            cells, sc = cells[part], sc[part]
         order = np.lexsort((cells, sc))
         images: list[int] = []
         scores: list[float] = []
@@ -414,7 +491,6 @@ class SequenceMatcher(Generic[Token]):
                 scores.append(float(sc[o]))
                 if len(images) >= k:
                     break
-        token = self._rows[pos].token
         return SequenceMatch(token, np.asarray(images, np.int64), scores[0], np.asarray(scores, np.float32))
 
     def push(self, token: Token, distances: NDArray[np.float32], stamp_ns: int, *, k: int = 1,
@@ -426,17 +502,28 @@ class SequenceMatcher(Generic[Token]):
         if d.shape[0] != len(self.route):
             raise UsageError(f"distance row of {d.shape[0]} map images for a route of {len(self.route)}")
         if odometry_m is not None:
-            clock = float(odometry_m)
+            clock = plain = float(odometry_m)
             per_cell = self.route.cell_m
         else:
-            if self._last_stamp is not None and not still:
-                self._clock += (stamp_ns - self._last_stamp) / 1e9 if self.config.clock == CLOCK_TIME else 1.0
-            clock = self._clock
+            if self._last_stamp is not None:
+                tick = (stamp_ns - self._last_stamp) / 1e9 if self.config.clock == CLOCK_TIME else 1.0
+                self._plain += tick
+                if not still:
+                    self._clock += tick
+            clock, plain = self._clock, self._plain
             per_cell = self.route.cell_m / self.route.speed_mps if self.config.clock == CLOCK_TIME else 1.0
         cells = abs(clock - self._rows[-1].clock) / per_cell if self._rows and per_cell > 0 else 0.0
+        advance = abs(plain - self._rows[-1].plain) / per_cell if self._rows and per_cell > 0 else 0.0
         self._last_stamp = stamp_ns
         self._frames += 1
-        self._rows.append(_Row(token, self._normalise(d, cells), clock, odometry_m is not None))
+        z = self._normalise(d, cells)
+        if self._flex is not None:
+            scores = self._flex.push(z, advance, still, self.config.odometry_drift if odometry_m is not None else None)
+            self._rows.append(_Row(token, z[:0], clock, odometry_m is not None, plain))  # its clocks only
+            while len(self._rows) > 1:
+                self._rows.popleft()
+            return [self._ranked(token, scores, np.arange(self.route.cells), k)]
+        self._rows.append(_Row(token, z, clock, odometry_m is not None, plain))
         lag = self.config.lag
         while len(self._rows) > self.config.length:
             self._rows.popleft()
@@ -450,17 +537,6 @@ class SequenceMatcher(Generic[Token]):
         n = len(self._rows)
         first = max(0, n - self.config.lag) if self._frames > self.config.lag else 0
         return [self._match(pos, k) for pos in range(first, n)]
-
-
-def is_still(prev: NDArray[np.float32] | None, vec: NDArray[np.float32], metric: str, route: MapRoute,
-             ratio: float) -> bool:
-    """Whether descriptor ``vec`` is within ``ratio`` of the map's median step distance of
-    the previous frame's (the camera stood still)."""
-    if prev is None or ratio <= 0 or route.step_distance <= 0:
-        return False
-    diff = np.asarray(vec, np.float64) - np.asarray(prev, np.float64)
-    dist = float(np.abs(diff).sum()) if metric == "l1" else float(np.sqrt((diff * diff).sum()))
-    return dist < ratio * route.step_distance
 
 
 def match_sequences(d: NDArray[np.float32], config: SequenceConfig, k: int = 1, route: MapRoute | None = None,
@@ -488,83 +564,3 @@ def match_sequences(d: NDArray[np.float32], config: SequenceConfig, k: int = 1, 
         out_i[r.token, : len(r.indices)] = r.indices
         out_s[r.token] = r.score
     return out_i, out_s
-
-
-@dataclass
-class SequencedFrame(Generic[Token]):
-    """A query frame's sequence result with its map images' exact single-frame distances."""
-
-    token: Token
-    vec: NDArray[np.float32]
-    indices: NDArray[np.int64]
-    distances: NDArray[np.float32]
-    score: float
-
-
-class CameraSequencer(Generic[Token]):
-    """Sequence matching of one query camera against one map camera, as ``localize`` uses it:
-    fed each frame's descriptor and distance row, it yields results with exact distances.
-
-    Holds the matcher, the previous descriptor (stop detection) and the query's travelled
-    odometry distance; nothing per frame beyond the matcher's window.
-    """
-
-    def __init__(self, config: SequenceConfig, descriptors: NDArray[np.float32], metric: str,
-                 positions: NDArray[np.float64], stamps_ns: NDArray[np.int64],
-                 traversal: NDArray[np.int64] | None = None) -> None:
-        from logloc.descriptors import pairwise_distances
-
-        self._pairwise = pairwise_distances
-        self.metric = metric
-        self.descriptors = descriptors
-        step = _median_step_distance(descriptors, metric, traversal, stamps_ns)
-        self.route = MapRoute.from_poses(positions, stamps_ns, traversal, step_distance=step)
-        self.matcher: SequenceMatcher[tuple[Token, NDArray[np.float32]]] = SequenceMatcher(config, self.route)
-        self._prev: NDArray[np.float32] | None = None
-        self._odo_pos: NDArray[np.float64] | None = None
-        self._odo_m = 0.0
-
-    def _ready(self, matches: list[SequenceMatch[tuple[Token, NDArray[np.float32]]]]) -> list[SequencedFrame[Token]]:
-        out: list[SequencedFrame[Token]] = []
-        for r in matches:
-            token, vec = r.token
-            d = self._pairwise(vec[None, :], self.descriptors[r.indices], self.metric)[0].astype(np.float32)
-            out.append(SequencedFrame(token, vec, r.indices, d, r.score))
-        return out
-
-    def push(self, token: Token, vec: NDArray[np.float32], row: NDArray[np.float32], stamp_ns: int, k: int,
-             odometry_xyz: NDArray[np.float64] | None = None) -> list[SequencedFrame[Token]]:
-        """One query frame: its descriptor, its (N,) distances to the map camera's images,
-        stamp and odometry position (if any). Returns the frames now matched."""
-        still = is_still(self._prev, vec, self.metric, self.route, self.matcher.config.stop_ratio)
-        self._prev = np.asarray(vec, np.float32)
-        odo: float | None = None
-        if odometry_xyz is not None:
-            p = np.asarray(odometry_xyz, np.float64)
-            if self._odo_pos is not None:
-                self._odo_m += float(np.linalg.norm(p - self._odo_pos))
-            self._odo_pos = p
-            odo = self._odo_m
-        return self._ready(self.matcher.push((token, self._prev), row, stamp_ns, k=k, still=still, odometry_m=odo))
-
-    def finish(self, k: int) -> list[SequencedFrame[Token]]:
-        return self._ready(self.matcher.finish(k=k))
-
-
-def _median_step_distance(descriptors: NDArray[np.float32], metric: str, traversal: NDArray[np.int64] | None,
-                          stamps_ns: NDArray[np.int64], sample: int = 2000) -> float:
-    """Median descriptor distance between consecutive map images of a traversal."""
-    n = descriptors.shape[0]
-    if n < 2:
-        return 0.0
-    trav = np.zeros(n, np.int64) if traversal is None else np.asarray(traversal, np.int64)
-    order = np.lexsort((np.asarray(stamps_ns), trav))
-    pairs = np.flatnonzero(trav[order][1:] == trav[order][:-1])
-    if pairs.size == 0:
-        return 0.0
-    pairs = pairs[:: max(1, pairs.size // sample)]
-    a = descriptors[order[pairs]].astype(np.float64)
-    b = descriptors[order[pairs + 1]].astype(np.float64)
-    d = np.abs(a - b).sum(1) if metric == "l1" else np.sqrt(((a - b) ** 2).sum(1))
-    d = d[d > 0]
-    return float(np.median(d)) if d.size else 0.0

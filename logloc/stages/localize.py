@@ -29,7 +29,8 @@ from logloc.io.topics import logloc_topic
 from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, SingleFrameMatcher
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
 from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
-from logloc.localize.sequence import CameraSequencer, SequenceConfig
+from logloc.localize.sequence import SEARCH_FLEX, SequenceConfig
+from logloc.localize.sequencer import CameraSequencer
 from logloc.mapdb import MapDB, load_map
 from logloc.refine.localizer import (
     REFINE_AUTO,
@@ -65,7 +66,8 @@ class LocalizeConfig:
 
     ``top_k`` map matches are kept per query (default 10, the CLI's ``--top-k``).
     ``sequence`` > 1 matches each frame with the last ``sequence`` frames of its camera
-    (logloc.localize.sequence; ``two_sided`` centres the window, offline); ``odometry_topic``
+    (logloc.localize.sequence; ``two_sided`` centres the window, offline;
+    ``sequence_search`` ``flex`` lets paths change speed, ``lines`` keeps them straight); ``odometry_topic``
     names a query pose topic (wheel or visual odometry) whose travelled distance constrains
     the sequences (never guessed). ``pose_from`` is ``top1`` or a weighting of the best
     ``pose_k`` matches (ewb, bdi, csi); ``index`` / ``index_storage`` choose the search
@@ -87,6 +89,7 @@ class LocalizeConfig:
     batch_size: int = DEFAULT_BATCH
     sequence: int = 1
     two_sided: bool = False
+    sequence_search: str = SEARCH_FLEX
     odometry_topic: str | None = None
     pose_from: str = POSE_TOP1
     pose_k: int = 3
@@ -102,7 +105,7 @@ class LocalizeConfig:
 
     @property
     def sequence_config(self) -> SequenceConfig:
-        return SequenceConfig(length=self.sequence, two_sided=self.two_sided)
+        return SequenceConfig(length=self.sequence, two_sided=self.two_sided, search=self.sequence_search)
 
     @property
     def use_sequence(self) -> bool:

@@ -46,8 +46,12 @@ def test_sequence_outvotes_an_aliased_frame(tmp_path: Path, map_and_query: tuple
     single = _localize(tmp_path, mp, q, "single")
     assert single[ALIASED][0] == pytest.approx(50.0)  # single frame: fooled by the look-alike
     seq = _localize(tmp_path, mp, q, "seq", "--sequence", "5", "--top-k", "4")
-    assert seq[ALIASED][0] == pytest.approx(ALIASED * 10.0)
-    assert all(seq[i][0] == pytest.approx(i * 10.0) for i in range(N))
+    # the look-alike is outvoted; a path that may change speed can end a cell off at a frame
+    # that tells it nothing (the default search), a straight one cannot
+    assert abs(seq[ALIASED][0] - ALIASED * 10.0) <= 10.0
+    assert all(seq[i][0] == pytest.approx(i * 10.0) for i in range(N) if i != ALIASED)
+    lines = _localize(tmp_path, mp, q, "lines", "--sequence", "5", "--sequence-search", "lines")
+    assert all(lines[i][0] == pytest.approx(i * 10.0) for i in range(N))
     # the localization channel keeps --top-k matches, the first being the pose's
     msgs = [m for _, _, m in read_logloc_channels(tmp_path / "seq.mcap", "localization")]
     assert len(msgs) == N and all(len(_msg.get(m, "distances")) == 4 for m in msgs)

@@ -94,8 +94,11 @@ def test_odometry_topic_carries_sequences_through_speed_changes(
     by_odometry = _recall(root, q, xs, f"{fmt}_odo", "--sequence", "10", "--odometry-topic", "/wheel/odom")
     assert single < 0.75, single  # the views are weak on their own
     # the ground-truth pose topic is never taken for odometry: without the flag the search
-    # runs in log time, where the random speeds break every straight path
-    assert by_time < single
+    # runs in log time, where the random speeds break every straight path and leave the
+    # variable-speed one (the default) well short of the odometry's
+    lines = _recall(root, q, xs, f"{fmt}_lines", "--sequence", "10", "--sequence-search", "lines")
+    assert lines < single
+    assert by_time < by_odometry - 0.1, (single, by_time, by_odometry)
     assert by_odometry >= 0.9, (single, by_time, by_odometry)
 
 

@@ -1,0 +1,122 @@
+"""Variable-speed sequence search: paths that may change speed, stop and restart at any frame.
+
+A Viterbi search over the map's cells with forgetting (in the manner of Hansen & Browning's
+HMM sequence matching, with SeqSLAM's normalised distances as the emission costs). For each
+direction of travel, each cell keeps the cost of the best path ending there:
+
+    S_t(j) = z_t(j) + gamma * min( min over the cells i a frame's advance behind j of S_{t-1}(i),
+                                   0 )
+
+where the advance from one frame to the next is what the query's clock says it travelled at
+any speed between ``vmin`` and ``vmax`` times the map's speed (a penalty outside ``core``
+times it), 0 also allowed for a frame taken at a stop, or the odometry's distance within its
+drift; 0 is a fresh start (an average past). ``gamma = 1 - 1/length``: the path's evidence
+reaches about ``length`` frames back. A path never runs from one traversal into another (the
+cells between traversals are closed). Each frame costs a few sliding minima over the map's
+cells, whatever the window: O(cells log advance).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+# advances within this factor of the clock's (either way) cost nothing; beyond it, up to the
+# velocity range, ``penalty`` per frame
+CORE_FACTOR = 1.25
+
+
+def window_min(a: NDArray[np.float32], width: int) -> NDArray[np.float32]:
+    """out[j] = min(a[j : j + width]) with +inf beyond the end (van Herk by doubling)."""
+    n = a.shape[0]
+    if width <= 1:
+        return a.copy()
+    m = np.concatenate([a, np.full(width, np.inf, a.dtype)])
+    span = 1
+    while 2 * span <= width:
+        np.minimum(m[:-span], m[span:], out=m[:-span])
+        span *= 2
+    return np.minimum(m[:n], m[width - span : width - span + n])
+
+
+def predecessors_min(s: NDArray[np.float32], lo: int, hi: int, forward: bool) -> NDArray[np.float32]:
+    """out[j] = min of s over the cells ``lo .. hi`` behind j in the direction of travel
+    (j - hi .. j - lo forward, j + lo .. j + hi backward); +inf where none lie on the grid."""
+    n = s.shape[0]
+    w = hi - lo + 1
+    if forward:  # s padded by hi cells of +inf in front: out[j] = min s_pad[j .. j + w - 1]
+        return window_min(np.concatenate([np.full(hi, np.inf, s.dtype), s]), w)[:n]
+    out = np.full(n, np.inf, s.dtype)
+    if lo < n:
+        out[: n - lo] = window_min(s, w)[lo:]
+    return out
+
+
+class FlexPaths:
+    """The variable-speed search of one query camera against one map route's cells.
+
+    Args:
+        valid: (M,) cells that hold a map image (False in the gaps between traversals).
+        length: the window the evidence spans (frames).
+        velocities: (vmin, vmax), multiples of the clock's advance.
+        penalty: cost per frame of an advance outside the core band.
+        reverse: also search paths against the map's direction.
+        max_jump: the largest advance a frame may make (cells; less than the gap between
+            traversals, so that no path jumps from one into the next).
+    """
+
+    def __init__(self, valid: NDArray[np.bool_], length: int, velocities: tuple[float, float],
+                 penalty: float, reverse: bool, max_jump: int) -> None:
+        self.valid = valid
+        self.gamma = 1.0 - 1.0 / max(length, 1)
+        self.vmin, self.vmax = velocities
+        self.penalty = float(penalty)
+        self.reverse = reverse
+        self.max_jump = max(1, int(max_jump))
+        self.weight = 0.0  # sum of gamma^k over the frames so far: the score's normaliser
+        self._paths: list[NDArray[np.float32]] | None = None  # per direction: S_t
+
+    def _bands(self, advance: float, still: bool, drift: float | None) -> list[tuple[int, int, float]]:
+        """(lo, hi, cost) bands of advances in cells."""
+        cap = self.max_jump
+        if drift is not None:  # odometry: its distance within its drift
+            lo = int(math.floor(advance * (1 - drift)))
+            hi = int(math.ceil(advance * (1 + drift)))
+            return [(min(lo, cap), min(hi, cap), 0.0)]
+        lo = int(math.floor(self.vmin * advance))
+        hi = max(int(math.ceil(self.vmax * advance)), lo)
+        c_lo = int(math.floor(advance / CORE_FACTOR + 0.5))
+        c_hi = max(int(math.floor(advance * CORE_FACTOR + 0.5)), c_lo)
+        bands = [(min(c_lo, cap), min(c_hi, cap), 0.0)]
+        if self.penalty > 0 and (lo < c_lo or hi > c_hi):
+            bands.append((min(lo, cap), min(hi, cap), self.penalty))
+        elif lo < c_lo or hi > c_hi:
+            bands = [(min(lo, cap), min(hi, cap), 0.0)]
+        if still and bands[0][0] > 0:
+            bands.append((0, 0, 0.0))
+        return bands
+
+    def push(self, z: NDArray[np.float32], advance: float, still: bool,
+             drift: float | None = None) -> NDArray[np.float32]:
+        """Add a frame's (M,) normalised distances, the cells its clock advanced since the
+        frame before, and whether it was taken at a stop; returns every cell's score (the
+        best path's weighted mean normalised distance; +inf in the gaps), lower is better."""
+        z = np.where(self.valid, z, np.inf).astype(np.float32)
+        directions = (True, False) if self.reverse else (True,)
+        if self._paths is None:
+            self._paths = [z.copy() for _ in directions]
+            self.weight = 1.0
+        else:
+            bands = self._bands(max(advance, 0.0), still, drift)
+            new = []
+            for forward, s in zip(directions, self._paths, strict=True):
+                best = np.zeros_like(s)  # a fresh start: an average past
+                for lo, hi, cost in bands:
+                    np.minimum(best, predecessors_min(s, lo, hi, forward) + np.float32(cost), out=best)
+                new.append(z + np.float32(self.gamma) * best)
+            self._paths = new
+            self.weight = 1.0 + self.gamma * self.weight
+        out = self._paths[0] if len(self._paths) == 1 else np.minimum(self._paths[0], self._paths[1])
+        return (out / np.float32(self.weight)).astype(np.float32)
