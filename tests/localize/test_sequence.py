@@ -8,6 +8,9 @@ import pytest
 
 from logloc.errors import UsageError
 from logloc.localize.sequence import (
+    SEARCH_FLEX,
+    SEARCH_LINES,
+    SEARCHES,
     MapRoute,
     SequenceConfig,
     SequenceMatcher,
@@ -29,21 +32,23 @@ def _recall(idx: np.ndarray, truth: np.ndarray, skip: int = 0, tol: int = 2) -> 
     return float(np.mean(np.abs(idx[skip:, 0] - truth[skip:]) <= tol))
 
 
-def test_sequence_recovers_path_that_single_frames_miss() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_sequence_recovers_path_that_single_frames_miss(search: str) -> None:
     truth = np.round(40 + 1.2 * np.arange(80)).astype(np.int64)
     d = _dips(truth.astype(float), 300)
     single = _recall(d.argmin(axis=1)[:, None], truth)
-    idx, score = match_sequences(d, SequenceConfig(length=20), k=3)
+    idx, score = match_sequences(d, SequenceConfig(search=search, length=20), k=3)
     assert single < 0.4
     assert _recall(idx, truth, skip=19) >= 0.9  # once the window is full
     assert idx.shape == (80, 3)
     assert np.all(np.isfinite(score)) and score[40] < -0.5  # the path stands out
 
 
-def test_causal_output_does_not_change_when_frames_are_appended() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_causal_output_does_not_change_when_frames_are_appended(search: str) -> None:
     truth = np.round(40 + np.arange(60)).astype(np.int64)
     d = _dips(truth.astype(float), 200)
-    cfg = SequenceConfig(length=8)
+    cfg = SequenceConfig(search=search, length=8)
     a, sa = match_sequences(d[:40], cfg, k=2)
     b, sb = match_sequences(d, cfg, k=2)
     np.testing.assert_array_equal(a, b[:40])
@@ -60,16 +65,18 @@ def test_two_sided_uses_later_frames() -> None:
     assert _recall(two, truth) >= 0.9
 
 
-def test_reversed_route_matches_and_needs_reverse() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_reversed_route_matches_and_needs_reverse(search: str) -> None:
     truth = np.round(250 - 1.5 * np.arange(80)).astype(np.int64)
     d = _dips(truth.astype(float), 300)
-    idx, _ = match_sequences(d, SequenceConfig(length=20), k=1)
+    idx, _ = match_sequences(d, SequenceConfig(search=search, length=20), k=1)
     assert _recall(idx, truth, skip=19) >= 0.9
-    forward_only, _ = match_sequences(d, SequenceConfig(length=20, reverse=False), k=1)
+    forward_only, _ = match_sequences(d, SequenceConfig(search=search, length=20, reverse=False), k=1)
     assert _recall(forward_only, truth, skip=19) < 0.5
 
 
-def test_stops_and_double_speed_stretches() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_stops_and_double_speed_stretches(search: str) -> None:
     """The query stands still (the same frame repeated) and drives stretches at double speed."""
     places: list[int] = []
     p = 30
@@ -86,29 +93,31 @@ def test_stops_and_double_speed_stretches() -> None:
     for t in np.flatnonzero(still):
         d[t] = d[t - 1]
     single = _recall(d.argmin(axis=1)[:, None], truth)
-    idx, _ = match_sequences(d, SequenceConfig(length=12), still=still, k=1)
+    idx, _ = match_sequences(d, SequenceConfig(search=search, length=12), still=still, k=1)
     assert _recall(idx, truth, skip=11, tol=2) >= single + 0.4
     assert _recall(idx, truth, skip=11, tol=2) >= 0.75  # misses: windows across a change of speed
     # without stop handling a stop's repeated rows are taken as motion
-    no_stop, _ = match_sequences(d, SequenceConfig(length=12, stop_ratio=0.0), k=1)
+    no_stop, _ = match_sequences(d, SequenceConfig(search=search, length=12, stop_ratio=0.0), k=1)
     assert _recall(idx, truth, skip=11, tol=2) > _recall(no_stop, truth, skip=11, tol=2)
 
 
-def test_odometry_follows_speed_changes_with_drift() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_odometry_follows_speed_changes_with_drift(search: str) -> None:
     rng = np.random.default_rng(2)
     speeds = np.r_[np.full(30, 1.0), np.full(30, 2.6), np.full(30, 0.4)]  # map spacings per frame
     pos = 20 + np.cumsum(speeds)
     truth = np.round(pos).astype(np.int64)
     d = _dips(pos, 300, noise=0.6, seed=7)
     odo = np.cumsum(speeds * 1.04)  # 4% scale drift, metres (map images 1 m apart)
-    with_odo, _ = match_sequences(d, SequenceConfig(length=12), odometry_m=odo, k=1)
-    without, _ = match_sequences(d, SequenceConfig(length=12), k=1)
+    with_odo, _ = match_sequences(d, SequenceConfig(search=search, length=12), odometry_m=odo, k=1)
+    without, _ = match_sequences(d, SequenceConfig(search=search, length=12), k=1)
     assert _recall(with_odo, truth, skip=11, tol=2) >= 0.9
     assert _recall(with_odo, truth, skip=11, tol=2) > _recall(without, truth, skip=11, tol=2)
     del rng
 
 
-def test_query_at_another_frame_rate_with_gaps() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_query_at_another_frame_rate_with_gaps(search: str) -> None:
     """Map at 10 Hz; the query at 4 Hz with gaps (log time is the clock) loses <= 5 points."""
     t_full = np.arange(0, 60.0, 0.1)  # seconds; the map's rate, 1 place per 0.1 s
     rng = np.random.default_rng(3)
@@ -126,7 +135,7 @@ def test_query_at_another_frame_rate_with_gaps() -> None:
         truth = np.round(places).astype(np.int64)
         d = _dips(places, n, noise=0.5, seed=8)
         stamps = np.round(t * 1e9).astype(np.int64)
-        idx, _ = match_sequences(d, SequenceConfig(length=10), route=route, stamps_ns=stamps.tolist(), k=1)
+        idx, _ = match_sequences(d, SequenceConfig(search=search, length=10), route=route, stamps_ns=stamps.tolist(), k=1)
         results.append(_recall(idx, truth, skip=9))
     assert results[0] >= 0.95
     assert results[1] >= results[0] - 0.05
@@ -168,7 +177,8 @@ def test_map_spacing_in_travelled_distance() -> None:
     assert np.mean(pos_err <= 3.0) >= 0.85
 
 
-def test_sequences_never_cross_traversals() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_sequences_never_cross_traversals(search: str) -> None:
     """Two traversals of one route, rows one after the other: in row order traversal 0 ends
     and traversal 1 starts again at x = 0. A path in rows would run on across the boundary."""
     n = 60
@@ -182,7 +192,7 @@ def test_sequences_never_cross_traversals() -> None:
     # frames must not be read off traversal 0's rows 40..59
     truth = n + 40 + np.arange(20)
     d = _dips(truth.astype(float), 2 * n, noise=0.4, seed=1)
-    idx, _ = match_sequences(d, SequenceConfig(length=10), route=route,
+    idx, _ = match_sequences(d, SequenceConfig(search=search, length=10), route=route,
                              stamps_ns=[i * 1_000_000_000 for i in range(20)], k=1)
     assert np.all(trav[idx[3:, 0]] == 1)  # once the window holds a few frames
 
@@ -210,7 +220,7 @@ def test_local_contrast() -> None:
 
 @pytest.mark.parametrize("kw", [{"length": 0}, {"length": 5, "velocities": ()}, {"length": 5, "velocities": (0.0,)},
                                 {"length": 5, "clock": "gps"}, {"length": 5, "odometry_drift": 1.5},
-                                {"length": 5, "ends": -1}])
+                                {"length": 5, "ends": -1}, {"length": 5, "search": "hmm"}])
 def test_bad_config(kw: dict[str, object]) -> None:
     with pytest.raises(UsageError):
         SequenceConfig(**kw).validate()  # type: ignore[arg-type]
@@ -231,3 +241,45 @@ def test_velocity_steps_are_at_most_a_cell_at_the_window_end() -> None:
     assert np.array_equal(dense[dense < 0], -dense[dense > 0])  # reverse kept
     assert m._velocities_for(22.5) is dense  # made once per density
     assert len(m._velocities_for(1e6)) == 2 * 64  # bounded however long the window
+
+
+def test_variable_speed_paths_follow_speed_changes_that_break_straight_ones() -> None:
+    """No odometry, the speed changing every 8 frames between 0.5x, 1x and 2x the map's: a
+    straight path through 12 frames fits no window across a change, a flexible one does."""
+    speeds = np.tile(np.repeat([1.0, 2.0, 0.5, 1.5], 8), 4)
+    pos = 20 + np.cumsum(speeds)
+    truth = np.round(pos).astype(np.int64)
+    d = _dips(pos, 300, noise=0.6, seed=11)
+    flex, _ = match_sequences(d, SequenceConfig(length=12, search=SEARCH_FLEX), k=1)
+    lines, _ = match_sequences(d, SequenceConfig(length=12, search=SEARCH_LINES), k=1)
+    single = _recall(d.argmin(axis=1)[:, None], truth, skip=11)
+    assert _recall(flex, truth, skip=11) >= 0.9
+    assert _recall(flex, truth, skip=11) > _recall(lines, truth, skip=11) > single
+
+
+def test_flex_keeps_no_window_of_rows() -> None:
+    n = 500
+    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=9), MapRoute.by_index(n))
+    rng = np.random.default_rng(0)
+    for t in range(50):
+        assert len(m.push(t, rng.random(n).astype(np.float32), t * 1_000_000_000)) == 1
+        assert len(m._rows) == 1 and m._rows[0].z.size == 0
+
+
+@pytest.mark.parametrize("forward", [True, False])
+def test_predecessors_min_against_brute_force(forward: bool) -> None:
+    from logloc.localize.sequence_flex import predecessors_min
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        n = int(rng.integers(1, 40))
+        s = rng.normal(size=n).astype(np.float32)
+        lo = int(rng.integers(0, 6))
+        hi = lo + int(rng.integers(0, 8))
+        want = np.full(n, np.inf, np.float32)
+        for j in range(n):
+            behind = [j - k if forward else j + k for k in range(lo, hi + 1)]
+            behind = [i for i in behind if 0 <= i < n]
+            if behind:
+                want[j] = s[behind].min()
+        np.testing.assert_array_equal(predecessors_min(s, lo, hi, forward), want)
