@@ -79,24 +79,25 @@ class FlexPaths:
         self._paths: list[NDArray[np.float32]] | None = None  # per direction: S_t
 
     def _bands(self, advance: float, still: bool, drift: float | None) -> list[tuple[int, int, float]]:
-        """(lo, hi, cost) bands of advances in cells."""
-        cap = self.max_jump
+        """(lo, hi, cost) bands of advances in cells; none beyond ``max_jump`` (a gap in the
+        query too long to bridge: every path starts afresh)."""
         if drift is not None:  # odometry: its distance within its drift
-            lo = int(math.floor(advance * (1 - drift)))
-            hi = int(math.ceil(advance * (1 + drift)))
-            return [(min(lo, cap), min(hi, cap), 0.0)]
-        lo = int(math.floor(self.vmin * advance))
-        hi = max(int(math.ceil(self.vmax * advance)), lo)
-        c_lo = int(math.floor(advance / CORE_FACTOR + 0.5))
-        c_hi = max(int(math.floor(advance * CORE_FACTOR + 0.5)), c_lo)
-        bands = [(min(c_lo, cap), min(c_hi, cap), 0.0)]
-        if self.penalty > 0 and (lo < c_lo or hi > c_hi):
-            bands.append((min(lo, cap), min(hi, cap), self.penalty))
-        elif lo < c_lo or hi > c_hi:
-            bands = [(min(lo, cap), min(hi, cap), 0.0)]
-        if still and bands[0][0] > 0:
-            bands.append((0, 0, 0.0))
-        return bands
+            bands = [(int(math.floor(advance * (1 - drift))), int(math.ceil(advance * (1 + drift))), 0.0)]
+        else:
+            lo = int(math.floor(self.vmin * advance))
+            hi = max(int(math.ceil(self.vmax * advance)), lo)
+            c_lo = int(math.floor(advance / CORE_FACTOR + 0.5))
+            c_hi = max(int(math.floor(advance * CORE_FACTOR + 0.5)), c_lo)
+            if lo >= c_lo and hi <= c_hi:
+                bands = [(c_lo, c_hi, 0.0)]
+            elif self.penalty > 0:
+                bands = [(c_lo, c_hi, 0.0), (lo, hi, self.penalty)]
+            else:
+                bands = [(lo, hi, 0.0)]
+            if still and not any(lo == 0 and cost == 0 for lo, _, cost in bands):
+                bands.append((0, 0, 0.0))  # standing still costs nothing at a stop
+        cap = self.max_jump
+        return [(lo, min(hi, cap), cost) for lo, hi, cost in bands if lo <= cap]
 
     def push(self, z: NDArray[np.float32], advance: float, still: bool,
              drift: float | None = None) -> NDArray[np.float32]:

@@ -283,3 +283,15 @@ def test_predecessors_min_against_brute_force(forward: bool) -> None:
             if behind:
                 want[j] = s[behind].min()
         np.testing.assert_array_equal(predecessors_min(s, lo, hi, forward), want)
+
+
+def test_flex_advance_bands() -> None:
+    from logloc.localize.sequence_flex import FlexPaths
+
+    f = FlexPaths(np.ones(500, bool), length=10, velocities=(0.5, 2.0), penalty=0.6, reverse=True, max_jump=63)
+    assert f._bands(1.0, False, None) == [(1, 1, 0.0), (0, 2, 0.6)]  # the map's rate: 1 cell free
+    assert (0, 0, 0.0) in f._bands(1.0, True, None)  # a stop stands still for free
+    assert f._bands(2.5, False, None) == [(2, 3, 0.0), (1, 5, 0.6)]  # 4 Hz against a 10 Hz map
+    assert f._bands(40.0, False, None) == [(32, 50, 0.0), (20, 63, 0.6)]  # a gap: capped at the jump
+    assert f._bands(1000.0, False, None) == []  # too long a gap to bridge: paths start afresh
+    assert f._bands(10.0, False, 0.1) == [(9, 11, 0.0)]  # odometry within its drift
