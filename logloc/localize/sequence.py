@@ -78,10 +78,12 @@ class SequenceConfig:
     """How sequences are matched.
 
     Args:
-        length: query frames per window (1 = single-frame matching).
+        length: query frames per window (1 = single-frame matching); ``flex`` has no window
+            but forgets at 1 - 1/length per frame, so its evidence reaches as far back.
         two_sided: centre the window on each frame (offline) instead of ending it there.
         velocities: speeds searched, as multiples of the map's median speed (clock "time")
-            or of one map spacing per frame (clock "frame"); positive, see ``reverse``.
+            or of one map spacing per frame (clock "frame"); positive, see ``reverse``
+            (``flex`` takes their range: any speed between the least and the greatest).
         reverse: also search the negated velocities (a log driven the other way).
         clock: "time" (query log time) or "frame" (query frame index), without odometry.
         contrast_window: half-width (cells) of the along-map normalisation; 0 turns it off.
@@ -90,11 +92,11 @@ class SequenceConfig:
         stop_ratio: a frame this close to the previous (relative to the map's median step
             distance) counts as standing still; 0 turns stop handling off.
         odometry_drift: relative odometry error allowed (paths at scales 1 ± drift).
-        ends: map cells per frame whose paths are scored (the best by normalised distance);
-            0 scores every cell.
-        speed_prior: penalty per unit of |ln v| added to a path's mean normalised distance
-            (a weak preference for the map's own speed; not with odometry).
-        interpolate: a path between two cells reads both, weighted by nearness, instead of
+        ends: ``lines``: map cells per frame whose paths are scored (the best by normalised
+            distance); 0 scores every cell (``flex`` always scores every cell).
+        speed_prior: ``lines``: penalty per unit of |ln v| added to a path's mean normalised
+            distance (a weak preference for the map's own speed; not with odometry).
+        interpolate: ``lines``: a path between two cells reads both, weighted by nearness, instead of
             the cell its offset rounds to. Off by default: +1 to +1.5 points on Nordland, but
             it cost the synthetic night query (stops, speed changes, reverse) 5 points.
         column_by_distance: ``column_window`` counts map cells the query travelled (its clock
