@@ -77,6 +77,7 @@ class FlexPaths:
         self.max_jump = max(1, int(max_jump))
         self.weight = 0.0  # sum of gamma^k over the frames so far: the score's normaliser
         self._paths: list[NDArray[np.float32]] | None = None  # per direction: S_t
+        self._pending = 0.0  # the clock's advance (cells) not yet moved by the paths
 
     def _bands(self, advance: float, still: bool, drift: float | None) -> list[tuple[int, int, float]]:
         """(lo, hi, cost) bands of advances in cells; none beyond ``max_jump`` (a gap in the
@@ -110,7 +111,15 @@ class FlexPaths:
             self._paths = [z.copy() for _ in directions]
             self.weight = 1.0
         else:
-            bands = self._bands(max(advance, 0.0), still, drift)
+            # Paths live on whole cells: a query faster than the map's images (its clock
+            # advances less than a cell a frame) stays where it is until a cell's worth of
+            # travel has added up, then moves by that at the speeds allowed.
+            self._pending += max(advance, 0.0)
+            if self._pending < 1.0 - 1e-6:  # (a clock summed in floats is a hair short of a cell)
+                bands = [(0, 0, 0.0)]
+            else:
+                bands = self._bands(self._pending, still, drift)
+                self._pending = 0.0
             new = []
             for forward, s in zip(directions, self._paths, strict=True):
                 best = np.zeros_like(s)  # a fresh start: an average past

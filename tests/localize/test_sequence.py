@@ -295,3 +295,19 @@ def test_flex_advance_bands() -> None:
     assert f._bands(40.0, False, None) == [(32, 50, 0.0), (20, 63, 0.6)]  # a gap: capped at the jump
     assert f._bands(1000.0, False, None) == []  # too long a gap to bridge: paths start afresh
     assert f._bands(10.0, False, 0.1) == [(9, 11, 0.0)]  # odometry within its drift
+
+
+@pytest.mark.parametrize("search", SEARCHES)
+def test_query_faster_than_the_map(search: str) -> None:
+    """A map of one image a second (built with --every-n, say) and a query at 10 Hz: a
+    frame's clock advances a tenth of a cell; flexible paths move once a cell has added up."""
+    n = 300
+    route = MapRoute.from_poses(np.c_[np.arange(n, dtype=float), np.zeros((n, 2))], np.arange(n) * 1_000_000_000)
+    t = np.arange(0, 60.0, 0.1)
+    places = 50 + t
+    d = _dips(places, n, noise=0.6, seed=8)
+    idx, _ = match_sequences(d, SequenceConfig(length=10, search=search), route=route,
+                             stamps_ns=np.round(t * 1e9).astype(np.int64).tolist(), k=1)
+    truth = np.round(places).astype(np.int64)
+    assert _recall(d.argmin(axis=1)[:, None], truth) < 0.4
+    assert _recall(idx, truth, skip=10) >= 0.92
