@@ -434,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="offline: centre the --sequence window on each frame instead of ending it there")
     p.add_argument("--sequence-search", default=SEARCH_FLEX, choices=list(SEARCHES),
                    help="--sequence paths: flex (default) may change speed, stop and restart at any "
-                        "frame; lines are SeqSLAM's straight paths (always with --two-sided)")
+                        "frame; lines are SeqSLAM's straight paths")
     p.add_argument("--odometry-topic", default=None, metavar="T",
                    help="query pose topic of wheel/visual odometry: its travelled distance constrains "
                         "--sequence paths (never guessed; drift of a few percent is tolerated)")

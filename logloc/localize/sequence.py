@@ -23,10 +23,11 @@ Two searches (``search``):
 
 - ``flex`` (the default, logloc.localize.sequence_flex): paths that may change speed, stop
   and start again at any frame, a Viterbi search with forgetting over the map's cells. It
-  keeps no window of rows, costs a few sliding minima per frame, and is causal only.
+  keeps no window of rows and costs a few sliding minima per frame; two-sided, a frame's
+  causal paths are continued through the next half window by a backward pass over it.
 - ``lines``: SeqSLAM's straight paths through the window; a path reads each frame's row at
   the cell its offset rounds to (optionally interpolated between the two around it,
-  ``interpolate``). Two-sided mode always uses it.
+  ``interpolate``).
 
 A frame's match is the end of the best path. Paths run in the query's own clock: log time
 by default (so a query recorded at another frame rate or with gaps is searched at the
@@ -57,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
-from logloc.localize.sequence_flex import FlexPaths
+from logloc.localize.sequence_flex import FlexPaths, FlexTwoSided
 
 CLOCK_TIME = "time"
 CLOCK_FRAME = "frame"
@@ -104,8 +105,7 @@ class SequenceConfig:
             the same stretch of route; False counts frames.
         column_prior: frames' worth of weight of the per-cell statistics' prior (mean 0,
             variance 1); 0: none (statistics from the fifth frame on, as they come).
-        search: ``flex`` (variable-speed paths) or ``lines`` (straight ones); two-sided
-            mode always searches lines.
+        search: ``flex`` (variable-speed paths) or ``lines`` (straight ones).
         flex_penalty: ``flex``: cost per frame (in normalised distance) of an advance more
             than 1.25x off the clock's; between 0.5x and 2x (``velocities``) it is allowed.
     """
@@ -331,13 +331,16 @@ class SequenceMatcher(Generic[Token]):
         self._trav_cell = np.cumsum(starts).astype(np.int64)
         self._contrast = _ContrastWindows(self._valid, config.contrast_window)
         self._flex: FlexPaths | None = None
-        if config.search == SEARCH_FLEX and not config.two_sided:
+        self._flex2: FlexTwoSided[Token] | None = None
+        if config.search == SEARCH_FLEX:
             # no advance may jump the closed cells between two traversals
             edges = np.flatnonzero(np.diff(np.r_[0, (~self._valid).astype(np.int8), 0]))
             inner = [int(b - a) for a, b in zip(edges[::2], edges[1::2], strict=True) if a > 0 and b < m]
             jump = min(inner) - 1 if inner else m
             self._flex = FlexPaths(self._valid, config.length, (float(v.min()), float(v.max())),
                                    config.flex_penalty, config.reverse, jump)
+            if config.two_sided:
+                self._flex2 = FlexTwoSided(self._flex, config.lag)
 
     def _velocities_for(self, span: float) -> NDArray[np.float64]:
         """The velocity set for a window spanning ``span`` map cells at velocity 1: the
@@ -520,11 +523,14 @@ class SequenceMatcher(Generic[Token]):
         self._frames += 1
         z = self._normalise(d, cells)
         if self._flex is not None:
-            scores = self._flex.push(z, advance, still, self.config.odometry_drift if odometry_m is not None else None)
+            drift = self.config.odometry_drift if odometry_m is not None else None
             self._rows.append(_Row(token, z[:0], clock, odometry_m is not None, plain))  # its clocks only
             while len(self._rows) > 1:
                 self._rows.popleft()
-            return [self._ranked(token, scores, np.arange(self.route.cells), k)]
+            every = np.arange(self.route.cells)
+            if self._flex2 is not None:
+                return [self._ranked(t, sc, every, k) for t, sc in self._flex2.push(token, z, advance, still, drift)]
+            return [self._ranked(token, self._flex.push(z, advance, still, drift), every, k)]
         self._rows.append(_Row(token, z, clock, odometry_m is not None, plain))
         lag = self.config.lag
         while len(self._rows) > self.config.length:
@@ -536,6 +542,10 @@ class SequenceMatcher(Generic[Token]):
 
     def finish(self, k: int = 1) -> list[SequenceMatch[Token]]:
         """Matches of the frames still waiting for later ones (two-sided mode)."""
+        if self._flex2 is not None:
+            return [self._ranked(t, sc, np.arange(self.route.cells), k) for t, sc in self._flex2.finish()]
+        if self._flex is not None:
+            return []
         n = len(self._rows)
         first = max(0, n - self.config.lag) if self._frames > self.config.lag else 0
         return [self._match(pos, k) for pos in range(first, n)]

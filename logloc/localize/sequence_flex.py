@@ -19,9 +19,14 @@ cells, whatever the window: O(cells log advance).
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+T = TypeVar("T")
 
 # advances within this factor of the clock's (either way) cost nothing; beyond it, up to the
 # velocity range, ``penalty`` per frame
@@ -100,33 +105,116 @@ class FlexPaths:
         cap = self.max_jump
         return [(lo, min(hi, cap), cost) for lo, hi, cost in bands if lo <= cap]
 
+    def transition(self, advance: float, still: bool, drift: float | None,
+                   pending: float) -> tuple[list[tuple[int, int, float]], float]:
+        """The bands of one frame's step and the clock left pending after it. Paths live on
+        whole cells: a query faster than the map's images (its clock advances less than a
+        cell a frame) stays where it is until a cell's worth of travel has added up, then
+        moves by that at the speeds allowed."""
+        pending += max(advance, 0.0)
+        if pending < 1.0 - 1e-6:  # (a clock summed in floats is a hair short of a cell)
+            return [(0, 0, 0.0)], pending
+        return self._bands(pending, still, drift), 0.0
+
+    def step(self, paths: list[NDArray[np.float32]], bands: list[tuple[int, int, float]],
+             backward_in_time: bool = False) -> list[NDArray[np.float32]]:
+        """Per direction, the best continuation of each cell's path over one frame's step:
+        from the cells behind it (or, backward in time, ahead of it), or a fresh start (0)."""
+        out = []
+        for forward, s in zip(self.directions, paths, strict=True):
+            best = np.zeros_like(s)  # a fresh start: an average past
+            for lo, hi, cost in bands:
+                nb = predecessors_min(s, lo, hi, forward != backward_in_time)
+                np.minimum(best, nb + np.float32(cost), out=best)
+            out.append(best)
+        return out
+
+    @property
+    def directions(self) -> tuple[bool, ...]:
+        return (True, False) if self.reverse else (True,)
+
+    def push_paths(self, z: NDArray[np.float32], advance: float, still: bool,
+                   drift: float | None = None) -> tuple[list[NDArray[np.float32]], float]:
+        """Add a frame (see :meth:`push`); returns each direction's path costs and their weight."""
+        if self._paths is None:
+            self._paths = [z.copy() for _ in self.directions]
+            self.weight = 1.0
+        else:
+            bands, self._pending = self.transition(advance, still, drift, self._pending)
+            g = np.float32(self.gamma)
+            self._paths = [z + g * b for b in self.step(self._paths, bands)]
+            self.weight = 1.0 + self.gamma * self.weight
+        return self._paths, self.weight
+
+    def closed(self, z: NDArray[np.float32]) -> NDArray[np.float32]:
+        """A frame's row with the cells between traversals closed (+inf)."""
+        return np.where(self.valid, z, np.inf).astype(np.float32)
+
     def push(self, z: NDArray[np.float32], advance: float, still: bool,
              drift: float | None = None) -> NDArray[np.float32]:
         """Add a frame's (M,) normalised distances, the cells its clock advanced since the
         frame before, and whether it was taken at a stop; returns every cell's score (the
         best path's weighted mean normalised distance; +inf in the gaps), lower is better."""
-        z = np.where(self.valid, z, np.inf).astype(np.float32)
-        directions = (True, False) if self.reverse else (True,)
-        if self._paths is None:
-            self._paths = [z.copy() for _ in directions]
-            self.weight = 1.0
-        else:
-            # Paths live on whole cells: a query faster than the map's images (its clock
-            # advances less than a cell a frame) stays where it is until a cell's worth of
-            # travel has added up, then moves by that at the speeds allowed.
-            self._pending += max(advance, 0.0)
-            if self._pending < 1.0 - 1e-6:  # (a clock summed in floats is a hair short of a cell)
-                bands = [(0, 0, 0.0)]
-            else:
-                bands = self._bands(self._pending, still, drift)
-                self._pending = 0.0
-            new = []
-            for forward, s in zip(directions, self._paths, strict=True):
-                best = np.zeros_like(s)  # a fresh start: an average past
-                for lo, hi, cost in bands:
-                    np.minimum(best, predecessors_min(s, lo, hi, forward) + np.float32(cost), out=best)
-                new.append(z + np.float32(self.gamma) * best)
-            self._paths = new
-            self.weight = 1.0 + self.gamma * self.weight
-        out = self._paths[0] if len(self._paths) == 1 else np.minimum(self._paths[0], self._paths[1])
-        return (out / np.float32(self.weight)).astype(np.float32)
+        paths, weight = self.push_paths(self.closed(z), advance, still, drift)
+        out = paths[0] if len(paths) == 1 else np.minimum(paths[0], paths[1])
+        return (out / np.float32(weight)).astype(np.float32)
+
+
+@dataclass
+class _Held(Generic[T]):
+    token: T
+    z: NDArray[np.float32]
+    advance: float
+    still: bool
+    drift: float | None
+    past: list[NDArray[np.float32]]  # the causal path costs per direction
+    weight: float
+
+
+class FlexTwoSided(Generic[T]):
+    """The variable-speed search with the window centred: a frame's score adds to its
+    causal paths the best continuation through the next ``lag`` frames (a backward pass
+    over them, with the same steps and forgetting). Memory: ``lag + 1`` frames' rows."""
+
+    def __init__(self, paths: FlexPaths, lag: int) -> None:
+        self.paths = paths
+        self.lag = lag
+        self._held: deque[_Held[T]] = deque()
+
+    def push(self, token: T, z: NDArray[np.float32], advance: float, still: bool,
+             drift: float | None = None) -> list[tuple[T, NDArray[np.float32]]]:
+        """Add a frame; returns the frames now ready (the one ``lag`` frames back) with scores."""
+        zc = self.paths.closed(z)
+        past, weight = self.paths.push_paths(zc, advance, still, drift)
+        self._held.append(_Held(token, zc, advance, still, drift, [p.copy() for p in past], weight))
+        if len(self._held) <= self.lag:
+            return []
+        ready = self._score(0)
+        self._held.popleft()
+        return [ready]
+
+    def finish(self) -> list[tuple[T, NDArray[np.float32]]]:
+        out = [self._score(i) for i in range(len(self._held))]
+        self._held.clear()
+        return out
+
+    def _score(self, i: int) -> tuple[T, NDArray[np.float32]]:
+        me = self._held[i]
+        future = list(self._held)[i + 1 :]
+        g = self.paths.gamma
+        total = [p.copy() for p in me.past]
+        weight = me.weight
+        if future:
+            steps = []  # the steps into each future frame, the clock pending from this frame
+            pending = 0.0
+            for f in future:
+                bands, pending = self.paths.transition(f.advance, f.still, f.drift, pending)
+                steps.append(bands)
+            ahead = [future[-1].z.copy() for _ in self.paths.directions]
+            for k in range(len(future) - 1, 0, -1):
+                ahead = [future[k - 1].z + np.float32(g) * b for b in self.paths.step(ahead, steps[k], True)]
+            nxt = self.paths.step(ahead, steps[0], True)
+            total = [p + np.float32(g) * b for p, b in zip(total, nxt, strict=True)]
+            weight += sum(g ** (k + 1) for k in range(len(future)))
+        out = total[0] if len(total) == 1 else np.minimum(total[0], total[1])
+        return me.token, (out / np.float32(weight)).astype(np.float32)

@@ -55,11 +55,12 @@ def test_causal_output_does_not_change_when_frames_are_appended(search: str) -> 
     np.testing.assert_array_equal(sa, sb[:40])
 
 
-def test_two_sided_uses_later_frames() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_two_sided_uses_later_frames(search: str) -> None:
     truth = np.round(40 + np.arange(60)).astype(np.int64)
     d = _dips(truth.astype(float), 200, seed=3)
-    causal, _ = match_sequences(d, SequenceConfig(length=16), k=1)
-    two, _ = match_sequences(d, SequenceConfig(length=16, two_sided=True), k=1)
+    causal, _ = match_sequences(d, SequenceConfig(search=search, length=16), k=1)
+    two, _ = match_sequences(d, SequenceConfig(search=search, length=16, two_sided=True), k=1)
     # the first frames have no past: causal windows are short there, centred ones are not
     assert _recall(two[:8], truth[:8]) > _recall(causal[:8], truth[:8])
     assert _recall(two, truth) >= 0.9
@@ -197,15 +198,17 @@ def test_sequences_never_cross_traversals(search: str) -> None:
     assert np.all(trav[idx[3:, 0]] == 1)  # once the window holds a few frames
 
 
-def test_two_sided_memory_is_the_window() -> None:
+@pytest.mark.parametrize("search", SEARCHES)
+def test_two_sided_memory_is_the_window(search: str) -> None:
     n, length = 500, 9
     route = MapRoute.by_index(n)
-    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=length, two_sided=True), route)
+    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(search=search, length=length, two_sided=True), route)
     rng = np.random.default_rng(0)
     out = []
     for t in range(300):
         out += m.push(t, rng.random(n).astype(np.float32), t * 1_000_000_000)
         assert len(m._rows) <= length
+        assert m._flex2 is None or len(m._flex2._held) <= length // 2 + 1
     out += m.finish()
     assert [r.token for r in out] == list(range(300))
 
