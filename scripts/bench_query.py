@@ -101,7 +101,7 @@ def memory_floor_ms(db: np.ndarray) -> tuple[float, float]:
 
 
 def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: int,
-                       search: str = SEARCH_FLEX) -> tuple[float, float]:
+                       search: str = SEARCH_FLEX, two_sided: bool = False) -> tuple[float, float]:
     """ms per query of replay in localize's batches of 16: single frame (top-5 search) and
     with ``--sequence length`` (causal: the backend's rows for a batch, then the sequence
     matcher per query, as localize runs it, with the ``search`` named). Medians of 3 runs."""
@@ -110,12 +110,13 @@ def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: in
     stamps = np.arange(n, dtype=np.int64) * 100_000_000
 
     def run() -> None:
-        sq: CameraSequencer[int] = CameraSequencer(SequenceConfig(length=length, search=search), db, "l1",
-                                                  positions, stamps)
+        cfg = SequenceConfig(length=length, search=search, two_sided=two_sided)
+        sq: CameraSequencer[int] = CameraSequencer(cfg, db, "l1", positions, stamps)
         for a in range(0, q.shape[0], 16):  # localize's batches
             _, _, rows = index.search_rows(q[a : a + 16], 5)
             for j in range(rows.shape[0]):
                 sq.push(a + j, q[a + j], rows[j], (a + j) * 100_000_000, 5)
+        sq.finish(5)
 
     def single() -> None:
         for a in range(0, q.shape[0], 16):
@@ -175,12 +176,12 @@ def main() -> int:
             if n == 20_000 and backend == "quantized":
                 summary = {"replay": replay, "single": single, "floor": warm, "agree": agree}
             if backend == "quantized" and n <= 100_000 and args.sequence > 1:
-                for search in SEARCHES:
-                    base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence, search)
-                    label = f"+seq{args.sequence} {search}"
+                for search, two in [(s, t) for t in (False, True) for s in SEARCHES]:
+                    base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence, search, two)
+                    label = f"+seq{args.sequence} {search}{' 2s' if two else ''}"
                     print(f"{n:>6} {label:>10} {'':>8} {'':>7} {'':>10} {seq:>12.3f} "
                           f"{'':>11} {'':>19} {f'(single {base:.3f} in 16s)':>20}")
-                    if n == 20_000:
+                    if n == 20_000 and not two:
                         summary[f"seq_replay_{search}"], summary["batch_replay"] = seq, base
             sys.stdout.flush()
             del index
