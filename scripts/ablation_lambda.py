@@ -23,8 +23,9 @@ classes are stored in each model), then scored on the held-out split (images-143
 
 On a machine shared with other work, equal minutes buy unequal training (the semantic
 branch also halves the steps a minute buys); ``--equal-tuples N`` trains every lambda1 on
-exactly N tuples instead (one epoch, no time limit), and the table says how many tuples
-each run got either way.
+exactly N tuples instead (the preset's epochs of 2,000 tuples, as many as make N, or one
+epoch of N below that; no time limit), and the table says how many tuples each run got
+either way.
 """
 
 from __future__ import annotations
@@ -131,7 +132,7 @@ def real(args: argparse.Namespace) -> int:
     from logloc.models.preprocess import resize_image, resize_labels
     from logloc.models.segmentation import load_segmenter
     from logloc.training.checkpoint import resume_path
-    from logloc.training.config import preset
+    from logloc.training.config import PRESETS, preset
     from logloc.training.data import Traversal
     from logloc.training.loop import train
 
@@ -142,6 +143,7 @@ def real(args: argparse.Namespace) -> int:
     work = Path(args.work) / (f"real_t{args.equal_tuples}" if args.equal_tuples else "real")
     work.mkdir(parents=True, exist_ok=True)
     base = preset("cpu")
+    per_epoch = PRESETS["cpu"].tuples_per_epoch
     w, h = base.model.width, base.model.height
     train_names, held = _nordland.split()
     travs = []
@@ -164,7 +166,10 @@ def real(args: argparse.Namespace) -> int:
     print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
     for lam in (float(v) for v in args.lambdas.split(",")):
         if args.equal_tuples:
-            cfg = preset("cpu", epochs=1, tuples_per_epoch=args.equal_tuples,
+            # the preset's epochs of 2,000 tuples (its curriculum and validation per epoch),
+            # as many as make N; fewer than 2,000: one epoch of N
+            epochs = max(1, args.equal_tuples // per_epoch)
+            cfg = preset("cpu", epochs=epochs, tuples_per_epoch=args.equal_tuples // epochs,
                          model={"lambda1": lam, "segmenter": seg_path})
         else:
             cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
