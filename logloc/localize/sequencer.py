@@ -6,6 +6,7 @@ keeps the query's odometry distance and returns results with exact distances.
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 from dataclasses import dataclass
 from typing import Generic
@@ -86,7 +87,7 @@ class CameraSequencer(Generic[Token]):
         dist = float(np.abs(diff).sum()) if self.metric == "l1" else float(np.sqrt((diff * diff).sum()))
         scale = self.route.step_distance
         if len(self._steps) >= 5:
-            own = float(np.median(self._steps))
+            own = statistics.median(self._steps)  # (50 numbers: cheaper than an array each frame)
             scale = min(scale, own) if scale > 0 else own
         if scale <= 0:
             return False
