@@ -137,16 +137,24 @@ def run_logloc(mp_path: Path, qvec: np.ndarray, stamps: np.ndarray, config: Sequ
     return picks
 
 
+def prepare_out(out_dir: str) -> Path | None:
+    """OUT_DIR, made; None (said on stderr) where nordland-train is missing."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if not N.ROOT.is_dir():
+        print(f"no data at {N.ROOT}", file=sys.stderr)
+        return None
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out_dir")
     ap.add_argument("--methods", default=f"{DEFAULT_METHOD},thumbnail")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if not N.ROOT.is_dir():
-        print(f"no data at {N.ROOT}", file=sys.stderr)
+    out = prepare_out(args.out_dir)
+    if out is None:
         return 2
     _, held = N.split()
     pos = np.array([N.position_m(n) for n in held])

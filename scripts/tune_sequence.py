@@ -26,11 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _nordland as N
-from eval_sequence import RADIUS_M, STEP_NS, adversarial_order, low_rate
+from eval_sequence import RADIUS_M, STEP_NS, adversarial_order, low_rate, prepare_out, run_logloc
 
-from logloc.descriptors import DEFAULT_METHOD, pairwise_distances
+from logloc.descriptors import DEFAULT_METHOD
 from logloc.localize.sequence import SequenceConfig
-from logloc.localize.sequencer import CameraSequencer
 from logloc.mapdb import load_map
 from logloc.pipeline import build_map
 
@@ -42,21 +41,6 @@ def parse_config(text: str) -> dict[str, object]:
     return {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords if kw.arg}
 
 
-def picks(mp_path: Path, qvec: np.ndarray, stamps: np.ndarray, cfg: SequenceConfig) -> np.ndarray:
-    mp = load_map(mp_path)
-    cam = next(iter(mp.cameras.values()))
-    full = pairwise_distances(qvec, cam.descriptors, mp.metric)
-    sq: CameraSequencer[int] = CameraSequencer(cfg, cam.descriptors, mp.metric, cam.positions, cam.stamps_ns,
-                                               cam.traversal)
-    out = np.zeros(len(qvec), np.int64)
-    for t in range(len(qvec)):
-        for r in sq.push(t, qvec[t], full[t], int(stamps[t]), 1):
-            out[r.token] = r.indices[0]
-    for r in sq.finish(1):
-        out[r.token] = r.indices[0]
-    return out
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out_dir")
@@ -65,10 +49,8 @@ def main() -> int:
                     help="SequenceConfig keywords beside length=10 (repeatable; default: the defaults)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if not N.ROOT.is_dir():
-        print(f"no data at {N.ROOT}", file=sys.stderr)
+    out = prepare_out(args.out_dir)
+    if out is None:
         return 2
     train, held = N.split()
     size = len(held)
@@ -99,7 +81,7 @@ def main() -> int:
             cells = []
             for q, stamps in queries.values():
                 q = np.asarray(q)
-                rec = [float(np.mean(np.abs(pos[picks(mp_path, vec[q], stamps, cfg)] - pos[q]) <= RADIUS_M))
+                rec = [float(np.mean(np.abs(pos[run_logloc(mp_path, vec[q], stamps, cfg)] - pos[q]) <= RADIUS_M))
                        for mp_path, vec, pos in per_block]
                 cells.append(f"{np.mean(rec):.3f} ({' '.join(f'{r:.2f}' for r in rec)})")
             print(f"{method:<10} {text or '(defaults)':<40} " + " ".join(f"{c:>21}" for c in cells), flush=True)
