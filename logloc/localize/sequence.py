@@ -34,9 +34,7 @@ by default (so a query recorded at another frame rate or with gaps is searched a
 right speeds), or frame index; speeds span ``velocities`` times the map's median speed, in
 both directions unless ``reverse`` is off (a log driven the other way matches). A query
 frame that looks the same as the one before (descriptor distance under ``stop_ratio`` times
-the map's median step, or the query's own median step where that is smaller: a query in
-another condition or at a higher rate changes less from frame to frame) counts as taken at
-a stop: a flexible path may stand still there, a straight one is searched both with the
+the map's median step) counts as taken at a stop: a flexible path may stand still there, a straight one is searched both with the
 clock standing still and running on (a stopped robot, or a scene that only looks alike:
 a tunnel, fog, a station stop the map's poses record as travel). With odometry (the query's
 travelled distance per frame), paths follow it within ``odometry_drift``, either direction.
@@ -246,7 +244,7 @@ class _Row(Generic[Token]):
     z: NDArray[np.float32]  # (M,) normalised cell distances, 0 in the gaps
     clock: float  # the query's clock (s, frames, or m of odometry), still through stops
     odometry: bool
-    plain: float = 0.0  # the same clock running through stops too
+    plain: float  # the same clock running through stops too
 
 
 def local_contrast(row: NDArray[np.float64], valid: NDArray[np.bool_], window: int) -> NDArray[np.float64]:
@@ -310,6 +308,7 @@ class SequenceMatcher(Generic[Token]):
         self._rows: deque[_Row[Token]] = deque()
         self._clock = 0.0
         self._last_stamp: int | None = None
+        self._last_clocks: tuple[float, float] | None = None  # the frame before's clock and plain clock
         self._frames = 0
         m = route.cells
         self._col_mean = np.zeros(m, np.float64)
@@ -332,6 +331,7 @@ class SequenceMatcher(Generic[Token]):
         self._contrast = _ContrastWindows(self._valid, config.contrast_window)
         self._flex: FlexPaths | None = None
         self._flex2: FlexTwoSided[Token] | None = None
+        self._every_cell = np.arange(m)
         if config.search == SEARCH_FLEX:
             # no advance may jump the closed cells between two traversals
             edges = np.flatnonzero(np.diff(np.r_[0, (~self._valid).astype(np.int8), 0]))
@@ -517,17 +517,17 @@ class SequenceMatcher(Generic[Token]):
                     self._clock += tick
             clock, plain = self._clock, self._plain
             per_cell = self.route.cell_m / self.route.speed_mps if self.config.clock == CLOCK_TIME else 1.0
-        cells = abs(clock - self._rows[-1].clock) / per_cell if self._rows and per_cell > 0 else 0.0
-        advance = abs(plain - self._rows[-1].plain) / per_cell if self._rows and per_cell > 0 else 0.0
+        cells = advance = 0.0
+        if self._last_clocks is not None and per_cell > 0:
+            cells = abs(clock - self._last_clocks[0]) / per_cell
+            advance = abs(plain - self._last_clocks[1]) / per_cell
+        self._last_clocks = (clock, plain)
         self._last_stamp = stamp_ns
         self._frames += 1
         z = self._normalise(d, cells)
-        if self._flex is not None:
+        if self._flex is not None:  # no rows kept: the paths hold the past
             drift = self.config.odometry_drift if odometry_m is not None else None
-            self._rows.append(_Row(token, z[:0], clock, odometry_m is not None, plain))  # its clocks only
-            while len(self._rows) > 1:
-                self._rows.popleft()
-            every = np.arange(self.route.cells)
+            every = self._every_cell
             if self._flex2 is not None:
                 return [self._ranked(t, sc, every, k) for t, sc in self._flex2.push(token, z, advance, still, drift)]
             return [self._ranked(token, self._flex.push(z, advance, still, drift), every, k)]
@@ -543,7 +543,7 @@ class SequenceMatcher(Generic[Token]):
     def finish(self, k: int = 1) -> list[SequenceMatch[Token]]:
         """Matches of the frames still waiting for later ones (two-sided mode)."""
         if self._flex2 is not None:
-            return [self._ranked(t, sc, np.arange(self.route.cells), k) for t, sc in self._flex2.finish()]
+            return [self._ranked(t, sc, self._every_cell, k) for t, sc in self._flex2.finish()]
         if self._flex is not None:
             return []
         n = len(self._rows)

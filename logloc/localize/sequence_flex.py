@@ -186,7 +186,8 @@ class FlexTwoSided(Generic[T]):
         """Add a frame; returns the frames now ready (the one ``lag`` frames back) with scores."""
         zc = self.paths.closed(z)
         past, weight = self.paths.push_paths(zc, advance, still, drift)
-        self._held.append(_Held(token, zc, advance, still, drift, [p.copy() for p in past], weight))
+        # (the path arrays are replaced, never changed in place, at each frame: no copies)
+        self._held.append(_Held(token, zc, advance, still, drift, past, weight))
         if len(self._held) <= self.lag:
             return []
         ready = self._score(0)
@@ -202,7 +203,7 @@ class FlexTwoSided(Generic[T]):
         me = self._held[i]
         future = list(self._held)[i + 1 :]
         g = self.paths.gamma
-        total = [p.copy() for p in me.past]
+        total = me.past
         weight = me.weight
         if future:
             steps = []  # the steps into each future frame, the clock pending from this frame
@@ -210,7 +211,7 @@ class FlexTwoSided(Generic[T]):
             for f in future:
                 bands, pending = self.paths.transition(f.advance, f.still, f.drift, pending)
                 steps.append(bands)
-            ahead = [future[-1].z.copy() for _ in self.paths.directions]
+            ahead = [future[-1].z for _ in self.paths.directions]
             for k in range(len(future) - 1, 0, -1):
                 ahead = [future[k - 1].z + np.float32(g) * b for b in self.paths.step(ahead, steps[k], True)]
             nxt = self.paths.step(ahead, steps[0], True)

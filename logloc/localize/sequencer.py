@@ -6,8 +6,6 @@ keeps the query's odometry distance and returns results with exact distances.
 
 from __future__ import annotations
 
-import statistics
-from collections import deque
 from dataclasses import dataclass
 from typing import Generic
 
@@ -50,7 +48,6 @@ class CameraSequencer(Generic[Token]):
         self._prev: NDArray[np.float32] | None = None
         self._odo_pos: NDArray[np.float64] | None = None
         self._odo_m = 0.0
-        self._steps: deque[float] = deque(maxlen=50)  # the query's recent moving step distances
 
     def _ready(self, matches: list[SequenceMatch[tuple[Token, NDArray[np.float32]]]]) -> list[SequencedFrame[Token]]:
         out: list[SequencedFrame[Token]] = []
@@ -77,24 +74,12 @@ class CameraSequencer(Generic[Token]):
 
     def _still(self, vec: NDArray[np.float32]) -> bool:
         """Whether the camera stood still since the frame before: its descriptor moved less
-        than ``stop_ratio`` of the scale of a step, the map's median step or, once known,
-        the query's own median moving step where that is smaller (a query in another
-        condition or at a higher rate changes less from frame to frame than the map)."""
+        than ``stop_ratio`` of the map's median step between neighbouring images."""
         ratio = self.matcher.config.stop_ratio
-        if self._prev is None or ratio <= 0:
+        if self._prev is None or ratio <= 0 or self.route.step_distance <= 0:
             return False
-        diff = np.asarray(vec, np.float64) - np.asarray(self._prev, np.float64)
-        dist = float(np.abs(diff).sum()) if self.metric == "l1" else float(np.sqrt((diff * diff).sum()))
-        scale = self.route.step_distance
-        if len(self._steps) >= 5:
-            own = statistics.median(self._steps)  # (50 numbers: cheaper than an array each frame)
-            scale = min(scale, own) if scale > 0 else own
-        if scale <= 0:
-            return False
-        still = dist < ratio * scale
-        if not still:
-            self._steps.append(dist)
-        return still
+        dist = float(self._pairwise(np.asarray(vec, np.float32)[None, :], self._prev[None, :], self.metric)[0, 0])
+        return dist < ratio * self.route.step_distance
 
     def finish(self, k: int) -> list[SequencedFrame[Token]]:
         return self._ready(self.matcher.finish(k=k))

@@ -266,7 +266,7 @@ def test_flex_keeps_no_window_of_rows() -> None:
     rng = np.random.default_rng(0)
     for t in range(50):
         assert len(m.push(t, rng.random(n).astype(np.float32), t * 1_000_000_000)) == 1
-        assert len(m._rows) == 1 and m._rows[0].z.size == 0
+        assert len(m._rows) == 0
 
 
 @pytest.mark.parametrize("forward", [True, False])
@@ -314,3 +314,18 @@ def test_query_faster_than_the_map(search: str) -> None:
     truth = np.round(places).astype(np.int64)
     assert _recall(d.argmin(axis=1)[:, None], truth) < 0.4
     assert _recall(idx, truth, skip=10) >= 0.92
+
+
+
+def test_a_held_frame_is_a_stop_and_a_step_is_not() -> None:
+    from logloc.localize.sequencer import CameraSequencer
+
+    n, dim = 200, 16
+    walk = np.cumsum(np.random.default_rng(0).normal(size=(n, dim)), axis=0).astype(np.float32)
+    sq: CameraSequencer[int] = CameraSequencer(SequenceConfig(length=5), walk, "l2",
+                                               np.c_[np.arange(n, dtype=float), np.zeros((n, 2))],
+                                               np.arange(n, dtype=np.int64) * 1_000_000_000)
+    assert not sq._still(walk[50])  # the first frame has nothing before it
+    sq._prev = walk[50]
+    assert sq._still(walk[50].copy())  # the same image again
+    assert not sq._still(walk[51])  # a map step on
