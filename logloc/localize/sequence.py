@@ -34,8 +34,8 @@ by default (so a query recorded at another frame rate or with gaps is searched a
 right speeds), or frame index; speeds span ``velocities`` times the map's median speed, in
 both directions unless ``reverse`` is off (a log driven the other way matches). A query
 frame that looks the same as the one before (descriptor distance under ``stop_ratio`` times
-the map's median step) counts as taken at a stop: a flexible path may stand still there, a straight one is searched both with the
-clock standing still and running on (a stopped robot, or a scene that only looks alike:
+the map's median step) counts as taken at a stop: a flexible path may stand still there, a
+straight one is searched both with the clock standing still and running on (a stopped robot, or a scene that only looks alike:
 a tunnel, fog, a station stop the map's poses record as travel). With odometry (the query's
 travelled distance per frame), paths follow it within ``odometry_drift``, either direction.
 
