@@ -52,6 +52,8 @@ def main() -> int:
     ap.add_argument("--equal-tuples", type=int, default=0,
                     help="--real: train each lambda1 on exactly this many tuples (one epoch) "
                          "instead of for --budget minutes: equal training on a loaded machine")
+    ap.add_argument("--sem-backbone", default=None, choices=["fine", "light"],
+                    help="--real: the semantic trunk (default: the cpu preset's)")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
                          "again (a run cut off after its training)")
@@ -160,19 +162,21 @@ def real(args: argparse.Namespace) -> int:
     pos = np.array([_nordland.position_m(n) for n in held])
     print(f"train: nordland {train_names[0]} .. {train_names[-1]} (summer + winter, "
           f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
-          f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters); "
+          f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters), semantic trunk "
+          f"{args.sem_backbone or base.model.semantic_backbone}; "
           + (f"{args.equal_tuples} tuples" if args.equal_tuples else f"{args.budget:g} min")
           + f" of training per lambda1, {torch.get_num_threads()} torch thread(s)")
     print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
+    sem = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
     for lam in (float(v) for v in args.lambdas.split(",")):
         if args.equal_tuples:
             # the preset's epochs of 2,000 tuples (its curriculum and validation per epoch),
             # as many as make N; fewer than 2,000: one epoch of N
             epochs = max(1, args.equal_tuples // per_epoch)
             cfg = preset("cpu", epochs=epochs, tuples_per_epoch=args.equal_tuples // epochs,
-                         model={"lambda1": lam, "segmenter": seg_path})
+                         model={"lambda1": lam, "segmenter": seg_path, **sem})
         else:
-            cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path})
+            cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path, **sem})
         out = work / f"hybrid_l{lam:.1f}.pt"
         if args.reuse and out.exists():
             from logloc.training.checkpoint import load_checkpoint

@@ -55,6 +55,10 @@ class HybridConfig:
     # > 0: NetVLAD's local features carry their image position (light / fine trunks; the
     # trunk gives 2 channels fewer), so the descriptor keeps the scene's layout.
     coord_weight: float = 0.0
+    # The semantic branch's trunk; empty: the same as ``backbone``. Its input is a map of a
+    # few classes, piecewise constant, so a cheaper trunk than the RGB one loses little
+    # and keeps the semantic branch from halving the training steps a minute buys.
+    sem_backbone: str = ""
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -62,13 +66,20 @@ class HybridConfig:
             raise ValueError(f"input size {self.width}x{self.height} is too small (min 16x16)")
         if self.num_classes < 1 or self.num_clusters < 1 or self.out_dim < 1:
             raise ValueError("num_classes, num_clusters and out_dim must be positive")
-        if self.backbone not in ("fine", "light", "vgg16"):
-            raise ValueError(f"unknown backbone '{self.backbone}'; choose one of: fine, light, vgg16")
-        if self.coord_weight < 0 or (self.coord_weight > 0 and self.backbone == "vgg16"):
-            raise ValueError("coord_weight must be >= 0, and 0 with the vgg16 backbone")
+        for name in (self.backbone, self.semantic_backbone):
+            if name not in ("fine", "light", "vgg16"):
+                raise ValueError(f"unknown backbone '{name}'; choose one of: fine, light, vgg16")
+        if self.coord_weight < 0 or (self.coord_weight > 0 and "vgg16" in (
+                self.backbone, self.semantic_backbone)):
+            raise ValueError("coord_weight must be >= 0, and 0 with a vgg16 backbone")
         if self.input_norm not in INPUT_NORMS:
             raise ValueError(f"unknown input_norm '{self.input_norm}'; choose one of: "
                              f"{', '.join(INPUT_NORMS)}")
+
+    @property
+    def semantic_backbone(self) -> str:
+        """The semantic branch's trunk (``sem_backbone``, else ``backbone``)."""
+        return self.sem_backbone or self.backbone
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -97,7 +108,12 @@ class HybridNet(nn.Module):
         self.config = config
         extra = 2 if config.coord_weight > 0 else 0
         self.rgb_trunk: Backbone = create_backbone(config.backbone, config.trunk_width, 256 - extra)
-        self.sem_trunk: Backbone = create_backbone(config.backbone, config.trunk_width, 256 - extra)
+        self.sem_trunk: Backbone = create_backbone(config.semantic_backbone, config.trunk_width,
+                                                   256 - extra)
+        if self.sem_trunk.out_channels != self.rgb_trunk.out_channels:
+            raise ValueError(f"the {config.semantic_backbone} semantic trunk gives "
+                             f"{self.sem_trunk.out_channels} channels, the {config.backbone} "
+                             f"RGB trunk {self.rgb_trunk.out_channels}: the branches must match")
         self.sem_embed = nn.Conv2d(config.num_classes, 3, kernel_size=1)
         channels = self.rgb_trunk.out_channels + extra
         self.rgb_pool = NetVLAD(config.num_clusters, channels, coord_weight=config.coord_weight)
@@ -109,10 +125,18 @@ class HybridNet(nn.Module):
         return self.rgb_pool.out_dim
 
     def semantic_input(self, labels: Tensor) -> Tensor:
-        """(B, H, W) class ids -> (B, 3, H, W) embedded semantic image."""
-        onehot = F.one_hot(labels.long(), self.config.num_classes).permute(0, 3, 1, 2).float()
-        out: Tensor = self.sem_embed(onehot)
-        return out
+        """(B, H, W) class ids -> (B, 3, H, W) embedded semantic image.
+
+        The 1x1 convolution of the one-hot map, computed as the lookup it is (column
+        ``label`` of the weights plus the bias): the same values and gradients without
+        building the (B, classes, H, W) one-hot tensor.
+        """
+        table = self.sem_embed.weight.flatten(1).t()  # (classes, 3)
+        bias = self.sem_embed.bias
+        out: Tensor = F.embedding(labels.long(), table)
+        if bias is not None:
+            out = out + bias
+        return out.permute(0, 3, 1, 2).contiguous()
 
     def branches(self, rgb: Tensor | None, labels: Tensor | None) -> tuple[Tensor, Tensor]:
         """The two 16K NetVLAD vectors; a branch not needed is zeros."""

@@ -28,6 +28,8 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--negatives", type=int, default=None, help="negatives per tuple")
     p.add_argument("--lambda1", type=float, default=None, help="RGB weight (lambda2 = 1 - lambda1)")
     p.add_argument("--fusion", default=None, choices=["sum", "concat"])
+    p.add_argument("--sem-backbone", default=None, choices=["fine", "light", "vgg16"],
+                   help="the semantic branch's trunk (default: the preset's)")
     p.add_argument("--loss", default=None, choices=["ratio", "margin"])
     p.add_argument("--size", default=None, help="input WIDTHxHEIGHT")
     p.add_argument("--every-n", type=int, default=None, help="use every N-th frame")
@@ -81,6 +83,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         model["lambda1"] = args.lambda1
     if args.fusion is not None:
         model["fusion"] = args.fusion
+    if args.sem_backbone is not None:
+        model["sem_backbone"] = args.sem_backbone
     if args.size:
         try:
             w, h = (int(v) for v in args.size.lower().split("x"))

@@ -124,9 +124,14 @@ PRESETS: dict[str, TrainConfig] = {
     # validation recall per epoch at its fifth and last epoch, 0.425): after 6 epochs,
     # when the embedding has learned the route, the hardest 5 of 40 candidates; the rate
     # halves after 2 epochs without a better validation recall, the run stops after 6.
+    # Semantic trunk: the light one (5x5 stride-2 first layer). Its input is a piecewise
+    # constant map of 12 cluster classes, with no fine structure for full resolution to keep;
+    # with the fine trunk in both branches a training step cost 1.7x an RGB-only one (and
+    # RGB-only won the equal-minutes lambda table on Nordland, 0.458 against 0.346, with
+    # 60% more tuples), with the light one 1.3x.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
-                           coord_weight=1.5),
+                           coord_weight=1.5, sem_backbone="light"),
         epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
         patience=6, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
         hard_neg_pool=40, hard_neg_after=6, lr_drop_after=2,

@@ -66,3 +66,38 @@ def test_config_round_trip_and_checks() -> None:
     assert HybridConfig.from_dict({**cfg.to_dict(), "future_key": 1}) == cfg
     with pytest.raises(ValueError, match="backbone"):
         HybridConfig(backbone="resnet")
+
+
+def test_semantic_trunk_can_differ_from_the_rgb_one() -> None:
+    from logloc.models.backbones import FineTrunk, LightTrunk
+
+    cfg = HybridConfig(width=32, height=24, backbone="fine", sem_backbone="light", trunk_width=4,
+                       coord_weight=1.5)
+    net = HybridNet(cfg).eval()
+    assert isinstance(net.rgb_trunk, FineTrunk) and isinstance(net.sem_trunk, LightTrunk)
+    rgb, labels = _inputs(0)
+    assert net(rgb, labels).shape == (2, 1024)
+    # a checkpoint's config without the key (written before it existed): the same trunk twice
+    old = {k: v for k, v in cfg.to_dict().items() if k != "sem_backbone"}
+    assert HybridConfig.from_dict(old).semantic_backbone == "fine"
+    assert HybridConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="backbone"):
+        HybridConfig(sem_backbone="resnet")
+    with pytest.raises(ValueError, match="branches must match"):
+        HybridNet(HybridConfig(backbone="vgg16", sem_backbone="light"))
+
+
+def test_semantic_input_is_the_one_hot_convolution() -> None:
+    import torch.nn.functional as F
+
+    net = HybridNet(HybridConfig(width=32, height=24, trunk_width=4))
+    _, labels = _inputs(3)
+    onehot = F.one_hot(labels, 12).permute(0, 3, 1, 2).float()
+    ref = net.sem_embed(onehot)
+    ref.square().sum().backward()
+    ref_grad = net.sem_embed.weight.grad.clone()
+    net.sem_embed.weight.grad = None
+    out = net.semantic_input(labels)
+    assert torch.allclose(out, ref, atol=1e-6)
+    out.square().sum().backward()
+    assert torch.allclose(net.sem_embed.weight.grad, ref_grad, atol=1e-4)

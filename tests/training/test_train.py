@@ -71,6 +71,7 @@ def test_presets() -> None:
     assert cpu.model.backbone == "fine" and cpu.model.lambda1 == 0.2 and cpu.epochs == 1
     assert (cpu.model.width, cpu.model.height, cpu.model.input_norm) == (96, 64, "image")
     assert cpu.model.coord_weight > 0 and cpu.neg_radius_m >= 100
+    assert cpu.model.semantic_backbone == "light" and paper.model.semantic_backbone == "vgg16"
     assert cpu.augment and cpu.amp == "auto" and cpu.patience > 0
     assert preset("cpu-legacy").model.backbone == "light"
     assert TrainConfig.from_dict(cpu.to_dict()) == cpu
@@ -95,9 +96,11 @@ def test_cli_train_on_synthetic_logs(synth_logs: list[Path], tmp_path: Path) -> 
     out = tmp_path / "model.pt"
     rc = main(["-q", "train", *map(str, synth_logs), "-o", str(out), "--epochs", "1",
                "--tuples-per-epoch", "4", "--batch", "2", "--negatives", "2", "--size", "32x24",
-               "--semantic-source", "labels", "--threads", "1"])
+               "--semantic-source", "labels", "--threads", "1", "--sem-backbone", "fine"])
     assert rc == 0
-    assert load_checkpoint(out).epoch == 1
+    ckpt = load_checkpoint(out)
+    assert ckpt.epoch == 1 and ckpt.config.semantic_backbone == "fine"
+    assert type(ckpt.build().sem_trunk).__name__ == "FineTrunk"
     assert main(["-q", "train", str(synth_logs[0]), "-o", str(tmp_path / "x.pt")]) == 2
 
 
