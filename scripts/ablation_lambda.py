@@ -54,6 +54,7 @@ def main() -> int:
                          "instead of for --budget minutes: equal training on a loaded machine")
     ap.add_argument("--sem-backbone", default=None, choices=["fine", "light"],
                     help="--real: the semantic trunk (default: the cpu preset's)")
+    ap.add_argument("--seed", type=int, default=0, help="--real: the training seed (tuples, augmentation)")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
                          "again (a run cut off after its training)")
@@ -142,7 +143,8 @@ def real(args: argparse.Namespace) -> int:
         raise SystemExit("--real needs --segmenter SEG.pt (scripts/train_seg_nordland.py)")
     seg_path = str(Path(args.segmenter).resolve())
     seg = load_segmenter(seg_path)
-    work = Path(args.work) / (f"real_t{args.equal_tuples}" if args.equal_tuples else "real")
+    work = Path(args.work) / ((f"real_t{args.equal_tuples}" if args.equal_tuples else "real")
+                              + (f"_seed{args.seed}" if args.seed else ""))
     work.mkdir(parents=True, exist_ok=True)
     base = preset("cpu")
     per_epoch = PRESETS["cpu"].tuples_per_epoch
@@ -173,10 +175,10 @@ def real(args: argparse.Namespace) -> int:
             # the preset's epochs of 2,000 tuples (its curriculum and validation per epoch),
             # as many as make N; fewer than 2,000: one epoch of N
             epochs = max(1, args.equal_tuples // per_epoch)
-            cfg = preset("cpu", epochs=epochs, tuples_per_epoch=args.equal_tuples // epochs,
+            cfg = preset("cpu", epochs=epochs, tuples_per_epoch=args.equal_tuples // epochs, seed=args.seed,
                          model={"lambda1": lam, "segmenter": seg_path, **sem})
         else:
-            cfg = preset("cpu", model={"lambda1": lam, "segmenter": seg_path, **sem})
+            cfg = preset("cpu", seed=args.seed, model={"lambda1": lam, "segmenter": seg_path, **sem})
         out = work / f"hybrid_l{lam:.1f}.pt"
         if args.reuse and out.exists():
             from logloc.training.checkpoint import load_checkpoint
