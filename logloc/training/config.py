@@ -126,9 +126,10 @@ PRESETS: dict[str, TrainConfig] = {
     # halves after 2 epochs without a better validation recall, the run stops after 6.
     # Semantic trunk: the light one (5x5 stride-2 first layer). Its input is a piecewise
     # constant map of 12 cluster classes, with no fine structure for full resolution to keep;
-    # with the fine trunk in both branches a training step cost 1.7x an RGB-only one (and
+    # with the fine trunk in both branches a training step cost 1.6x an RGB-only one (and
     # RGB-only won the equal-minutes lambda table on Nordland, 0.458 against 0.346, with
-    # 60% more tuples), with the light one 1.3x.
+    # 60% more tuples), with the light one 1.3x (scripts/bench_train_step.py). RGB-only
+    # still leads that table with it (README), but by less: 0.425 against 0.422 (seed 0).
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
                            coord_weight=1.5, sem_backbone="light"),

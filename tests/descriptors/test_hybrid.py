@@ -119,7 +119,9 @@ def test_shipped_default() -> None:
     assert DEFAULT_CHECKPOINT.stat().st_size <= 20 * 1024 * 1024
     method = create_method("hybrid")
     assert method.dim == 1024
-    assert method.method_id.startswith("hybrid@")
+    # The id the README and users' maps name: a config field added later without its old
+    # value in checkpoint._LATER_FIELDS would change it (and refuse every older map).
+    assert method.method_id == "hybrid@eb94a73aa6"
     images, labels = _batch(1)
     assert method.describe(images, labels=labels).shape == (1, 1024)  # type: ignore[call-arg]
 
