@@ -55,6 +55,8 @@ def main() -> int:
                          "instead of for --budget minutes: equal training on a loaded machine")
     ap.add_argument("--sem-backbone", default=None, choices=["fine", "light"],
                     help="--real: the semantic trunk (default: the cpu preset's)")
+    ap.add_argument("--branch-loss", type=float, default=None,
+                    help="--real: weight of the per-branch triplet losses (default: the cpu preset's)")
     ap.add_argument("--seed", type=int, default=0, help="--real: the training seed (tuples, augmentation)")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
@@ -163,12 +165,14 @@ def real(args: argparse.Namespace) -> int:
     summer = [_nordland.read_rgb(_nordland.ROOT / "summer" / n) for n in held]
     winter = [_nordland.read_rgb(_nordland.ROOT / "winter" / n) for n in held]
     pos = np.array([_nordland.position_m(n) for n in held])
+    extra = {} if args.branch_loss is None else {"branch_loss": args.branch_loss}
     print(f"train: nordland {train_names[0]} .. {train_names[-1]} (summer + winter, "
           f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
           f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters), semantic trunk "
           f"{args.sem_backbone or base.model.semantic_backbone}; "
           + (f"{args.equal_tuples} tuples" if args.equal_tuples else f"{args.budget:g} min")
-          + f" of training per lambda1, {torch.get_num_threads()} torch thread(s)")
+          + f" of training per lambda1, branch loss {extra.get('branch_loss', base.branch_loss):g}, "
+          f"{torch.get_num_threads()} torch thread(s)")
     print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
     sem = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
     for lam in (float(v) for v in args.lambdas.split(",")):
@@ -177,9 +181,10 @@ def real(args: argparse.Namespace) -> int:
             # as many as make N; fewer than 2,000: one epoch of N
             epochs = max(1, args.equal_tuples // per_epoch)
             cfg = preset("cpu", epochs=epochs, tuples_per_epoch=args.equal_tuples // epochs, seed=args.seed,
-                         model={"lambda1": lam, "segmenter": seg_path, **sem})
+                         model={"lambda1": lam, "segmenter": seg_path, **sem}, **extra)
         else:
-            cfg = preset("cpu", seed=args.seed, model={"lambda1": lam, "segmenter": seg_path, **sem})
+            cfg = preset("cpu", seed=args.seed, model={"lambda1": lam, "segmenter": seg_path, **sem},
+                         **extra)
         out = work / f"hybrid_l{lam:.1f}.pt"
         if args.reuse and out.exists():
             from logloc.training.checkpoint import load_checkpoint

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 
 from .backbones import Backbone, create_backbone
 from .fusion import DEFAULT_FUSION, check_fusion, fuse, fused_channels
-from .head import HybridHead
+from .head import HEAD_POOL, HEADS, HybridHead
 from .pooling import NetVLAD
 
 logger = logging.getLogger(__name__)
@@ -38,7 +38,8 @@ class HybridConfig:
     before the trunk sees it. ``segmenter``: the segmentation checkpoint (a file name in
     logloc/data, or a path) whose class ids the semantic branch was trained on, e.g. the
     self-supervised cluster segmenter for logs without labels; empty: the log's labels or
-    the default segmenter, in the synthetic class set.
+    the default segmenter, in the synthetic class set. ``head``: the head's layout,
+    ``local`` (the presets') or ``pool`` (the first shipped models'; see ``head.py``).
     """
 
     backbone: str = "light"
@@ -59,6 +60,9 @@ class HybridConfig:
     # few classes, piecewise constant, so a cheaper trunk than the RGB one loses little
     # and keeps the semantic branch from halving the training steps a minute buys.
     sem_backbone: str = ""
+    # The head's layout (``head.py``): "pool", the first heads shipped, or "local", which
+    # keeps what the branches learned (the presets' choice).
+    head: str = HEAD_POOL
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -72,6 +76,8 @@ class HybridConfig:
         if self.coord_weight < 0 or (self.coord_weight > 0 and "vgg16" in (
                 self.backbone, self.semantic_backbone)):
             raise ValueError("coord_weight must be >= 0, and 0 with a vgg16 backbone")
+        if self.head not in HEADS:
+            raise ValueError(f"unknown head '{self.head}'; choose one of: {', '.join(HEADS)}")
         if self.input_norm not in INPUT_NORMS:
             raise ValueError(f"unknown input_norm '{self.input_norm}'; choose one of: "
                              f"{', '.join(INPUT_NORMS)}")
@@ -118,7 +124,8 @@ class HybridNet(nn.Module):
         channels = self.rgb_trunk.out_channels + extra
         self.rgb_pool = NetVLAD(config.num_clusters, channels, coord_weight=config.coord_weight)
         self.sem_pool = NetVLAD(config.num_clusters, channels, coord_weight=config.coord_weight)
-        self.head = HybridHead(self.rgb_pool.out_dim, fused_channels(config.fusion), config.out_dim)
+        self.head = HybridHead(self.rgb_pool.out_dim, fused_channels(config.fusion), config.out_dim,
+                               kind=config.head)
 
     @property
     def branch_dim(self) -> int:
@@ -159,11 +166,21 @@ class HybridNet(nn.Module):
             v_sem = zeros
         return v_rgb, v_sem
 
-    def forward(self, rgb: Tensor | None, labels: Tensor | None) -> Tensor:
+    def forward_branches(self, rgb: Tensor | None, labels: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """(descriptor, RGB NetVLAD vector, semantic NetVLAD vector): ``forward`` and the two
+        branch vectors it fused (training puts a loss on each branch as well)."""
         v_rgb, v_sem = self.branches(rgb, labels)
         fused = fuse(v_rgb, v_sem, self.config.lambda1, self.config.fusion)
         out: Tensor = self.head(fused)
-        return out
+        return out, v_rgb, v_sem
+
+    def active_branches(self) -> tuple[bool, bool]:
+        """(RGB, semantic): whether each branch has a weight > 0 in the descriptor."""
+        lam = self.config.lambda1
+        return lam > 0.0, lam < 1.0
+
+    def forward(self, rgb: Tensor | None, labels: Tensor | None) -> Tensor:
+        return self.forward_branches(rgb, labels)[0]
 
 
 def load_external_weights(model: HybridNet, state: Mapping[str, Tensor]) -> list[str]:

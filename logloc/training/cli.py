@@ -30,6 +30,10 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--fusion", default=None, choices=["sum", "concat"])
     p.add_argument("--sem-backbone", default=None, choices=["fine", "light", "vgg16"],
                    help="the semantic branch's trunk (default: the preset's)")
+    p.add_argument("--head", default=None, choices=["local", "pool"],
+                   help="the head's layout (default: the preset's, local)")
+    p.add_argument("--branch-loss", type=float, default=None,
+                   help="weight of the triplet loss on each branch's own vector (default: the preset's)")
     p.add_argument("--loss", default=None, choices=["ratio", "margin"])
     p.add_argument("--size", default=None, help="input WIDTHxHEIGHT")
     p.add_argument("--every-n", type=int, default=None, help="use every N-th frame")
@@ -69,7 +73,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     for attr, key in (("epochs", "epochs"), ("tuples_per_epoch", "tuples_per_epoch"), ("lr", "lr"),
                       ("batch", "batch_tuples"), ("negatives", "num_negatives"), ("loss", "loss"),
                       ("every_n", "every_n"), ("val_fraction", "val_fraction"), ("seed", "seed"),
-                      ("patience", "patience"), ("amp", "amp")):
+                      ("patience", "patience"), ("amp", "amp"), ("branch_loss", "branch_loss")):
         if getattr(args, attr) is not None:
             over[key] = getattr(args, attr)
     if args.augment is not None:
@@ -85,6 +89,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         model["fusion"] = args.fusion
     if args.sem_backbone is not None:
         model["sem_backbone"] = args.sem_backbone
+    if args.head is not None:
+        model["head"] = args.head
     if args.size:
         try:
             w, h = (int(v) for v in args.size.lower().split("x"))

@@ -36,6 +36,13 @@ class TrainConfig:
     every this many epochs in a row without a better validation recall, the learning rate
     is multiplied by ``lr_drop_factor`` (0: constant); the rate lives in the optimizer
     state, so a resumed run continues with it.
+
+    ``branch_loss``: > 0 adds, with this weight, the same triplet loss on each weighted
+    branch's own NetVLAD vector (the RGB one and the semantic one) to the loss of the fused
+    descriptor. Trained only through the fused descriptor, a two-branch network learns each
+    branch less well than it would learn alone (the greedy learning of multi-modal networks
+    that gradient blending, Wang et al. CVPR 2020, corrects with per-modality losses); the
+    network and the descriptor are unchanged, only the training signal.
     """
 
     model: HybridConfig = field(default_factory=HybridConfig)
@@ -62,6 +69,7 @@ class TrainConfig:
     hard_neg_after: int = 0
     lr_drop_after: int = 0
     lr_drop_factor: float = 0.5
+    branch_loss: float = 0.0
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -80,6 +88,8 @@ class TrainConfig:
             raise UsageError("hard_neg_pool, hard_neg_after and lr_drop_after must be >= 0")
         if not 0.0 < self.lr_drop_factor <= 1.0:
             raise UsageError(f"lr_drop_factor must be in (0, 1], got {self.lr_drop_factor}")
+        if self.branch_loss < 0:
+            raise UsageError(f"branch_loss must be >= 0, got {self.branch_loss}")
         if self.neg_radius_m <= self.pos_radius_m:
             raise UsageError("neg_radius_m must be larger than pos_radius_m")
 
@@ -96,7 +106,7 @@ class TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     # The paper's setting: VGG16 trunks, 640x480, Adam 2e-4, 8 tuples of <= 15 negatives.
     "paper": TrainConfig(
-        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480),
+        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480, head="local"),
         lr=2e-4, batch_tuples=8, num_negatives=15, epochs=30, tuples_per_epoch=0,
         neg_pool=1000, refresh_every=250,
     ),
@@ -130,10 +140,19 @@ PRESETS: dict[str, TrainConfig] = {
     # RGB-only won the equal-minutes lambda table on Nordland, 0.458 against 0.346, with
     # 60% more tuples), with the light one 1.3x (scripts/bench_train_step.py). RGB-only
     # still leads that table with it (README), but by less: 0.425 against 0.422 (seed 0).
+    # Head: "local" (models/head.py). The first head averaged its convs' output to 4 x 4
+    # and kept little of the branches: a 12-minute RGB-only model (with the branch loss)
+    # scored 0.81 on Nordland held-out with its 16K NetVLAD vector and 0.51 with the head's
+    # 1024-D output (a random projection of the vector to 1024-D: 0.79; without the branch
+    # loss, 0.53 and 0.42). Branch loss 1: the triplet loss also on
+    # each weighted branch's own vector, as much as on the fused descriptor (the three
+    # losses equal; gradient blending). With the first head it raised every entry of the
+    # 12-minute lambda table (RGB-only 0.425 -> 0.506, 0.8 0.422 -> 0.425, 0.9 0.408 ->
+    # 0.455, 0.5 0.282 -> 0.363; one seed); with both, RGB-only reached 0.768.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
-                           coord_weight=1.5, sem_backbone="light"),
-        epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
+                           coord_weight=1.5, sem_backbone="light", head="local"),
+        branch_loss=1.0, epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
         patience=6, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
         hard_neg_pool=40, hard_neg_after=6, lr_drop_after=2,
     ),

@@ -13,6 +13,7 @@ from typing import Any, Self
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from torch import Tensor
 
 from logloc.distributed import Executor, ExecutorSession, resolve_executor
 from logloc.errors import DescriptorError, UsageError
@@ -71,6 +72,12 @@ class TrainResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     frames: int = 0
     anchors: int = 0
+
+
+def tuple_loss(config: TrainConfig, desc: Tensor, n_tuples: int, p_norm: float) -> Tensor:
+    """The triplet loss of ``n_tuples`` tuples of (anchor, positive, negatives...) rows."""
+    d = desc.float().view(n_tuples, 2 + config.num_negatives, -1)
+    return triplet_loss(config.loss, d[:, 0], d[:, 1], d[:, 2:], margin=config.margin, p=p_norm)
 
 
 def _noop(done: int, total: int | None = None) -> None:
@@ -501,10 +508,14 @@ def _train(
                 images = augment_batch(images, rng, aug_cfg)
             rgb, lab = _batch_tensors(model.config, images, pool.labels[index], dev)
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_bf16):
-                desc = model(rgb, lab)
-            desc = desc.float().view(len(tuples), 2 + config.num_negatives, -1)
-            loss = triplet_loss(config.loss, desc[:, 0], desc[:, 1], desc[:, 2:],
-                                margin=config.margin, p=p_norm)
+                desc, v_rgb, v_sem = model.forward_branches(rgb, lab)
+            loss = tuple_loss(config, desc, len(tuples), p_norm)
+            if config.branch_loss > 0.0:
+                # Each weighted branch's own NetVLAD vector also gets the triplet loss, so
+                # neither branch leans on the other to separate places (gradient blending).
+                for vec, used in zip((v_rgb, v_sem), model.active_branches(), strict=True):
+                    if used:
+                        loss = loss + config.branch_loss * tuple_loss(config, vec, len(tuples), p_norm)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -32,6 +32,30 @@ def test_head_maps_16k_to_unit_1024() -> None:
         HybridHead(1000)
 
 
+def test_local_head_starts_as_its_conv_projection() -> None:
+    """The local head's FC correction starts at zero: its output is the normalised 1024
+    numbers of its last conv, a projection of the whole vector (no pooling)."""
+    head = HybridHead(16384, kind="local")
+    x = torch.randn(3, 16384)
+    with torch.no_grad():
+        z = head.convs(x.view(3, 1, 128, 128) * 128.0).flatten(1)
+        out = head(x)
+    assert z.shape == (3, 1024) and out.shape == (3, 1024)
+    assert torch.allclose(out, torch.nn.functional.normalize(z, dim=1), atol=1e-6)
+    # every block of the input reaches the output: a change anywhere changes it
+    y = x.clone()
+    y[:, -1] += 1.0
+    with torch.no_grad():
+        assert not torch.allclose(head(y), out)
+    assert HybridHead(16384, channels=2, kind="local")(torch.randn(2, 32768)).shape == (2, 1024)
+    with pytest.raises(ValueError, match="unknown head"):
+        HybridHead(16384, kind="mean")
+    # checkpoints without the field keep the first layout
+    assert HybridConfig().head == "pool" and HybridConfig.from_dict({}).head == "pool"
+    with pytest.raises(ValueError, match="unknown head"):
+        HybridConfig(head="mean")
+
+
 def _inputs(seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     gen = torch.Generator().manual_seed(seed)
     return torch.randn(2, 3, 24, 32, generator=gen), torch.randint(0, 12, (2, 24, 32), generator=gen)
@@ -59,6 +83,22 @@ def test_lambda_one_ignores_semantics_and_zero_ignores_rgb() -> None:
     with torch.no_grad():
         assert torch.allclose(sem_only(rgb_a, lab_a), sem_only(rgb_b, lab_a))
         assert not torch.allclose(sem_only(rgb_a, lab_a), sem_only(rgb_a, lab_b))
+
+
+def test_forward_branches_gives_the_descriptor_and_the_fused_vectors() -> None:
+    rgb, labels = _inputs(0)
+    for lam, active in ((0.5, (True, True)), (1.0, (True, False)), (0.0, (False, True))):
+        net = HybridNet(HybridConfig(width=32, height=24, lambda1=lam, trunk_width=4)).eval()
+        assert net.active_branches() == active
+        with torch.no_grad():
+            desc, v_rgb, v_sem = net.forward_branches(rgb, labels)
+            assert torch.equal(desc, net(rgb, labels))
+            assert torch.allclose(net.head(fuse(v_rgb, v_sem, lam)), desc)
+            for vec, used in zip((v_rgb, v_sem), active, strict=True):
+                assert vec.shape == (2, net.branch_dim)
+                # a weighted branch is a unit NetVLAD vector, an unweighted one is not computed
+                norms = torch.ones(2) if used else torch.zeros(2)
+                assert torch.allclose(vec.norm(dim=1), norms, atol=1e-5)
 
 
 def test_config_round_trip_and_checks() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,7 @@ def test_presets() -> None:
     assert cpu.model.coord_weight > 0 and cpu.neg_radius_m >= 100
     assert cpu.model.semantic_backbone == "light" and paper.model.semantic_backbone == "vgg16"
     assert cpu.augment and cpu.amp == "auto" and cpu.patience > 0
+    assert cpu.model.head == paper.model.head == "local" and cpu.branch_loss == 1.0
     assert preset("cpu-legacy").model.backbone == "light"
     assert TrainConfig.from_dict(cpu.to_dict()) == cpu
     with pytest.raises(Exception, match="unknown training preset"):
@@ -158,3 +160,34 @@ def test_cli_rejects_a_bad_time_budget(tmp_path: Path) -> None:
 
     assert main(["-q", "train", "x.mcap", "-o", str(tmp_path / "m.pt"), "--time-budget", "0"]) == 2
     assert not (tmp_path / "m.pt").exists()
+
+
+def _trained_state(tmp_path: Path, name: str, lambda1: float, branch_loss: float) -> dict[str, torch.Tensor]:
+    torch.set_num_threads(1)
+    model = HybridConfig(width=32, height=24, trunk_width=4, lambda1=lambda1)
+    # a margin no tuple meets, and labels that differ between places (the tiny route's are
+    # all 0, which makes every semantic vector the same and its loss's gradient zero)
+    cfg = TrainConfig(model=model, epochs=1, tuples_per_epoch=4, batch_tuples=2, num_negatives=2,
+                      neg_pool=20, val_fraction=0.25, branch_loss=branch_loss, loss="margin",
+                      margin=3.0)
+    route = [replace(t, labels=(t.images[..., 0] // 22).astype(np.uint8)) for t in tiny_route()]
+    return train([], tmp_path / name, cfg, traversals=[route]).checkpoint.state_dict
+
+
+def test_branch_loss_trains_each_weighted_branch(tmp_path: Path) -> None:
+    """The per-branch losses change what both branches of a mix learn; under lambda1 = 1
+    the unweighted semantic branch gets no gradient from them either."""
+    def trunk(state: dict[str, torch.Tensor], prefix: str) -> list[torch.Tensor]:
+        return [v for k, v in sorted(state.items()) if k.startswith(prefix)]
+
+    plain, blended = (_trained_state(tmp_path, f"m{w}.pt", 0.5, w) for w in (0.0, 1.0))
+    for prefix in ("rgb_trunk.", "sem_trunk.", "rgb_pool.", "sem_pool."):
+        assert any(not torch.equal(a, b) for a, b in zip(trunk(plain, prefix), trunk(blended, prefix),
+                                                          strict=True)), prefix
+    rgb0, rgb1 = (_trained_state(tmp_path, f"r{w}.pt", 1.0, w) for w in (0.0, 1.0))
+    assert any(not torch.equal(a, b) for a, b in zip(trunk(rgb0, "rgb_trunk."), trunk(rgb1, "rgb_trunk."),
+                                                      strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(trunk(rgb0, "sem_trunk."), trunk(rgb1, "sem_trunk."),
+                                                 strict=True))
+    with pytest.raises(Exception, match="branch_loss"):
+        TrainConfig(branch_loss=-1.0)
