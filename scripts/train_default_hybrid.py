@@ -26,18 +26,19 @@ Steps:
 
    (with ``--lambda1`` below 1: ``--semantic-source segmenter --segmenter seg_clusters.pt``).
 
-The shipped model is RGB-only (lambda1 = 1): on this machine the semantic branch halves
-the optimizer steps a fixed time buys; scripts/ablation_lambda.py --real measures what the
-semantic branch adds at equal budgets. With one torch thread the run takes the whole time
-budget (75 minutes, log reading included) unless early stopping ends it first; the
-checkpoint is the epoch with the best validation recall. The shipped file (hybrid@eb94a73aa6)
-was made by ``python scripts/train_default_hybrid.py -o /tmp/logloc-hybrid-train/out/hybrid_default.pt``
-(then copied into logloc/data) on a 2-core machine shared with three other sessions (load
-average 10-20, the run's scheduling group at autogroup nice -10), where 75 minutes gave
-34 epochs of 500 optimizer steps (68,000 tuples; the learning rate halved seven times on
-flat validation epochs, the 40-candidate negatives from epoch 7 on) and the best
-validation recall, 0.610, at epoch 32. The time budget makes the epoch count depend on
-the machine's load; the epochs themselves are seeded.
+The shipped model is RGB-only (lambda1 = 1): at equal minutes the semantic branch ties it
+on validation and trails it held out (scripts/ablation_lambda.py --real; README), and it
+describes at half the speed. With one torch thread the run takes at most the time budget
+(75 minutes, log reading included); early stopping usually ends it first, and the
+checkpoint is the epoch with the best validation recall. The shipped file
+(hybrid@473d5f107d, the cpu preset's ``local`` head and branch loss) was made by
+``python scripts/train_default_hybrid.py -o /tmp/shipH/hybrid_default.pt --time-budget 60``
+(then copied into logloc/data) on this 2-core machine with a 12-minute lambda-table run
+beside it: early stopping ended it after 17 epochs of 500 optimizer steps (8,500 steps,
+34,000 tuples; 40 minutes of training, 41 in all), the best validation recall, 0.815, at
+epoch 11. Its predecessor (hybrid@eb94a73aa6, the first head) had 68,000 tuples in 75
+minutes and 0.610. The time budget makes the epoch count depend on the machine's load;
+the epochs themselves are seeded.
 """
 
 from __future__ import annotations
