@@ -235,7 +235,7 @@ def _write_foxglove(path: Path, spec: LogSpec) -> None:
         Timestamp,
         Vector3,
     )
-    from foxglove.schemas import Pose as FPose
+    from foxglove.messages import Pose as FPose
 
     def ts_(ns: int) -> Timestamp:
         return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
