@@ -22,8 +22,8 @@ classes are stored in each model), then scored on the held-out split (images-143
     python scripts/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
 
 On a machine shared with other work, equal minutes buy unequal training (the semantic
-branch also costs steps: 1.3x an RGB-only step with the preset's light semantic trunk, 1.6x
-with ``--sem-backbone fine``; scripts/bench_train_step.py); ``--equal-tuples N`` trains every lambda1 on
+branch also costs steps: 1.18x an RGB-only step with the preset's light semantic trunk,
+1.54x with ``--sem-backbone fine``; scripts/bench_train_step.py); ``--equal-tuples N`` trains every lambda1 on
 exactly N tuples instead (the preset's epochs of 2,000 tuples, as many as make N, or one
 epoch of N below that; no time limit), and the table says how many tuples each run got
 either way.

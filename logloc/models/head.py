@@ -23,8 +23,8 @@ class HybridHead(nn.Module):
     pool averages each channel over 16 unrelated stretches of the vector, and the head keeps
     little of what the branches learned: on Nordland held-out frames a 12-minute RGB-only
     model scored 0.81 recall@1 with its 16K NetVLAD vector and 0.51 with the head's output,
-    where a random linear projection of that vector to 1024-D keeps 0.79. With this head
-    the same 12 minutes gave 0.77.
+    where a random linear projection of that vector to 1024-D keeps 0.79 (both trained with
+    the branch loss). With the ``local`` head the same 12 minutes gave 0.77.
 
     ``kind`` ``local``: the third conv has ``out_dim / 16^2`` channels (4) and no ReLU, so
     its 16 x 16 output is already ``out_dim`` numbers, each a learned projection of a block
@@ -51,7 +51,6 @@ class HybridHead(nn.Module):
         self.side = side
         self.channels = channels
         self.out_dim = out_dim
-        self.kind = kind
         self.residual = False
         if kind == HEAD_POOL:
             self.convs = nn.Sequential(
