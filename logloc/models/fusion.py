@@ -2,17 +2,34 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
 FUSION_SUM = "sum"
+FUSION_ENERGY = "energy"
 FUSION_CONCAT = "concat"
-FUSIONS = (FUSION_SUM, FUSION_CONCAT)
+FUSIONS = (FUSION_SUM, FUSION_ENERGY, FUSION_CONCAT)
+# The fusions that add the two vectors (16K); a branch of weight 0 need not be computed.
+SUM_FUSIONS = (FUSION_SUM, FUSION_ENERGY)
 
-# The default is the weighted sum. The paper says the weighted branches give "16K hybrid
-# descriptors": only the sum keeps 16K (concatenation doubles it). And lambda only means
-# something under the sum: after a concatenation, the head's first layer has separate
-# weights per half, so it can learn to undo any fixed scaling of either half.
+# The dataclass default is the weighted sum, as the first checkpoints were trained. The
+# paper says the weighted branches give "16K hybrid descriptors": only a sum keeps 16K
+# (concatenation doubles it). And lambda only means something under a sum: after a
+# concatenation, the head's first layer has separate weights per half, so it can learn to
+# undo any fixed scaling of either half.
+#
+# "energy" (the presets'): the sum with weights sqrt(lambda1) and sqrt(lambda2). The branch
+# vectors are unit-norm NetVLAD vectors in unrelated coordinates (nearly orthogonal), so
+# lambda1 and lambda2 are then the branches' shares of the fused vector's squared norm and
+# of its squared distances, and the fused vector is unit-norm exactly when lambda1 +
+# lambda2 = 1. Under "sum" the shares are lambda1^2 : lambda2^2, and the lambda table's
+# grid says little about the mixes: lambda1 = 0.8 gives the semantic branch 6% of the
+# distance, 0.9 1.2%, 0.5 half. On Nordland validation places (the training part's last
+# 143), the branch vectors of three 12-minute lambda1 = 0.8 "sum" models scored 0.916
+# recall@1 (each seed) with semantic share 0.2, 0.85-0.92 with their own 6%, 0.80-0.85
+# with half, and the sum and the concatenation at equal shares were level (0.86-0.92).
 DEFAULT_FUSION = FUSION_SUM
 
 
@@ -32,10 +49,13 @@ def fused_channels(mode: str) -> int:
 def fuse(rgb: Tensor, semantic: Tensor, lambda1: float, mode: str = DEFAULT_FUSION) -> Tensor:
     """(B, D) + (B, D) -> (B, D) weighted sum, or (B, 2D) weighted concatenation.
 
-    ``lambda1`` weighs the RGB vector, ``1 - lambda1`` the semantic one.
+    ``lambda1`` weighs the RGB vector, ``1 - lambda1`` the semantic one (``energy``: their
+    square roots, so that lambda1 and lambda2 are the branches' shares of the squared norm).
     """
     check_fusion(mode, lambda1)
     lambda2 = 1.0 - lambda1
+    if mode == FUSION_ENERGY:
+        return math.sqrt(lambda1) * rgb + math.sqrt(lambda2) * semantic
     if mode == FUSION_SUM:
         return lambda1 * rgb + lambda2 * semantic
     return torch.cat([lambda1 * rgb, lambda2 * semantic], dim=1)

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .backbones import Backbone, create_backbone
-from .fusion import DEFAULT_FUSION, check_fusion, fuse, fused_channels
+from .fusion import DEFAULT_FUSION, SUM_FUSIONS, check_fusion, fuse, fused_channels
 from .head import HEAD_POOL, HEADS, HybridHead
 from .pooling import NetVLAD
 
@@ -101,6 +101,33 @@ class HybridConfig:
         return cls(**{k: v for k, v in data.items() if k in known})
 
 
+class _ClassLookup(torch.autograd.Function):
+    """``table[labels]`` laid out channels-first, plus a bias: (B, H, W) ids -> (B, C, H, W).
+
+    F.embedding does the same, but its backward (a scatter-add into the table) and the
+    permute to channels-first took 28 ms of a 28-image training batch at 96x64 on one CPU
+    thread, half the semantic branch's step; here the gradient of each table column is a
+    weighted bincount of the ids (3.5 ms).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, labels: Tensor, table: Tensor, bias: Tensor) -> Tensor:
+        ctx.save_for_backward(labels)
+        ctx.classes = table.shape[0]
+        flat = labels.reshape(-1)
+        out = torch.stack([table[:, c].index_select(0, flat).view(labels.shape)
+                           for c in range(table.shape[1])], dim=1)
+        return out + bias.view(1, -1, 1, 1)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[None, Tensor, Tensor]:
+        (labels,) = ctx.saved_tensors
+        flat = labels.reshape(-1)
+        columns = [torch.bincount(flat, weights=grad[:, c].reshape(-1).float(), minlength=ctx.classes)
+                   for c in range(grad.shape[1])]
+        return None, torch.stack(columns, dim=1).to(grad.dtype), grad.sum(dim=(0, 2, 3))
+
+
 class HybridNet(nn.Module):
     """``model(rgb, labels) -> (B, out_dim)`` L2-normalised descriptors.
 
@@ -136,19 +163,18 @@ class HybridNet(nn.Module):
 
         The 1x1 convolution of the one-hot map, computed as the lookup it is (column
         ``label`` of the weights plus the bias): the same values and gradients without
-        building the (B, classes, H, W) one-hot tensor.
+        building the (B, classes, H, W) one-hot tensor (``_ClassLookup``).
         """
         table = self.sem_embed.weight.flatten(1).t()  # (classes, 3)
         bias = self.sem_embed.bias
-        out: Tensor = F.embedding(labels.long(), table)
-        if bias is not None:
-            out = out + bias
-        return out.permute(0, 3, 1, 2).contiguous()
+        assert bias is not None
+        out: Tensor = _ClassLookup.apply(labels.long(), table, bias)
+        return out
 
     def branches(self, rgb: Tensor | None, labels: Tensor | None) -> tuple[Tensor, Tensor]:
         """The two 16K NetVLAD vectors; a branch not needed is zeros."""
         lam = self.config.lambda1
-        sparse = self.config.fusion == "sum"
+        sparse = self.config.fusion in SUM_FUSIONS
         batch = (rgb if rgb is not None else labels)
         assert batch is not None
         zeros = torch.zeros(batch.shape[0], self.branch_dim, device=batch.device)

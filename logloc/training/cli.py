@@ -27,7 +27,7 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--batch", type=int, default=None, help="tuples per step")
     p.add_argument("--negatives", type=int, default=None, help="negatives per tuple")
     p.add_argument("--lambda1", type=float, default=None, help="RGB weight (lambda2 = 1 - lambda1)")
-    p.add_argument("--fusion", default=None, choices=["sum", "concat"])
+    p.add_argument("--fusion", default=None, choices=["sum", "energy", "concat"])
     p.add_argument("--sem-backbone", default=None, choices=["fine", "light", "vgg16"],
                    help="the semantic branch's trunk (default: the preset's)")
     p.add_argument("--head", default=None, choices=["local", "pool"],

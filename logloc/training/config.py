@@ -106,7 +106,8 @@ class TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     # The paper's setting: VGG16 trunks, 640x480, Adam 2e-4, 8 tuples of <= 15 negatives.
     "paper": TrainConfig(
-        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480, head="local"),
+        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480, head="local",
+                           fusion="energy"),
         lr=2e-4, batch_tuples=8, num_negatives=15, epochs=30, tuples_per_epoch=0,
         neg_pool=1000, refresh_every=250,
     ),
@@ -149,9 +150,13 @@ PRESETS: dict[str, TrainConfig] = {
     # losses equal; gradient blending). With the first head it raised every entry of the
     # 12-minute lambda table (RGB-only 0.425 -> 0.506, 0.8 0.422 -> 0.425, 0.9 0.408 ->
     # 0.455, 0.5 0.282 -> 0.363; one seed); with both, RGB-only reached 0.768.
+    # Fusion "energy" (models/fusion.py): lambda1 and lambda2 are the branches' shares of
+    # the fused vector's squared distances (weights sqrt(lambda)); under the plain weighted
+    # sum lambda1 = 0.8 gave the semantic branch 6% of them.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
-                           coord_weight=1.5, sem_backbone="light", head="local"),
+                           coord_weight=1.5, sem_backbone="light", head="local",
+                           fusion="energy"),
         branch_loss=1.0, epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
         patience=6, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
         hard_neg_pool=40, hard_neg_after=6, lr_drop_after=2,

@@ -19,8 +19,26 @@ def test_fusion_sum_and_concat() -> None:
     assert torch.allclose(cat[:, 4:], torch.full((2, 4), 2.25))
     with pytest.raises(ValueError, match="lambda1"):
         fuse(rgb, sem, 1.5)
+    with pytest.raises(ValueError, match="lambda1"):
+        fuse(rgb, sem, -0.1, "energy")
     with pytest.raises(ValueError, match="unknown fusion"):
         fuse(rgb, sem, 0.5, "max")
+
+
+def test_energy_fusion_makes_lambda_the_share_of_squared_distances() -> None:
+    # two unit vectors in unrelated coordinates, as the branches' NetVLAD vectors are
+    gen = torch.Generator().manual_seed(0)
+    rgb_a, rgb_b, sem_a, sem_b = torch.nn.functional.normalize(torch.randn(4, 1, 16384, generator=gen), dim=2)
+    for lam in (0.2, 0.5, 0.8):
+        a, b = fuse(rgb_a, sem_a, lam, "energy"), fuse(rgb_b, sem_b, lam, "energy")
+        assert a.norm().item() == pytest.approx(1.0, abs=0.02)
+        share = lam * (rgb_a - rgb_b).square().sum() / (a - b).square().sum()
+        assert share.item() == pytest.approx(lam, abs=0.03)
+        # the plain weighted sum gives the RGB branch lambda1^2 : lambda2^2 instead
+        s_a, s_b = fuse(rgb_a, sem_a, lam, "sum"), fuse(rgb_b, sem_b, lam, "sum")
+        plain = lam ** 2 * (rgb_a - rgb_b).square().sum() / (s_a - s_b).square().sum()
+        assert plain.item() == pytest.approx(lam ** 2 / (lam ** 2 + (1 - lam) ** 2), abs=0.03)
+    assert torch.equal(fuse(rgb_a, sem_a, 1.0, "energy"), rgb_a)
 
 
 def test_head_maps_16k_to_unit_1024() -> None:
@@ -61,7 +79,7 @@ def _inputs(seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.randn(2, 3, 24, 32, generator=gen), torch.randint(0, 12, (2, 24, 32), generator=gen)
 
 
-@pytest.mark.parametrize("fusion", ["sum", "concat"])
+@pytest.mark.parametrize("fusion", ["sum", "energy", "concat"])
 def test_network_output(fusion: str) -> None:
     net = HybridNet(HybridConfig(width=32, height=24, fusion=fusion, trunk_width=4)).eval()
     rgb, labels = _inputs(0)
@@ -137,7 +155,11 @@ def test_semantic_input_is_the_one_hot_convolution() -> None:
     ref.square().sum().backward()
     ref_grad = net.sem_embed.weight.grad.clone()
     net.sem_embed.weight.grad = None
+    ref_bias = net.sem_embed.bias.grad.clone()
+    net.sem_embed.bias.grad = None
     out = net.semantic_input(labels)
+    assert out.shape == ref.shape and out.is_contiguous()
     assert torch.allclose(out, ref, atol=1e-6)
     out.square().sum().backward()
     assert torch.allclose(net.sem_embed.weight.grad, ref_grad, atol=1e-4)
+    assert torch.allclose(net.sem_embed.bias.grad, ref_bias, atol=1e-4)
