@@ -227,7 +227,7 @@ class HybridDescriptor(DescriptorMethod):
         out = np.empty((len(checked), cfg.out_dim), dtype=np.float32)
         if not checked:
             return out
-        uses_semantic = cfg.fusion != "sum" or cfg.lambda1 < 1.0
+        uses_semantic = cfg.uses_semantic
         if uses_semantic and cfg.segmenter and self.semantic_source == "auto":
             # The model's classes are its own segmenter's (e.g. self-supervised clusters),
             # not a log's label channel: always predict them.

@@ -82,6 +82,12 @@ class HybridConfig:
                              f"{', '.join(INPUT_NORMS)}")
 
     @property
+    def uses_semantic(self) -> bool:
+        """Whether the descriptor depends on the semantic branch (its weight > 0, or a
+        concatenation, which computes both branches)."""
+        return self.fusion not in SUM_FUSIONS or self.lambda1 < 1.0
+
+    @property
     def semantic_backbone(self) -> str:
         """The semantic branch's trunk (``sem_backbone``, else ``backbone``)."""
         return self.sem_backbone or self.backbone

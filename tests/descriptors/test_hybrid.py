@@ -67,6 +67,22 @@ def test_missing_labels_without_segmenter(tiny_weights: tuple[Path, str],
         HybridDescriptor(semantic_source="magic")
 
 
+@pytest.mark.parametrize("fusion", ["sum", "energy"])
+def test_an_rgb_only_model_never_segments(fusion: str, tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse():  # type: ignore[no-untyped-def]
+        raise AssertionError("an RGB-only model loaded the segmenter")
+
+    monkeypatch.setattr(hybrid_mod, "_load_segmenter", refuse)
+    cfg = HybridConfig(width=32, height=24, trunk_width=4, lambda1=1.0, fusion=fusion)
+    assert not cfg.uses_semantic
+    assert HybridConfig(width=32, height=24, lambda1=1.0, fusion="concat").uses_semantic
+    path = tmp_path / "rgb.pt"
+    save_checkpoint(path, make_checkpoint(HybridNet(cfg)))
+    images, _ = _batch(2)
+    assert HybridDescriptor(weights=str(path)).describe(images).shape == (2, 1024)
+
+
 def test_segmenter_fills_missing_labels(tiny_weights: tuple[Path, str],
                                         monkeypatch: pytest.MonkeyPatch) -> None:
     images, labels = _batch(2)
