@@ -14,7 +14,9 @@ single frame) of:
   (what the compression to 1024-D costs before any head training).
 
 ``--split val`` (default): the places the training loop validates on (the last 10% of
-nordland-train's training part, images-12880 .. 14300), which decisions may use.
+nordland-train's training part, images-12880 .. 14300), which decisions may use. The
+database is those places' summer frames only (the training loop's validation searches the
+whole summer traversal), so the numbers run higher than the loop's validation recall.
 ``--split held``: the evaluation split, for reporting only; never choose on it.
 
     python scripts/branch_diag.py MODEL.pt [MODEL.pt ...] [--split val] [--shares 0.5,0.8]
