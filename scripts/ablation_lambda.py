@@ -55,6 +55,8 @@ def main() -> int:
                          "instead of for --budget minutes: equal training on a loaded machine")
     ap.add_argument("--sem-backbone", default=None, choices=["fine", "light"],
                     help="--real: the semantic trunk (default: the cpu preset's)")
+    ap.add_argument("--sem-scale", type=float, default=None,
+                    help="--real: the semantic branch's input scale (default: the cpu preset's)")
     ap.add_argument("--branch-loss", type=float, default=None,
                     help="--real: weight of the per-branch triplet losses (default: the cpu preset's)")
     ap.add_argument("--seed", type=int, default=0, help="--real: the training seed (tuples, augmentation)")
@@ -169,12 +171,15 @@ def real(args: argparse.Namespace) -> int:
     print(f"train: nordland {train_names[0]} .. {train_names[-1]} (summer + winter, "
           f"{len(train_names)} places); held out {held[0]} .. {held[-1]} ({len(held)} places); "
           f"segmenter {Path(seg_path).name} ({seg.num_classes} clusters), semantic trunk "
-          f"{args.sem_backbone or base.model.semantic_backbone}; "
+          f"{args.sem_backbone or base.model.semantic_backbone} at scale "
+          f"{args.sem_scale if args.sem_scale is not None else base.model.sem_scale:g}; "
           + (f"{args.equal_tuples} tuples" if args.equal_tuples else f"{args.budget:g} min")
           + f" of training per lambda1, branch loss {extra.get('branch_loss', base.branch_loss):g}, "
           f"{torch.get_num_threads()} torch thread(s)")
     print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model")
-    sem = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
+    sem: dict[str, object] = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
+    if args.sem_scale is not None:
+        sem["sem_scale"] = args.sem_scale
     for lam in (float(v) for v in args.lambdas.split(",")):
         if args.equal_tuples:
             # the preset's epochs of 2,000 tuples (its curriculum and validation per epoch),

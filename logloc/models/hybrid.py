@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .backbones import Backbone, create_backbone
@@ -62,6 +63,11 @@ class HybridConfig:
     # The head's layout (``head.py``): "pool", the first heads shipped, or "local", which
     # keeps what the branches learned (the presets' choice).
     head: str = HEAD_POOL
+    # The semantic branch sees its class map at this fraction of width x height (nearest
+    # neighbour). A segmenter's map has far less detail than the image: the cluster
+    # segmenter's Nordland maps keep 99.3% of their pixels through a halving and back, and
+    # at 0.5 the semantic trunk costs a quarter of its full-size cost.
+    sem_scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -75,6 +81,8 @@ class HybridConfig:
         if self.coord_weight < 0 or (self.coord_weight > 0 and "vgg16" in (
                 self.backbone, self.semantic_backbone)):
             raise ValueError("coord_weight must be >= 0, and 0 with a vgg16 backbone")
+        if not 0.0 < self.sem_scale <= 1.0:
+            raise ValueError(f"sem_scale must be in (0, 1], got {self.sem_scale}")
         if self.head not in HEADS:
             raise ValueError(f"unknown head '{self.head}'; choose one of: {', '.join(HEADS)}")
         if self.input_norm not in INPUT_NORMS:
@@ -164,12 +172,17 @@ class HybridNet(nn.Module):
         return self.rgb_pool.out_dim
 
     def semantic_input(self, labels: Tensor) -> Tensor:
-        """(B, H, W) class ids -> (B, 3, H, W) embedded semantic image.
+        """(B, H, W) class ids -> (B, 3, h, w) embedded semantic image (h x w: H x W
+        scaled by ``sem_scale``, nearest neighbour).
 
         The 1x1 convolution of the one-hot map, computed as the lookup it is (column
         ``label`` of the weights plus the bias): the same values and gradients without
         building the (B, classes, H, W) one-hot tensor (``_ClassLookup``).
         """
+        if self.config.sem_scale < 1.0:
+            size = (max(8, round(labels.shape[1] * self.config.sem_scale)),
+                    max(8, round(labels.shape[2] * self.config.sem_scale)))
+            labels = F.interpolate(labels[:, None].float(), size=size, mode="nearest")[:, 0]
         table = self.sem_embed.weight.flatten(1).t()  # (classes, 3)
         bias = self.sem_embed.bias
         assert bias is not None

@@ -26,7 +26,7 @@ RESUME_SUFFIX = ".last"
 # Config fields added after checkpoints were shipped, with the value older models had: left
 # out of the hash at that value, so an older checkpoint keeps its hash (and method id).
 _LATER_FIELDS: dict[str, object] = {"input_norm": "imagenet", "segmenter": "", "coord_weight": 0.0,
-                                     "sem_backbone": "", "head": "pool"}
+                                     "sem_backbone": "", "head": "pool", "sem_scale": 1.0}
 
 
 def weights_hash(config: HybridConfig, state_dict: Mapping[str, Tensor]) -> str:

@@ -30,6 +30,9 @@ def add_train_command(sub: Any) -> None:
     p.add_argument("--fusion", default=None, choices=["sum", "energy", "concat"])
     p.add_argument("--sem-backbone", default=None, choices=["fine", "light", "vgg16"],
                    help="the semantic branch's trunk (default: the preset's)")
+    p.add_argument("--sem-scale", type=float, default=None,
+                   help="the semantic branch sees its class map at this fraction of the input size "
+                        "(default: the preset's)")
     p.add_argument("--head", default=None, choices=["local", "pool"],
                    help="the head's layout (default: the preset's, local)")
     p.add_argument("--branch-loss", type=float, default=None,
@@ -89,6 +92,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         model["fusion"] = args.fusion
     if args.sem_backbone is not None:
         model["sem_backbone"] = args.sem_backbone
+    if args.sem_scale is not None:
+        model["sem_scale"] = args.sem_scale
     if args.head is not None:
         model["head"] = args.head
     if args.size:

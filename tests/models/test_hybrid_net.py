@@ -163,3 +163,28 @@ def test_semantic_input_is_the_one_hot_convolution() -> None:
     out.square().sum().backward()
     assert torch.allclose(net.sem_embed.weight.grad, ref_grad, atol=1e-4)
     assert torch.allclose(net.sem_embed.bias.grad, ref_bias, atol=1e-4)
+
+
+def full_input(net: HybridNet, labels: torch.Tensor) -> torch.Tensor:
+    """The embedded class map without any scaling (the one-hot convolution)."""
+    onehot = torch.nn.functional.one_hot(labels, net.config.num_classes).permute(0, 3, 1, 2).float()
+    out: torch.Tensor = net.sem_embed(onehot)
+    return out
+
+
+def test_sem_scale_feeds_the_semantic_branch_a_smaller_class_map() -> None:
+    rgb, labels = _inputs(0)
+    net = HybridNet(HybridConfig(width=32, height=24, trunk_width=4, sem_scale=0.5)).eval()
+    with torch.no_grad():
+        _, v_sem = net.branches(rgb, labels)
+        # nearest neighbour at exactly half size keeps every other row and column
+        small = labels[:, ::2, ::2]
+        assert net.semantic_input(labels).shape == (2, 3, 12, 16)
+        ref = net.sem_pool(net.sem_trunk(full_input(net, small)))
+        assert torch.allclose(v_sem, ref, rtol=1e-4, atol=1e-5)
+        full = HybridNet(HybridConfig(width=32, height=24, trunk_width=4)).eval()
+        full.load_state_dict(net.state_dict())
+        assert not torch.allclose(full.branches(rgb, labels)[1], v_sem)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="sem_scale"):
+            HybridConfig(sem_scale=bad)
