@@ -22,7 +22,7 @@ Steps:
 
     logloc -v train SYNTH_LOGS... --route NORDLAND_SUMMER NORDLAND_WINTER \
         -o logloc/data/hybrid_default.pt --preset cpu --semantic-source none \
-        --lambda1 1.0 --seed 0 --threads 1 --time-budget 75 --resume
+        --fusion sum --sem-scale 1 --lambda1 1.0 --seed 0 --threads 1 --time-budget 75 --resume
 
    (with ``--lambda1`` below 1: ``--semantic-source segmenter --segmenter seg_clusters.pt``).
 
@@ -125,7 +125,10 @@ def main() -> int:
         cmd += ["--semantic-source", "segmenter", "--segmenter",
                 seg_out.name if seg_out.parent == REPO / "logloc" / "data" else str(seg_out)]
     else:
-        cmd += ["--semantic-source", "none"]
+        # No semantic branch: the preset's fusion and class-map scale change nothing in an
+        # RGB-only model's training, and the shipped one was made before the preset took
+        # "energy" and 0.5; its values keep the checkpoint's hash reproducible.
+        cmd += ["--semantic-source", "none", "--fusion", "sum", "--sem-scale", "1"]
     cmd += ["--lambda1", str(args.lambda1), "--seed", "0", "--threads", str(args.threads),
            "--time-budget", str(args.time_budget)]
     if not args.no_resume:

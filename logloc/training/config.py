@@ -152,11 +152,15 @@ PRESETS: dict[str, TrainConfig] = {
     # 0.455, 0.5 0.282 -> 0.363; one seed); with both, RGB-only reached 0.768.
     # Fusion "energy" (models/fusion.py): lambda1 and lambda2 are the branches' shares of
     # the fused vector's squared distances (weights sqrt(lambda)); under the plain weighted
-    # sum lambda1 = 0.8 gave the semantic branch 6% of them.
+    # sum lambda1 = 0.8 gave the semantic branch 6% of them. Semantic class map at half
+    # size (sem_scale 0.5): the cluster maps keep 99.3% of their pixels through a halving,
+    # and with the whole-size map the 0.8 mix got 25-30% fewer tuples than RGB-only in 12
+    # minutes (7,500 and 8,000 against 10,416 and 12,000, seeds 0 and 1), at half size as
+    # many (10,680 and 10,512), validation recall 0.727 / 0.713 -> 0.769 / 0.748.
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
                            coord_weight=1.5, sem_backbone="light", head="local",
-                           fusion="energy"),
+                           fusion="energy", sem_scale=0.5),
         branch_loss=1.0, epochs=40, tuples_per_epoch=2000, refresh_every=0, augment=True, amp="auto",
         patience=6, pos_radius_m=10.0, neg_radius_m=100.0, neg_pool=10,
         hard_neg_pool=40, hard_neg_after=6, lr_drop_after=2,

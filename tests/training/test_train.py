@@ -75,6 +75,8 @@ def test_presets() -> None:
     assert cpu.model.semantic_backbone == "light" and paper.model.semantic_backbone == "vgg16"
     assert cpu.augment and cpu.amp == "auto" and cpu.patience > 0
     assert cpu.model.head == paper.model.head == "local" and cpu.branch_loss == 1.0
+    assert cpu.model.fusion == paper.model.fusion == "energy"
+    assert cpu.model.sem_scale == 0.5 and paper.model.sem_scale == 1.0
     assert preset("cpu-legacy").model.backbone == "light"
     assert TrainConfig.from_dict(cpu.to_dict()) == cpu
     with pytest.raises(Exception, match="unknown training preset"):
