@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""What one training step of the ``cpu`` preset costs, per semantic trunk and lambda1.
+"""What one training step of the ``cpu`` preset costs, per semantic trunk, class-map scale
+(``sem_scale``) and lambda1.
 
 A step is the preset's batch (``batch_tuples`` x (anchor, positive, ``num_negatives``
 negatives) images at its input size, with class maps) through forward, backward and the
@@ -44,11 +45,12 @@ def main() -> int:
     bf16 = amp_enabled(base.amp, torch.device("cpu"))
     print(f"cpu preset step: {n} images at {w}x{h}, bf16 {'on' if bf16 else 'off'}, "
           f"{args.threads} thread(s), load average {os.getloadavg()[0]:.1f}")
-    print(f"{'semantic trunk':<15} {'lambda1':>7} {'ms/step':>8} {'vs RGB-only':>11}")
-    rows = [("-", 1.0)] + [(t, lam) for t in ("fine", "light") for lam in (0.8, 0.0)]
+    print(f"{'semantic trunk':<15} {'map scale':>9} {'lambda1':>7} {'ms/step':>8} {'vs RGB-only':>11}")
+    rows = [("-", 1.0, 1.0)] + [(t, scale, lam) for t in ("fine", "light") for scale in (1.0, 0.5)
+                                for lam in (0.8, 0.0)]
     rgb_ms = 0.0
-    for trunk, lam in rows:
-        model_cfg = {"lambda1": lam} | ({"sem_backbone": trunk} if trunk != "-" else {})
+    for trunk, scale, lam in rows:
+        model_cfg = {"lambda1": lam, "sem_scale": scale} | ({"sem_backbone": trunk} if trunk != "-" else {})
         model = HybridNet(preset("cpu", model=model_cfg).model).train()
         opt = torch.optim.Adam(model.parameters(), lr=base.lr)
         times = []
@@ -63,7 +65,7 @@ def main() -> int:
                 times.append(1000.0 * (time.perf_counter() - t0))
         ms = statistics.median(times)
         rgb_ms = rgb_ms or ms
-        print(f"{trunk:<15} {lam:7.1f} {ms:8.0f} {ms / rgb_ms:10.2f}x", flush=True)
+        print(f"{trunk:<15} {scale:9.2f} {lam:7.1f} {ms:8.0f} {ms / rgb_ms:10.2f}x", flush=True)
     return 0
 
 

@@ -65,8 +65,8 @@ class HybridConfig:
     head: str = HEAD_POOL
     # The semantic branch sees its class map at this fraction of width x height (nearest
     # neighbour). A segmenter's map has far less detail than the image: the cluster
-    # segmenter's Nordland maps keep 99.3% of their pixels through a halving and back, and
-    # at 0.5 the semantic trunk costs a quarter of its full-size cost.
+    # segmenter's Nordland maps keep 99% of their pixels through a halving and back (200
+    # random training frames), and at 0.5 the semantic trunk costs a quarter as much.
     sem_scale: float = 1.0
 
     def __post_init__(self) -> None:

@@ -153,8 +153,8 @@ PRESETS: dict[str, TrainConfig] = {
     # Fusion "energy" (models/fusion.py): lambda1 and lambda2 are the branches' shares of
     # the fused vector's squared distances (weights sqrt(lambda)); under the plain weighted
     # sum lambda1 = 0.8 gave the semantic branch 6% of them. Semantic class map at half
-    # size (sem_scale 0.5): the cluster maps keep 99.3% of their pixels through a halving,
-    # and with the whole-size map the 0.8 mix got 25-30% fewer tuples than RGB-only in 12
+    # size (sem_scale 0.5): the cluster maps keep 99% of their pixels through a halving and
+    # back, and with the whole-size map the 0.8 mix got 25-30% fewer tuples than RGB-only in 12
     # minutes (7,500 and 8,000 against 10,416 and 12,000, seeds 0 and 1), at half size as
     # many (10,680 and 10,512), validation recall 0.727 / 0.713 -> 0.769 / 0.748.
     "cpu": TrainConfig(
