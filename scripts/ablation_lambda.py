@@ -25,9 +25,9 @@ On a machine shared with other work, equal minutes buy unequal training (the sem
 branch also costs steps: 1.12x an RGB-only step with the preset's light semantic trunk on
 the half-size class map, 1.26-1.32x on the whole-size one (``--sem-scale 1``), 1.80x with
 ``--sem-backbone fine`` on that; scripts/bench_train_step.py); ``--equal-tuples N`` trains
-every lambda1 on exactly N tuples instead (the preset's epochs of 2,000 tuples, as many as make N, or one
-epoch of N below that; no time limit), and the table says how many tuples each run got
-either way.
+every lambda1 on exactly N tuples instead (the preset's epochs of 2,000 tuples, as many as
+make N, or one epoch of N below that; no time limit), and the table says how many tuples
+each run got either way.
 """
 
 from __future__ import annotations

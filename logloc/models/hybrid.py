@@ -119,7 +119,7 @@ class _ClassLookup(torch.autograd.Function):
 
     F.embedding does the same, but its backward (a scatter-add into the table) and the
     permute to channels-first took 28 ms of a 28-image training batch at 96x64 on one CPU
-    thread, half the semantic branch's step; here the gradient of each table column is a
+    thread, a third of the semantic branch's step; here the gradient of each table column is a
     weighted bincount of the ids (3.5 ms).
     """
 

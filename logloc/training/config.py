@@ -154,9 +154,10 @@ PRESETS: dict[str, TrainConfig] = {
     # the fused vector's squared distances (weights sqrt(lambda)); under the plain weighted
     # sum lambda1 = 0.8 gave the semantic branch 6% of them. Semantic class map at half
     # size (sem_scale 0.5): the cluster maps keep 99% of their pixels through a halving and
-    # back, and with the whole-size map the 0.8 mix got 25-30% fewer tuples than RGB-only in 12
-    # minutes (7,500 and 8,000 against 10,416 and 12,000, seeds 0 and 1), at half size as
-    # many (10,680 and 10,512), validation recall 0.727 / 0.713 -> 0.769 / 0.748.
+    # back, and with the whole-size map the 0.8 mix got 25-30% fewer tuples than RGB-only
+    # in 12 minutes (7,500 and 8,000 against 10,416 and 12,000, seeds 0 and 1), at half
+    # size about as many (10,680 and 10,512), validation recall 0.727 / 0.713 -> 0.769 /
+    # 0.748. RGB-only still leads the lambda table, by less (README).
     "cpu": TrainConfig(
         model=HybridConfig(backbone="fine", width=96, height=64, input_norm="image",
                            coord_weight=1.5, sem_backbone="light", head="local",
