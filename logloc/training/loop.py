@@ -6,7 +6,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Self
 
@@ -327,6 +327,23 @@ def _same_run(saved: object, config: TrainConfig) -> bool:
         k: v for k, v in ours.items() if k != "epochs"}
 
 
+def _classes_from_segmenter(config: TrainConfig, seg: Segmenter | None) -> TrainConfig:
+    """``config`` with the model's class count taken from its named segmenter's.
+
+    A cluster segmenter (``scripts/train_seg_nordland.py --clusters K``) has K classes, not
+    the preset's 12; the semantic branch's class lookup must have as many rows.
+    """
+    if not config.model.segmenter or not config.model.uses_semantic:
+        return config
+    if seg is None:
+        seg = named_segmenter(config.model.segmenter)
+    classes = getattr(seg, "num_classes", None)
+    if not isinstance(classes, int) or classes == config.model.num_classes:
+        return config
+    logger.info("semantic branch: %d classes, those of segmenter %s", classes, config.model.segmenter)
+    return replace(config, model=replace(config.model, num_classes=classes))
+
+
 def read_routes(routes: Sequence[Sequence[str | Path]], config: TrainConfig,
                 semantic_source: str, segmenter: Segmenter | None) -> list[list[Traversal]]:
     cfg = config.model
@@ -417,7 +434,14 @@ def _train(
     if traversals is None and semantic_source in (SEMANTIC_AUTO, SEMANTIC_SEGMENTER):
         seg = named_segmenter(config.model.segmenter) if config.model.segmenter else default_segmenter()
     travs = traversals if traversals is not None else read_routes(routes, config, semantic_source, seg)
+    config = _classes_from_segmenter(config, seg)
     pool = FramePool(travs, config.val_fraction)
+    if config.model.uses_semantic and pool.labels.size:
+        top = int(pool.labels.max())
+        if top >= config.model.num_classes:
+            raise UsageError(f"the training frames' class maps hold class id {top}, but the model "
+                             f"has {config.model.num_classes} classes (0..{config.model.num_classes - 1}); "
+                             "give the segmenter that made them (--segmenter) or labels in its range")
     miner = TupleMiner(pool, config.pos_radius_m, config.max_heading_deg, config.neg_radius_m,
                        config.num_negatives, config.neg_pool)
     logger.info("training on %d frames (%d held out), %d anchors", len(pool),

@@ -193,3 +193,29 @@ def test_branch_loss_trains_each_weighted_branch(tmp_path: Path) -> None:
                                                  strict=True))
     with pytest.raises(Exception, match="branch_loss"):
         TrainConfig(branch_loss=-1.0)
+
+
+def test_the_semantic_branch_takes_its_segmenters_class_count(tmp_path: Path) -> None:
+    """A cluster segmenter of K classes (not the preset's 12) sizes the class lookup; class
+    ids beyond the model's classes are one clear error, not an index error mid-training."""
+    from logloc.errors import UsageError
+    from logloc.models.segmentation import PSPNet, Segmenter, cluster_palette
+    from logloc.models.segmentation import preset as seg_preset
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    seg = Segmenter(PSPNet(seg_preset("cpu", 20)), [f"c{i}" for i in range(20)], cluster_palette(20),
+                    (32, 24))
+    seg.save(tmp_path / "clusters.pt")
+    route = tiny_route()
+    for trav in route:
+        trav.labels[:] = np.stack(seg(list(trav.images)))
+    for trav in route:  # make sure ids past the preset's 12 occur
+        trav.labels[:, :4, :4] = 19
+    model = replace(TINY, segmenter=str(tmp_path / "clusters.pt"), lambda1=0.5)
+    out = tmp_path / "m.pt"
+    train([], out, replace(_config(1), model=model), traversals=[route])
+    assert load_checkpoint(out).config.num_classes == 20
+    plain = replace(TINY, lambda1=0.5)  # no segmenter named: the preset's 12 classes
+    with pytest.raises(UsageError, match="class id 19"):
+        train([], tmp_path / "n.pt", replace(_config(1), model=plain), traversals=[route])
