@@ -21,6 +21,15 @@ classes are stored in each model), then scored on the held-out split (images-143
 
     python scripts/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
 
+With ``--two-stage``, the paper's own recipe instead of one joint training per lambda1:
+the lambda1 = 1 (RGB) and lambda1 = 0 (semantic) models of that table (trained for
+``--budget`` if not in ``--work`` yet) give their branches, frozen; for each lambda1 the two
+16K vectors are fused and a fresh head is trained on them alone for ``--head-budget``
+minutes (``logloc.training.head_stage``), the untrained head counting as epoch 0 of the
+validation choice. Every row has the same branches and the same head minutes.
+
+    python scripts/ablation_lambda.py --real --segmenter SEG.pt --budget 12 --two-stage
+
 On a machine shared with other work, equal minutes buy unequal training (the semantic
 branch also costs steps: 1.12x an RGB-only step with the preset's light semantic trunk on
 the half-size class map, 1.26-1.32x on the whole-size one (``--sem-scale 1``), 1.80x with
@@ -61,6 +70,12 @@ def main() -> int:
     ap.add_argument("--branch-loss", type=float, default=None,
                     help="--real: weight of the per-branch triplet losses (default: the cpu preset's)")
     ap.add_argument("--seed", type=int, default=0, help="--real: the training seed (tuples, augmentation)")
+    ap.add_argument("--two-stage", action="store_true",
+                    help="--real: the paper's way: the branches of the lambda1 = 1 and lambda1 = 0 "
+                         "models (trained for --budget if missing) frozen and fused at each "
+                         "lambda1, only a fresh head trained on them, for --head-budget minutes")
+    ap.add_argument("--head-budget", type=float, default=2.0,
+                    help="--two-stage: head-training minutes per lambda1")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
                          "again (a run cut off after its training)")
@@ -181,7 +196,13 @@ def real(args: argparse.Namespace) -> int:
     sem: dict[str, object] = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
     if args.sem_scale is not None:
         sem["sem_scale"] = args.sem_scale
-    for lam in (float(v) for v in args.lambdas.split(",")):
+    lambdas = [float(v) for v in args.lambdas.split(",")]
+    if args.two_stage:
+        if args.equal_tuples:
+            raise SystemExit("--two-stage trains on --budget minutes, not --equal-tuples")
+        args.reuse = True  # the branch models are trained once, then only read
+        wanted, lambdas = lambdas, [1.0, 0.0]
+    for lam in lambdas:
         if args.equal_tuples:
             # the preset's epochs of 2,000 tuples (its curriculum and validation per epoch),
             # as many as make N; fewer than 2,000: one epoch of N
@@ -207,7 +228,47 @@ def real(args: argparse.Namespace) -> int:
         tuples = sum(int(hh["tuples"]) for hh in history)
         print(f"{lam:7.1f} {len(history):6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
               flush=True)
+    if args.two_stage:
+        two_stage(args, work, travs, wanted, winter, summer, pos)
     return 0
+
+
+def two_stage(args: argparse.Namespace, work: Path, travs: list, lambdas: list[float],
+              winter: list, summer: list, pos: object) -> None:
+    """The paper's Table 7: the two single-branch models' branches frozen, fused at each
+    lambda1, a fresh head trained on the fusion for the same minutes; every row the same
+    branches. Rows print as the main table's (epochs and tuples: the head's)."""
+    from eval_nordland import recalls
+
+    from logloc.descriptors import pairwise_distances
+    from logloc.descriptors.hybrid import HybridDescriptor
+    from logloc.training.checkpoint import load_checkpoint, save_checkpoint
+    from logloc.training.config import preset
+    from logloc.training.head_stage import branch_vectors, compose, train_head
+    from logloc.training.mining import FramePool
+
+    rgb = load_checkpoint(work / "hybrid_l1.0.pt").build()
+    sem = load_checkpoint(work / "hybrid_l0.0.pt").build()
+    cfg = preset("cpu", seed=args.seed)
+    pool = FramePool([travs], cfg.val_fraction)
+    vectors = branch_vectors(compose(rgb, sem, 0.5), pool, torch.device("cpu"))
+    print(f"two-stage: branches of {work / 'hybrid_l1.0.pt'} (RGB) and {work / 'hybrid_l0.0.pt'} "
+          f"(semantic) frozen; a fresh head per lambda1, {args.head_budget:g} min each")
+    print(f"{'lambda1':>7} {'epochs':>6} {'tuples':>6} {'val r@1':>8} {'r@1':>7} {'seq10':>7}  model "
+          "(val of the untrained head)")
+    for lam in lambdas:
+        model = compose(rgb, sem, lam, seed=args.seed)
+        result = train_head(model, pool, cfg, time_budget_s=60.0 * args.head_budget, vectors=vectors)
+        out = work / f"two_stage_l{lam:.1f}.pt"
+        save_checkpoint(out, result.checkpoint)
+        method = HybridDescriptor(weights=str(out))
+        d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
+        single, seq = recalls(d, pos, 10)
+        hist = result.history
+        best = hist[result.best_epoch]["val_recall_at_1"]
+        tuples = sum(int(h["tuples"]) for h in hist)
+        print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  "
+              f"{out} ({hist[0]['val_recall_at_1']:.3f}, best epoch {result.best_epoch})", flush=True)
 
 
 if __name__ == "__main__":
