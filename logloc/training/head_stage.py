@@ -31,7 +31,7 @@ from logloc.models.hybrid import HybridNet
 
 from .checkpoint import Checkpoint, make_checkpoint
 from .config import TrainConfig
-from .loop import _EMBED_BATCH, _batch_tensors, tuple_loss, validation_recall_by_route
+from .loop import _EMBED_BATCH, _batch_tensors, tuple_loss, validation_recall
 from .mining import FramePool, TupleMiner
 
 logger = logging.getLogger(__name__)
@@ -94,9 +94,7 @@ def _embed(head: HybridHead, fused: Tensor) -> NDArray[np.float32]:
 
 
 def _val(pool: FramePool, emb: NDArray[np.float32]) -> float:
-    per_route = validation_recall_by_route(pool, emb)
-    n = sum(q for _, q in per_route.values())
-    return sum(h for h, _ in per_route.values()) / n if n else float("nan")
+    return validation_recall(pool, emb)[0]
 
 
 def train_head(model: HybridNet, pool: FramePool, config: TrainConfig, *,
