@@ -229,11 +229,11 @@ def real(args: argparse.Namespace) -> int:
         print(f"{lam:7.1f} {len(history):6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  {out}",
               flush=True)
     if args.two_stage:
-        two_stage(args, work, travs, wanted, winter, summer, pos)
+        two_stage(args, work, seg_path, travs, wanted, winter, summer, pos)
     return 0
 
 
-def two_stage(args: argparse.Namespace, work: Path, travs: list, lambdas: list[float],
+def two_stage(args: argparse.Namespace, work: Path, seg_path: str, travs: list, lambdas: list[float],
               winter: list, summer: list, pos: object) -> None:
     """The paper's Table 7: the two single-branch models' branches frozen, fused at each
     lambda1, a fresh head trained on the fusion for the same minutes; every row the same
@@ -249,6 +249,9 @@ def two_stage(args: argparse.Namespace, work: Path, travs: list, lambdas: list[f
 
     rgb = load_checkpoint(work / "hybrid_l1.0.pt").build()
     sem = load_checkpoint(work / "hybrid_l0.0.pt").build()
+    if Path(sem.config.segmenter).resolve() != Path(seg_path):
+        raise SystemExit(f"{work / 'hybrid_l0.0.pt'} was trained on the classes of "
+                         f"{sem.config.segmenter}, not of --segmenter {seg_path}: use another --work")
     cfg = preset("cpu", seed=args.seed)
     pool = FramePool([travs], cfg.val_fraction)
     vectors = branch_vectors(compose(rgb, sem, 0.5), pool, torch.device("cpu"))
