@@ -30,6 +30,12 @@ validation choice. Every row has the same branches and the same head minutes.
 
     python scripts/ablation_lambda.py --real --segmenter SEG.pt --budget 12 --two-stage
 
+A mix there stands on two branch trainings, RGB-only on one. ``--control-rgb`` adds the
+control that separates the two: the same head stage with a second RGB-only model (another
+seed's ``hybrid_l1.0.pt``) in the semantic slot, at ``--control-lambdas``. What a mix gains
+over these rows is the semantic branch's own; what it gains over RGB-only but not over
+them is a second training's (``--lambdas ''`` runs only the control rows).
+
 On a machine shared with other work, equal minutes buy unequal training (the semantic
 branch also costs steps: 1.12x an RGB-only step with the preset's light semantic trunk on
 the half-size class map, 1.26-1.32x on the whole-size one (``--sem-scale 1``), 1.80x with
@@ -76,6 +82,11 @@ def main() -> int:
                          "lambda1, only a fresh head trained on them, for --head-budget minutes")
     ap.add_argument("--head-budget", type=float, default=2.0,
                     help="--two-stage: head-training minutes per lambda1")
+    ap.add_argument("--control-rgb", default=None, metavar="PATH",
+                    help="--two-stage: also the ensembling control, rows whose semantic slot holds "
+                         "a second RGB-only model's vectors (another seed's hybrid_l1.0.pt)")
+    ap.add_argument("--control-lambdas", default="0.5,0.8",
+                    help="--control-rgb: the lambda1 of its rows")
     ap.add_argument("--reuse", action="store_true",
                     help="--real: score a lambda1's model already in --work instead of training it "
                          "again (a run cut off after its training)")
@@ -196,7 +207,9 @@ def real(args: argparse.Namespace) -> int:
     sem: dict[str, object] = {"sem_backbone": args.sem_backbone} if args.sem_backbone else {}
     if args.sem_scale is not None:
         sem["sem_scale"] = args.sem_scale
-    lambdas = [float(v) for v in args.lambdas.split(",")]
+    lambdas = [float(v) for v in args.lambdas.split(",") if v.strip()]  # --two-stage: may be none
+    if args.control_rgb and not args.two_stage:
+        raise SystemExit("--control-rgb is a row of the --two-stage table")
     if args.two_stage:
         if args.equal_tuples:
             raise SystemExit("--two-stage trains on --budget minutes, not --equal-tuples")
@@ -272,6 +285,52 @@ def two_stage(args: argparse.Namespace, work: Path, seg_path: str, travs: list, 
         tuples = sum(int(h["tuples"]) for h in hist)
         print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  "
               f"{out} ({hist[0]['val_recall_at_1']:.3f}, best epoch {result.best_epoch})", flush=True)
+    if args.control_rgb:
+        control(args, work, rgb, sem, pool, vectors[0], winter, summer, pos, cfg)
+
+
+def control(args: argparse.Namespace, work: Path, rgb: object, sem: object, pool: object,
+            pool_rgb: torch.Tensor, winter: list, summer: list, pos: object, cfg: object) -> None:
+    """The ensembling control: the same head stage with a second RGB-only model's vectors in
+    the semantic slot. The mixes above stand on two branch trainings, RGB-only on one; a
+    mix's lead over these rows is what the semantic branch adds beyond a second training."""
+    from eval_nordland import recalls
+
+    from logloc.descriptors import pairwise_distances
+    from logloc.descriptors.hybrid import HybridDescriptor
+    from logloc.training.checkpoint import load_checkpoint
+    from logloc.training.head_stage import (
+        branch_vectors,
+        compose,
+        head_descriptors,
+        image_vectors,
+        train_head,
+    )
+
+    path = Path(args.control_rgb).resolve()
+    if path == (work / "hybrid_l1.0.pt").resolve():
+        raise SystemExit("--control-rgb must be another RGB-only model than the table's own "
+                         f"({path}): another seed's hybrid_l1.0.pt")
+    other = load_checkpoint(path).build()
+    if other.config.lambda1 != 1.0:
+        raise SystemExit(f"--control-rgb {path} is not an RGB-only model (lambda1 {other.config.lambda1:g})")
+    compose(rgb, other, 0.5)  # the same layout, or a UsageError
+    cpu = torch.device("cpu")
+    vectors = (pool_rgb, branch_vectors(other, pool, cpu)[0])
+    queries = (image_vectors(rgb, winter, cpu)[0], image_vectors(other, winter, cpu)[0])
+    database = (image_vectors(rgb, summer, cpu)[0], image_vectors(other, summer, cpu)[0])
+    print(f"control: the semantic slot holds {path} (RGB-only) instead; same head minutes")
+    for lam in [float(v) for v in args.control_lambdas.split(",") if v.strip()]:
+        model = compose(rgb, sem, lam, seed=args.seed)
+        result = train_head(model, pool, cfg, time_budget_s=60.0 * args.head_budget, vectors=vectors)
+        d = pairwise_distances(head_descriptors(model, *queries), head_descriptors(model, *database),
+                               HybridDescriptor.metric)
+        single, seq = recalls(d, pos, 10)
+        hist = result.history
+        tuples = sum(int(h["tuples"]) for h in hist)
+        print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {hist[result.best_epoch]['val_recall_at_1']:8.3f} "
+              f"{single:7.3f} {seq or 0.0:7.3f}  RGB + RGB ({hist[0]['val_recall_at_1']:.3f}, "
+              f"best epoch {result.best_epoch})", flush=True)
 
 
 if __name__ == "__main__":

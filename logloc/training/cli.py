@@ -57,6 +57,10 @@ def add_train_command(sub: Any) -> None:
                         "ids feed the semantic branch; stored in the model")
     p.add_argument("--init-weights", default=None,
                    help="start from a torchvision VGG16 / pytorch-NetVLAD / logloc checkpoint")
+    p.add_argument("--compose", nargs=2, default=None, metavar=("RGB", "SEMANTIC"),
+                   help="the paper's two-stage recipe: RGB's RGB branch and SEMANTIC's semantic "
+                        "branch (and segmenter), two models trained apart (--lambda1 1 and 0), "
+                        "frozen; only a fresh head is trained on their fusion at --lambda1")
     p.add_argument("--resume", action="store_true", help="continue from OUTPUT.last")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -119,8 +123,11 @@ def run_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
         cv2.setNumThreads(args.threads)  # augmentation and resizing
-    config = preset(args.preset, **_overrides(args))
+    overrides = _overrides(args)
     routes = [list(args.logs), *[list(r) for r in args.route]]
+    if args.compose:
+        return _run_compose(args, routes, overrides)
+    config = preset(args.preset, **overrides)
 
     def on_epoch(s: EpochStats) -> None:
         if not args.quiet:
@@ -136,4 +143,33 @@ def run_train(args: argparse.Namespace) -> int:
                        time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget)
     print(f"{result.path}: hybrid@{result.checkpoint.hash} ({result.frames} frames, "
           f"{result.anchors} anchors, epoch {result.checkpoint.epoch})")
+    return 0
+
+
+def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
+    from logloc.errors import UsageError
+    from logloc.training.config import preset
+    from logloc.training.head_stage import train_composed
+
+    layout = sorted(set(overrides.get("model", {})) - {"lambda1"})
+    if layout:
+        raise UsageError(f"--compose takes the layout of its two models: drop the options that set "
+                         f"{', '.join(layout)}")
+    for flag, given in (("--resume", args.resume), ("--init-weights", args.init_weights),
+                        ("--executor/--address", args.executor or args.address)):
+        if given:
+            raise UsageError(f"--compose trains only a head on frozen branches: {flag} does not apply")
+    lambda1 = overrides.pop("model", {}).get("lambda1")
+    if lambda1 is None:
+        raise UsageError("--compose needs --lambda1, the RGB branch's weight of the mix (e.g. 0.8)")
+    result = train_composed(routes, args.output, args.compose[0], args.compose[1], lambda1,
+                            preset(args.preset, **overrides), semantic_source=args.semantic_source,
+                            device=args.device,
+                            time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget)
+    history = result.history
+    if not args.quiet:
+        for h in history:
+            sys.stderr.write(f"head epoch {h['epoch']}: val recall@1 {h['val_recall_at_1']:.3f}\n")
+    print(f"{args.output}: hybrid@{result.checkpoint.hash} (lambda1 {lambda1:g}, head epoch "
+          f"{result.best_epoch} of {len(history) - 1})")
     return 0

@@ -16,7 +16,9 @@ from __future__ import annotations
 import copy
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,6 +80,38 @@ def branch_vectors(model: HybridNet, pool: FramePool, device: torch.device) -> t
         rgb_out.append(v_rgb.float().cpu())
         sem_out.append(v_sem.float().cpu())
     return torch.cat(rgb_out), torch.cat(sem_out)
+
+
+@torch.no_grad()
+def image_vectors(model: HybridNet, images: Sequence[NDArray[np.uint8]], device: torch.device,
+                  labels: Sequence[NDArray[np.uint8]] | None = None) -> tuple[Tensor, Tensor]:
+    """(N, 16K) RGB and semantic vectors of raw images, preprocessed as
+    ``HybridDescriptor.describe`` does (resized to the model's input); without ``labels``
+    the semantic vector is zeros."""
+    from logloc.models.preprocess import label_tensor, rgb_tensor
+
+    model.eval()
+    cfg = model.config
+    rgb_out, sem_out = [], []
+    for lo in range(0, len(images), _EMBED_BATCH):
+        part = list(images[lo:lo + _EMBED_BATCH])
+        rgb = rgb_tensor(part, cfg.width, cfg.height).to(device)
+        lab = None
+        if labels is not None:
+            lab = label_tensor(list(labels[lo:lo + _EMBED_BATCH]), cfg.width, cfg.height).to(device)
+        v_rgb, v_sem = model.branches(rgb, lab)
+        rgb_out.append(v_rgb.float().cpu())
+        sem_out.append(v_sem.float().cpu())
+    return torch.cat(rgb_out), torch.cat(sem_out)
+
+
+def head_descriptors(model: HybridNet, first: Tensor, second: Tensor) -> NDArray[np.float32]:
+    """``model``'s descriptors of given branch vectors: ``first`` in the RGB slot, ``second``
+    in the semantic one, fused at the model's lambda1. With a second RGB model's vectors in
+    the semantic slot this is the ensembling control of the two-stage table: what a second
+    branch's training gives without any semantics."""
+    fused = fuse(first, second, model.config.lambda1, model.config.fusion).float()
+    return _embed(model.head.to("cpu"), fused)
 
 
 @dataclass
@@ -172,3 +206,49 @@ def train_head(model: HybridNet, pool: FramePool, config: TrainConfig, *,
         p.requires_grad_(True)
     train = {**config.to_dict(), "stage": "head", "best_epoch": best_epoch}
     return HeadResult(make_checkpoint(model, best_epoch, history, train), history, best_epoch)
+
+
+def train_composed(routes: Sequence[Sequence[str | Path]], out: str | Path, rgb_path: str | Path,
+                   semantic_path: str | Path, lambda1: float, config: TrainConfig, *,
+                   semantic_source: str = "auto", device: str = "cpu",
+                   time_budget_s: float | None = None) -> HeadResult:
+    """The two-stage recipe on posed logs: ``rgb_path``'s RGB branch and ``semantic_path``'s
+    semantic branch (its segmenter too) frozen, a fresh head trained on their fusion at
+    ``lambda1`` (``train_head``), the model written atomically to ``out``.
+
+    ``routes`` group the logs as ``train`` does; ``config`` gives the tuples, the loss and
+    the epochs (its model layout is the two models'); ``time_budget_s`` counts from this
+    call, reading included.
+
+    Raises:
+        UsageError: lambda1 outside (0, 1), a model without the branch it is to give, models
+            of different layouts, class ids past the semantic model's classes, no tuple.
+        DescriptorError: a model file is missing or not a logloc checkpoint.
+        LogReadError: a log cannot be read or has no posed image.
+    """
+    from .checkpoint import load_checkpoint, save_checkpoint
+    from .data import default_segmenter
+    from .loop import check_class_range, named_segmenter, read_routes
+
+    t_start = time.perf_counter()
+    if not 0.0 < lambda1 < 1.0:
+        raise UsageError(f"a composed model mixes both branches: lambda1 must be in (0, 1), got {lambda1:g}")
+    rgb = load_checkpoint(rgb_path).build()
+    semantic = load_checkpoint(semantic_path).build()
+    if rgb.config.lambda1 == 0.0:
+        raise UsageError(f"{rgb_path}: a semantic-only model (lambda1 0) has no trained RGB branch")
+    if semantic.config.lambda1 == 1.0:
+        raise UsageError(f"{semantic_path}: an RGB-only model (lambda1 1) has no trained semantic branch")
+    model = compose(rgb, semantic, lambda1, seed=config.seed)
+    config = replace(config, model=model.config)
+    seg = None
+    if semantic_source in ("auto", "segmenter"):
+        seg = named_segmenter(model.config.segmenter) if model.config.segmenter else default_segmenter()
+    pool = FramePool(read_routes(routes, config, semantic_source, seg), config.val_fraction)
+    check_class_range(model.config, pool)
+    budget = None if time_budget_s is None else max(0.0, time_budget_s - (time.perf_counter() - t_start))
+    result = train_head(model.to(device), pool, config, device=device, time_budget_s=budget)
+    save_checkpoint(out, result.checkpoint)
+    logger.info("composed model (lambda1 %g) written to %s: head epoch %d of %d", lambda1, out,
+                result.best_epoch, len(result.history) - 1)
+    return result

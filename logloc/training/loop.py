@@ -352,6 +352,16 @@ def read_routes(routes: Sequence[Sequence[str | Path]], config: TrainConfig,
             for route in routes]
 
 
+def check_class_range(model: HybridConfig, pool: FramePool) -> None:
+    """Raises UsageError if the pool's class maps hold a class id past ``model``'s classes."""
+    if model.uses_semantic and pool.labels.size:
+        top = int(pool.labels.max())
+        if top >= model.num_classes:
+            raise UsageError(f"the training frames' class maps hold class id {top}, but the model "
+                             f"has {model.num_classes} classes (0..{model.num_classes - 1}); "
+                             "give the segmenter that made them (--segmenter) or labels in its range")
+
+
 def _resolve_executor(executor: str | Executor, address: str | None) -> tuple[Executor | None, bool]:
     """The executor for the embedding cache (None: in-process) and whether train owns it."""
     if executor == "local" and not address:
@@ -436,12 +446,7 @@ def _train(
     travs = traversals if traversals is not None else read_routes(routes, config, semantic_source, seg)
     config = _classes_from_segmenter(config, seg)
     pool = FramePool(travs, config.val_fraction)
-    if config.model.uses_semantic and pool.labels.size:
-        top = int(pool.labels.max())
-        if top >= config.model.num_classes:
-            raise UsageError(f"the training frames' class maps hold class id {top}, but the model "
-                             f"has {config.model.num_classes} classes (0..{config.model.num_classes - 1}); "
-                             "give the segmenter that made them (--segmenter) or labels in its range")
+    check_class_range(config.model, pool)
     miner = TupleMiner(pool, config.pos_radius_m, config.max_heading_deg, config.neg_radius_m,
                        config.num_negatives, config.neg_pool)
     logger.info("training on %d frames (%d held out), %d anchors", len(pool),
