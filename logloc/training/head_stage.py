@@ -33,7 +33,7 @@ from logloc.models.hybrid import HybridNet
 
 from .checkpoint import Checkpoint, make_checkpoint
 from .config import TrainConfig
-from .loop import _EMBED_BATCH, _batch_tensors, tuple_loss, validation_recall
+from .loop import _EMBED_BATCH, tuple_loss, validation_recall
 from .mining import FramePool, TupleMiner
 
 logger = logging.getLogger(__name__)
@@ -67,38 +67,31 @@ def compose(rgb: HybridNet, semantic: HybridNet, lambda1: float, seed: int = 0) 
     return model
 
 
-@torch.no_grad()
 def branch_vectors(model: HybridNet, pool: FramePool, device: torch.device) -> tuple[Tensor, Tensor]:
     """(N, 16K) RGB and semantic NetVLAD vectors of every pool frame (eval mode, no
     augmentation); a branch with weight 0 is zeros."""
-    model.eval()
-    rgb_out, sem_out = [], []
-    for lo in range(0, len(pool), _EMBED_BATCH):
-        hi = min(lo + _EMBED_BATCH, len(pool))
-        rgb, lab = _batch_tensors(model.config, pool.images[lo:hi], pool.labels[lo:hi], device)
-        v_rgb, v_sem = model.branches(rgb, lab)
-        rgb_out.append(v_rgb.float().cpu())
-        sem_out.append(v_sem.float().cpu())
-    return torch.cat(rgb_out), torch.cat(sem_out)
+    return image_vectors(model, pool.images, device, pool.labels)
 
 
 @torch.no_grad()
-def image_vectors(model: HybridNet, images: Sequence[NDArray[np.uint8]], device: torch.device,
-                  labels: Sequence[NDArray[np.uint8]] | None = None) -> tuple[Tensor, Tensor]:
-    """(N, 16K) RGB and semantic vectors of raw images, preprocessed as
-    ``HybridDescriptor.describe`` does (resized to the model's input); without ``labels``
-    the semantic vector is zeros."""
+def image_vectors(model: HybridNet, images: Sequence[NDArray[np.uint8]] | NDArray[np.uint8],
+                  device: torch.device,
+                  labels: Sequence[NDArray[np.uint8]] | NDArray[np.uint8] | None = None,
+                  ) -> tuple[Tensor, Tensor]:
+    """(N, 16K) RGB and semantic vectors of images (eval mode), preprocessed as
+    ``HybridDescriptor.describe`` does (resized to the model's input); a branch with weight
+    0, or the semantic one without ``labels``, is zeros."""
     from logloc.models.preprocess import label_tensor, rgb_tensor
 
     model.eval()
     cfg = model.config
     rgb_out, sem_out = [], []
     for lo in range(0, len(images), _EMBED_BATCH):
-        part = list(images[lo:lo + _EMBED_BATCH])
+        part = images[lo:lo + _EMBED_BATCH]
         rgb = rgb_tensor(part, cfg.width, cfg.height).to(device)
         lab = None
         if labels is not None:
-            lab = label_tensor(list(labels[lo:lo + _EMBED_BATCH]), cfg.width, cfg.height).to(device)
+            lab = label_tensor(labels[lo:lo + _EMBED_BATCH], cfg.width, cfg.height).to(device)
         v_rgb, v_sem = model.branches(rgb, lab)
         rgb_out.append(v_rgb.float().cpu())
         sem_out.append(v_sem.float().cpu())
