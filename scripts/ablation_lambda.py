@@ -51,8 +51,17 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from logloc.models.hybrid import HybridNet
+    from logloc.training.config import TrainConfig
+    from logloc.training.head_stage import HeadResult
+    from logloc.training.mining import FramePool
 
 
 def main() -> int:
@@ -247,7 +256,7 @@ def real(args: argparse.Namespace) -> int:
 
 
 def two_stage(args: argparse.Namespace, work: Path, seg_path: str, travs: list, lambdas: list[float],
-              winter: list, summer: list, pos: object) -> None:
+              winter: list, summer: list, pos: np.ndarray) -> None:
     """The paper's Table 7: the two single-branch models' branches frozen, fused at each
     lambda1, a fresh head trained on the fusion for the same minutes; every row the same
     branches. Rows print as the main table's (epochs and tuples: the head's)."""
@@ -279,18 +288,21 @@ def two_stage(args: argparse.Namespace, work: Path, seg_path: str, travs: list, 
         save_checkpoint(out, result.checkpoint)
         method = HybridDescriptor(weights=str(out))
         d = pairwise_distances(method.describe(winter), method.describe(summer), method.metric)
-        single, seq = recalls(d, pos, 10)
-        hist = result.history
-        best = hist[result.best_epoch]["val_recall_at_1"]
-        tuples = sum(int(h["tuples"]) for h in hist)
-        print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {best:8.3f} {single:7.3f} {seq or 0.0:7.3f}  "
-              f"{out} ({hist[0]['val_recall_at_1']:.3f}, best epoch {result.best_epoch})", flush=True)
+        _head_row(lam, result, *recalls(d, pos, 10), str(out))
     if args.control_rgb:
         control(args, work, rgb, sem, pool, vectors[0], winter, summer, pos, cfg)
 
 
-def control(args: argparse.Namespace, work: Path, rgb: object, sem: object, pool: object,
-            pool_rgb: torch.Tensor, winter: list, summer: list, pos: object, cfg: object) -> None:
+def _head_row(lam: float, result: HeadResult, single: float, seq: float | None, name: str) -> None:
+    """One row of the two-stage table (epochs and tuples: the head's)."""
+    hist, best = result.history, result.best_epoch
+    tuples = sum(int(h["tuples"]) for h in hist)
+    print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {hist[best]['val_recall_at_1']:8.3f} {single:7.3f} "
+          f"{seq or 0.0:7.3f}  {name} ({hist[0]['val_recall_at_1']:.3f}, best epoch {best})", flush=True)
+
+
+def control(args: argparse.Namespace, work: Path, rgb: HybridNet, sem: HybridNet, pool: FramePool,
+            pool_rgb: torch.Tensor, winter: list, summer: list, pos: np.ndarray, cfg: TrainConfig) -> None:
     """The ensembling control: the same head stage with a second RGB-only model's vectors in
     the semantic slot. The mixes above stand on two branch trainings, RGB-only on one; a
     mix's lead over these rows is what the semantic branch adds beyond a second training."""
@@ -325,12 +337,7 @@ def control(args: argparse.Namespace, work: Path, rgb: object, sem: object, pool
         result = train_head(model, pool, cfg, time_budget_s=60.0 * args.head_budget, vectors=vectors)
         d = pairwise_distances(head_descriptors(model, *queries), head_descriptors(model, *database),
                                HybridDescriptor.metric)
-        single, seq = recalls(d, pos, 10)
-        hist = result.history
-        tuples = sum(int(h["tuples"]) for h in hist)
-        print(f"{lam:7.1f} {len(hist) - 1:6d} {tuples:6d} {hist[result.best_epoch]['val_recall_at_1']:8.3f} "
-              f"{single:7.3f} {seq or 0.0:7.3f}  RGB + RGB ({hist[0]['val_recall_at_1']:.3f}, "
-              f"best epoch {result.best_epoch})", flush=True)
+        _head_row(lam, result, *recalls(d, pos, 10), "RGB + RGB")
 
 
 if __name__ == "__main__":
