@@ -68,10 +68,11 @@ def _progress(args: argparse.Namespace, label: str) -> Progress:
 def _method_options(args: argparse.Namespace) -> dict[str, object] | None:
     """The descriptor method's options from ``--method-opt name=value`` (typed by the
     method's declared options) and ``--weights``."""
-    from logloc.descriptors import method_class
+    from logloc.descriptors import DEFAULT_METHOD, method_class
 
     pairs = args.method_opt or []
-    opts: dict[str, object] = dict(method_class(args.method).parse_options(pairs)) if pairs else {}
+    method = args.method or DEFAULT_METHOD  # describe's --method is None without one (the map's)
+    opts: dict[str, object] = dict(method_class(method).parse_options(pairs)) if pairs else {}
     if args.weights:
         opts["weights"] = args.weights
     return opts or None
@@ -387,7 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_methods_help())
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
-    p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
+    p.add_argument("--method", default=None, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}, "
+                   "or the map's with --map (another one is refused)")
     p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
     p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
     _add_method_options(p)

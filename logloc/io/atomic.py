@@ -11,6 +11,11 @@ still writing, and removes only the former.
 Outputs that belong together (localize's MCAP and its pose files) are written inside one
 ``output_group()``: each is renamed only when all of them are complete, and a failure of any
 removes the temporaries of all.
+
+An output that exists and is not a regular file is never replaced by a rename: a character
+device (``/dev/null``) or a FIFO is written by streaming the complete temporary file into it
+once the output is done (a FIFO must have a reader by then, or the run is refused rather than
+left hanging); a block device or a socket is refused before any work.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import fcntl
 import logging
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,14 +50,94 @@ class _Group:
 _GROUP: contextvars.ContextVar[_Group | None] = contextvars.ContextVar("logloc_output_group", default=None)
 
 
+def special_kind(target: str | os.PathLike[str]) -> str | None:
+    """What an existing output that is not a regular file (nor a folder) is, in words: 'a
+    character device', 'a FIFO (named pipe)', 'a block device', 'a socket'; None otherwise."""
+    try:
+        mode = os.stat(target).st_mode
+    except OSError:
+        return None
+    for test, words in ((stat.S_ISCHR, "a character device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                        (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return words
+    return None
+
+
+def is_stream(target: str | os.PathLike[str]) -> bool:
+    """An output written by streaming into it, not by rename: a character device or a FIFO."""
+    try:
+        mode = os.stat(target).st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
+
+
+def _open_stream(target: Path) -> int:
+    """A write descriptor of a character device or FIFO, opened without waiting.
+
+    Raises:
+        UsageError: a FIFO no process reads (a blocking open would wait for one forever).
+    """
+    try:
+        fd = os.open(target, os.O_WRONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as err:
+        if err.errno == errno.ENXIO:
+            raise UsageError(f"{target}: {special_kind(target)} that no process is reading; start its "
+                             "reader first, or give a file name", path=target, kind="no-reader") from err
+        if err.filename is None:
+            err.filename = str(target)
+        raise
+    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+    return fd
+
+
+def place(tmp: Path, target: Path, fd: int | None = None) -> None:
+    """Put the complete temporary file ``tmp`` at ``target``: by rename onto a regular file (or
+    none), by streaming its bytes into a character device or FIFO, which a rename would
+    replace (through ``fd`` when the caller opened it already; it is closed here); ``tmp``
+    is gone afterwards either way.
+
+    Raises:
+        UsageError: ``target`` is a FIFO no process reads.
+        OSError: the rename or the write fails.
+    """
+    if fd is None and not is_stream(target):
+        os.replace(tmp, target)
+        return
+    try:
+        if fd is None:
+            fd = _open_stream(target)
+        with tmp.open("rb") as src, os.fdopen(os.dup(fd), "wb") as dst:
+            shutil.copyfileobj(src, dst, 1 << 20)
+    except OSError as err:
+        if err.filename is None:
+            err.filename = str(target)
+        raise
+    finally:
+        if fd is not None:
+            os.close(fd)
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
 def check_output(target: str | os.PathLike[str]) -> Path:
     """Refuse, before any work, an output path that cannot be written.
 
     Raises:
-        UsageError: the path is a folder, its name is too long, its parent is a file, or the
-            folder (or the nearest existing folder above a missing one) is not writable.
+        UsageError: the path is a folder, a block device or a socket, its name is too long,
+            its parent is a file, or the folder (or the nearest existing folder above a missing
+            one) is not writable; a character device or FIFO that is not writable.
     """
     target = Path(target)
+    kind = special_kind(target)
+    if kind is not None:
+        if not is_stream(target):
+            raise UsageError(f"{target}: is {kind}, not a file; logloc writes outputs only to files, "
+                             "character devices and FIFOs", path=target, kind="not-a-file")
+        if not os.access(target, os.W_OK):
+            raise UsageError(f"{target}: {kind} that is not writable", path=target, kind="not-writable")
+        return target  # streamed into (see place): its name and folder do not matter
     name_bytes = len(os.fsencode(target.name))
     if name_bytes + _TMP_EXTRA > _NAME_MAX:
         raise UsageError(f"{target}: file name too long ({name_bytes} bytes; at most {_NAME_MAX - _TMP_EXTRA})",
@@ -125,12 +211,16 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         OSError: the disk fills up or another system error while writing.
     """
     target = check_output(target)
-    created = _make_parents(target.parent)
-    remove_stale_parts(target)
+    stream = is_stream(target)
+    # a device's folder (/dev) is no place for a temporary: it goes to the system's
+    created = [] if stream else _make_parents(target.parent)
+    if not stream:
+        remove_stale_parts(target)
     tmp: Path | None = None
     fd = -1
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part",
+                                        dir=None if stream else target.parent)
         fcntl.flock(fd, fcntl.LOCK_EX)
         tmp = Path(tmp_name)
         group = _GROUP.get()
@@ -144,7 +234,7 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         if group is not None:
             tmp = None  # the group renames it with the others
         else:
-            os.replace(tmp, target)
+            place(tmp, target)
             tmp = None
     except BaseException as err:
         if isinstance(err, OSError) and err.filename is None:
@@ -180,14 +270,22 @@ def output_group() -> Iterator[None]:
         raise
     finally:
         _GROUP.reset(token)
-    for i, (tmp, target) in enumerate(group.pending):
-        try:
-            os.replace(tmp, target)
-        except OSError:
-            for rest, _ in group.pending[i:]:
-                with contextlib.suppress(FileNotFoundError):
-                    rest.unlink()
-            raise
+    # Devices and FIFOs are opened first: a FIFO nobody reads fails the group before any
+    # output is in place.
+    fds: dict[int, int] = {}
+    try:
+        for i, (_, target) in enumerate(group.pending):
+            if is_stream(target):
+                fds[i] = _open_stream(target)
+        for i, (tmp, target) in enumerate(group.pending):
+            place(tmp, target, fds.pop(i, None))
+    except BaseException:
+        for fd in fds.values():
+            os.close(fd)
+        for rest, _ in group.pending:
+            with contextlib.suppress(FileNotFoundError):
+                rest.unlink()
+        raise
 
 
 def os_error_line(err: OSError) -> str:
@@ -206,7 +304,15 @@ def atomic_folder(target: Path) -> Iterator[Path]:
     """A temporary folder beside ``target`` (made with the umask's mode, as ``mkdir`` would)
     that replaces ``target`` when the block succeeds; on failure the temporary folder is
     removed and an existing ``target`` is left as it was. Callers check first that an existing
-    ``target`` may be replaced (an earlier output of theirs)."""
+    ``target`` may be replaced (an earlier output of theirs).
+
+    Raises:
+        UsageError: ``target`` is a device, FIFO or socket (a folder output cannot go there).
+    """
+    kind = special_kind(target)
+    if kind is not None:
+        raise UsageError(f"{target}: is {kind}; this output is a folder: give a folder name",
+                         path=target, kind="not-a-folder")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
     umask = os.umask(0)

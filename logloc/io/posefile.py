@@ -128,9 +128,19 @@ def tum_paths(path: str | os.PathLike[str], cameras: Iterable[str]) -> dict[str,
     return {c: path.with_name(f"{path.stem}.{_camera_file_part(c)}{path.suffix}") for c in names}
 
 
-def _check_camera(camera: str) -> None:
+def check_camera_name(camera: str, where: str = "", path: str | os.PathLike[str] | None = None) -> None:
+    """Refuse a camera name a pose file line cannot hold; ``where`` (the log and topic it came
+    from) starts the message, ``path`` is the log's file.
+
+    Raises:
+        PoseFileError: the name holds whitespace.
+    """
     if any(ch.isspace() for ch in camera):
-        raise PoseFileError(f"camera name {camera!r} has whitespace; a pose file line cannot hold it")
+        raise PoseFileError(f"{where + ': ' if where else ''}camera name {camera!r} has whitespace; "
+                            "a pose file line cannot hold it", path=path)
+
+
+_check_camera = check_camera_name
 
 
 def _vl_line(e: PoseFileEntry) -> str:

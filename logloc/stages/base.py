@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
 
-from logloc.io.atomic import check_output
+from logloc.io.atomic import check_output, is_stream
 from logloc.io.log import PosePasses
 from logloc.stages.common import ProgressFn, no_progress
 
@@ -159,7 +159,8 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
     payload = stage.prepare(paths)
     ctx = RunContext(payload, progress or no_progress)
     out = check_output(outputs.mcap)
-    folder = out.parent
+    # a device or FIFO output (/dev/null) is streamed into at the end: its parts go elsewhere
+    folder = Path(tempfile.gettempdir()) if is_stream(out) else out.parent
     created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     prefix = f".{out.name[:180]}."

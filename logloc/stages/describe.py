@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod
-from logloc.errors import MapError, UsageError
+from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod, save_state
+from logloc.errors import KIND_MISMATCH, MapError, UsageError
 from logloc.io.log import NO_POSES, FrameFilter, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.mapdb import METHOD_ATTACHMENT, load_map
@@ -28,10 +28,12 @@ from logloc.stages.parts import merged_messages, move_into_place, write_raw
 
 @dataclass(frozen=True)
 class DescribeConfig:
-    """What a describe run computes. A method that needs a fit takes its state from
-    ``map_path`` (so descriptors compare with that map's) or else is fitted on the logs."""
+    """What a describe run computes. With ``map_path`` the method and its fitted state are
+    the map's (so descriptors compare with that map's): a ``method`` given too must be the
+    map's; without a map, ``method`` (None: the default method) is fitted on the logs where
+    it needs a fit."""
 
-    method: str | DescriptorMethod = DEFAULT_METHOD
+    method: str | DescriptorMethod | None = None
     method_options: Mapping[str, Any] = field(default_factory=dict)
     map_path: str | Path | None = None
     cameras: tuple[str, ...] | None = None
@@ -64,13 +66,14 @@ class DescribeStage(Stage[DescribeConfig]):
         c = self.config
         if c.map_path is not None:
             mp = load_map(c.map_path)
-            if not isinstance(c.method, DescriptorMethod) and c.method not in (DEFAULT_METHOD, mp.method.name):
-                raise MapError(f"{c.map_path}: map was built with '{mp.method.name}', not '{c.method}'",
-                               path=c.map_path)
-            from logloc.descriptors import save_state
-
+            given = c.method.name if isinstance(c.method, DescriptorMethod) else c.method
+            if given is not None and given not in (mp.method.name, mp.method_id):
+                raise MapError(f"{c.map_path}: map was built with descriptor method '{mp.method.name}', "
+                               f"not '{given}' as --method asks; leave --method out to use the map's",
+                               path=c.map_path, kind=KIND_MISMATCH)
             return MethodPayload(save_state(mp.method), mp.method)
-        return prepare_method(c.method, c.method_options, inputs, c.cameras, c.fit_images, NO_POSES, cache, resume)
+        return prepare_method(c.method if c.method is not None else DEFAULT_METHOD, c.method_options, inputs,
+                              c.cameras, c.fit_images, NO_POSES, cache, resume)
 
     def for_workers(self) -> DescribeStage:
         if isinstance(self.config.method, DescriptorMethod):

@@ -24,7 +24,15 @@ from logloc.io.log import NO_POSES, FrameFilter, PoseSpec, open_log
 from logloc.io.mcap_logloc import read_metadata
 from logloc.io.mcap_out import McapOut, ratio_confidence
 from logloc.io.posefile import FORMATS as POSE_FORMATS
-from logloc.io.posefile import NAME_BY, PoseFileEntry, log_ids, read_poses, tum_paths, write_poses
+from logloc.io.posefile import (
+    NAME_BY,
+    PoseFileEntry,
+    check_camera_name,
+    log_ids,
+    read_poses,
+    tum_paths,
+    write_poses,
+)
 from logloc.io.topics import logloc_topic
 from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, SingleFrameMatcher
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
@@ -253,6 +261,8 @@ class LocalizeStage(Stage[LocalizeConfig]):
 
         with open_log(inputs) as lg:
             cams = lg.select_cameras(c.cameras)
+            for x in cams:  # before any work: a name no pose-file line can hold, naming its log
+                check_camera_name(x.name, f"{lg.name}: topic {x.topic!r}", lg.path)
             # MapError names a query camera without a map camera before any work
             pairing = map_camera_for_queries([(x.name, x.namespace, x.topic) for x in cams], list(mp.cameras),
                                              dict(c.camera_map), c.map_path, said=ctx.said)

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import heapq
-import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from logloc.errors import KIND_CORRUPT, LoglocError, UsageError
-from logloc.io.atomic import atomic_path
+from logloc.io.atomic import atomic_path, is_stream, place
 from logloc.io.mcap_out import McapOut
 from logloc.io.posefile import pose_line_order
 
@@ -84,12 +83,13 @@ def move_into_place(pairs: Sequence[tuple[Path, Path]]) -> None:
     done: list[Path] = []
     try:
         for src, dst in pairs:
-            os.replace(src, dst)
+            place(src, dst)  # a device or FIFO output is streamed into, never replaced
             done.append(dst)
     except BaseException:
         for d in done:
-            with contextlib.suppress(OSError):
-                d.unlink()
+            if not is_stream(d):  # what went into a device or pipe cannot be taken back
+                with contextlib.suppress(OSError):
+                    d.unlink()
         raise
 
 
