@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.errors import DescriptorError
+from logloc.errors import DescriptorError, UsageError
 
 from .base import METRIC_L1, DescriptorMethod, check_image
 from .registry import register
@@ -28,8 +28,7 @@ Segmenter = Callable[[Sequence[NDArray[np.uint8]]], list[NDArray[np.uint8]]]
 
 
 def _named_segmenter(name: str) -> Segmenter:
-    from logloc.errors import UsageError
-    from logloc.training.loop import named_segmenter
+    from logloc.models.checkpoint import named_segmenter  # deferred: torch
 
     try:
         return named_segmenter(name)
@@ -92,7 +91,7 @@ class HybridDescriptor(DescriptorMethod):
         self.semantic_source = semantic_source
         self.batch_size = batch_size
         self.device = device
-        self._ckpt: Any = None  # logloc.training.checkpoint.Checkpoint, loaded lazily
+        self._ckpt: Any = None  # logloc.models.checkpoint.Checkpoint, loaded lazily
         self._model: Any = None
         self._segmenter: Segmenter | None = None
 
@@ -103,7 +102,7 @@ class HybridDescriptor(DescriptorMethod):
         return self._ckpt
 
     def _read_weights(self) -> Any:
-        from logloc.training.checkpoint import (
+        from logloc.models.checkpoint import (  # deferred: torch
             CHECKPOINT_FORMAT,
             checkpoint_from_payload,
             make_checkpoint,
@@ -119,10 +118,10 @@ class HybridDescriptor(DescriptorMethod):
         payload = read_payload(path)
         if payload.get("format") == CHECKPOINT_FORMAT:
             return checkpoint_from_payload(payload, str(path))
+        from logloc.models.checkpoint import PAPER_MODEL  # deferred: torch
         from logloc.models.hybrid import HybridNet, load_external_weights
-        from logloc.training.config import PRESETS
 
-        model = HybridNet(PRESETS["paper"].model)
+        model = HybridNet(PAPER_MODEL)
         try:
             load_external_weights(model, payload)
         except ValueError as err:
@@ -174,7 +173,7 @@ class HybridDescriptor(DescriptorMethod):
     def set_state(self, state: Mapping[str, NDArray[Any]]) -> None:
         import torch
 
-        from logloc.training.checkpoint import (
+        from logloc.models.checkpoint import (
             CHECKPOINT_FORMAT,
             CHECKPOINT_VERSION,
             checkpoint_from_payload,

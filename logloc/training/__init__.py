@@ -14,8 +14,8 @@ _EXPORTS = {
     "resume_path": "checkpoint", "save_checkpoint": "checkpoint", "weights_hash": "checkpoint",
     "PRESETS": "config", "TrainConfig": "config", "preset": "config",
     "SEMANTIC_SOURCES": "data", "Traversal": "data", "read_traversal": "data",
-    "EpochStats": "loop", "TrainResult": "loop", "embed_pool": "loop", "train": "loop",
-    "validation_recall": "loop",
+    "EpochStats": "loop", "TrainResult": "loop", "embed_pool": "embed", "train": "loop",
+    "validation_recall": "embed",
     "FramePool": "mining", "Tuple": "mining", "TupleMiner": "mining",
 }
 

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from logloc.errors import UsageError
+from logloc.models.checkpoint import PAPER_MODEL
 from logloc.models.hybrid import HybridConfig
 from logloc.models.losses import LOSSES
 
@@ -106,8 +107,7 @@ class TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     # The paper's setting: VGG16 trunks, 640x480, Adam 2e-4, 8 tuples of <= 15 negatives.
     "paper": TrainConfig(
-        model=HybridConfig(backbone="vgg16", num_clusters=32, width=640, height=480, head="local",
-                           fusion="energy"),
+        model=PAPER_MODEL,
         lr=2e-4, batch_tuples=8, num_negatives=15, epochs=30, tuples_per_epoch=0,
         neg_pool=1000, refresh_every=250,
     ),

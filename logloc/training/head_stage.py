@@ -33,7 +33,8 @@ from logloc.models.hybrid import HybridNet
 
 from .checkpoint import Checkpoint, make_checkpoint
 from .config import TrainConfig
-from .loop import _EMBED_BATCH, tuple_loss, validation_recall
+from .embed import EMBED_BATCH, validation_recall
+from .loop import tuple_loss
 from .mining import FramePool, TupleMiner
 
 logger = logging.getLogger(__name__)
@@ -86,12 +87,12 @@ def image_vectors(model: HybridNet, images: Sequence[NDArray[np.uint8]] | NDArra
     model.eval()
     cfg = model.config
     rgb_out, sem_out = [], []
-    for lo in range(0, len(images), _EMBED_BATCH):
-        part = images[lo:lo + _EMBED_BATCH]
+    for lo in range(0, len(images), EMBED_BATCH):
+        part = images[lo:lo + EMBED_BATCH]
         rgb = rgb_tensor(part, cfg.width, cfg.height).to(device)
         lab = None
         if labels is not None:
-            lab = label_tensor(labels[lo:lo + _EMBED_BATCH], cfg.width, cfg.height).to(device)
+            lab = label_tensor(labels[lo:lo + EMBED_BATCH], cfg.width, cfg.height).to(device)
         v_rgb, v_sem = model.branches(rgb, lab)
         rgb_out.append(v_rgb.float().cpu())
         sem_out.append(v_sem.float().cpu())
@@ -219,9 +220,11 @@ def train_composed(routes: Sequence[Sequence[str | Path]], out: str | Path, rgb_
         DescriptorError: a model file is missing or not a logloc checkpoint.
         LogReadError: a log cannot be read or has no posed image.
     """
+    from logloc.models.checkpoint import named_segmenter
+
     from .checkpoint import load_checkpoint, save_checkpoint
     from .data import default_segmenter
-    from .loop import check_class_range, named_segmenter, read_routes
+    from .loop import check_class_range, read_routes
 
     t_start = time.perf_counter()
     if not 0.0 < lambda1 < 1.0:
