@@ -5,19 +5,44 @@ from __future__ import annotations
 
 import logging
 from collections import Counter, defaultdict
-from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, Protocol
 
 from logloc.errors import KIND_NOT_FOUND, LogReadError, PoseError
 from logloc.io import _msg
+from logloc.io.base import RawMessage
 from logloc.io.files import _file_stamps
 from logloc.io.frames import CameraStream, PoseSpec
+from logloc.io.poses import (
+    PoseSample,
+    PoseSource,
+    PoseTrack,
+    TfBuffer,
+    is_static_tf_topic,
+    pose_samples,
+)
 from logloc.types import Pose
 
-if TYPE_CHECKING:
-    from logloc.io.log import Log
-
 log = logging.getLogger(__name__)
+
+
+class Log(Protocol):
+    """What a pose pass reads of a ``logloc.io.log.Log`` (a protocol, so that log.py, which
+    runs pose passes, and this module do not import each other)."""
+
+    paths: list[Path]
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def path(self) -> Path | None: ...
+
+    def pose_sources(self) -> list[PoseSource]: ...
+
+    def _merged(self, topics: Iterable[str] | None, start_ns: int | None = None,
+                end_ns: int | None = None) -> Iterator[RawMessage]: ...
 
 
 class PosePasses:
@@ -46,14 +71,6 @@ class _PoseResolver:
     """Gives each image its world_from_camera pose from the source the PoseSpec picks."""
 
     def __init__(self, log_: Log, cams: Sequence[CameraStream], spec: PoseSpec) -> None:
-        from logloc.io.poses import (
-            PoseSample,
-            PoseTrack,
-            TfBuffer,
-            is_static_tf_topic,
-            pose_samples,
-        )
-
         self.spec = spec
         self.log_name = log_.name
         self._warned: set[str] = set()
