@@ -88,6 +88,7 @@ class CameraStats:
     yielded: int = 0
     subsampled_out: int = 0
     without_pose: int = 0
+    duplicates: int = 0  # exact copies of an image already given at its stamp, dropped
     pose_source: str = ""
     world_frame: str = ""  # the frame the poses are in (a pose topic's header frame, --world-frame)
     # damaged images skipped, by reason (logloc.io.images.DAMAGE_*, "message")
@@ -115,6 +116,10 @@ class FrameStats:
     @property
     def damaged(self) -> int:
         return sum(c.damaged_total for c in self.cameras.values())
+
+    @property
+    def duplicates(self) -> int:
+        return sum(c.duplicates for c in self.cameras.values())
 
     def damaged_by_camera(self) -> dict[str, dict[str, int]]:
         """{camera: {reason: count}} of the cameras that had damaged images."""

@@ -25,6 +25,7 @@ from logloc.errors import (
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
+from logloc.io.duplicates import StampGuard
 from logloc.io.files import content_fingerprint, file_stats, log_files
 from logloc.io.frames import (
     ALL_FRAMES,
@@ -385,6 +386,7 @@ class Log:
         decode: bool = True,
         strict: bool = False,
         pose_passes: PosePasses | None = None,
+        distinct_stamps: bool = True,
     ) -> FrameStream:
         """Decoded frames of the chosen cameras in log-time order, as a ``FrameStream``
         whose ``stats`` count what the pass kept, skipped and could not use.
@@ -396,7 +398,9 @@ class Log:
         its data, a decoder warning of damaged data) is skipped and counted per camera and
         reason; ``strict`` raises instead. ``decode=False`` gives frames with an empty image
         (for pose-only passes). ``pose_passes`` keeps the pose pass for a later call on the
-        same log (``PosePasses``).
+        same log (``PosePasses``). An exact copy of an image already given at its camera and
+        stamp (a doubled recorder) is dropped and counted; two different images at one stamp
+        raise LogReadError naming the log, unless ``distinct_stamps`` is False (logloc.io.duplicates).
         """
         cams = self.select_cameras(cameras)
         stats = FrameStats()
@@ -405,7 +409,8 @@ class Log:
             for c in cams:
                 stats.cameras[c.name].pose_source = resolver.describe(c)
                 stats.cameras[c.name].world_frame = resolver.world_frame(c)
-        return FrameStream(stats, self._frames(cams, select, resolver, stats, with_labels, decode, strict))
+        guard = StampGuard(refuse_clash=distinct_stamps)
+        return FrameStream(stats, self._frames(cams, select, resolver, stats, with_labels, decode, strict, guard))
 
     def _frames(
         self,
@@ -416,6 +421,7 @@ class Log:
         with_labels: bool,
         decode: bool,
         strict: bool,
+        guard: StampGuard,
     ) -> Iterator[ImageFrame]:
         from logloc.io.images import decode_image, decode_labels
 
@@ -450,6 +456,9 @@ class Log:
                 damaged(cam, raw, index, None, err)
                 return None
             stamp = _msg.header_stamp_ns(msg) or raw.log_time_ns
+            if guard.is_copy(cam.name, raw, msg, stamp):
+                st.duplicates += 1
+                return None
             last_stamp, last_pos = last.get(cam.name, (-(2**62), None))
             if select.min_interval_ns and stamp - last_stamp < select.min_interval_ns:
                 st.subsampled_out += 1
@@ -556,8 +565,13 @@ class Log:
                     del labels[key]
         yield from sorted(waiting.values(), key=lambda f: f.log_time_ns)
         self._log_stats(stats)
+        for camera, n in guard.clashes.items():
+            log.warning("%s: camera %s: %d images share their stamp with a different image", self.name, camera, n)
 
     def _log_stats(self, stats: FrameStats) -> None:
+        if stats.duplicates:
+            log.warning("%s: %d exact copies of images already read dropped (%s)", self.name, stats.duplicates,
+                        ", ".join(f"{n}: {c.duplicates}" for n, c in sorted(stats.cameras.items()) if c.duplicates))
         if stats.without_pose:
             log.warning("%s: %d frames without a pose (%s)", self.name, stats.without_pose, stats.summary())
         if stats.damaged:

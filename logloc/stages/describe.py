@@ -93,7 +93,8 @@ class DescribeStage(Stage[DescribeConfig]):
             total = frame_total(lg, c.cameras, c.every_n, window.start_ns, window.end_ns)
             with McapOut(part.mcap) as mo:
                 frames = lg.frames(c.cameras, FrameFilter(window.start_ns, window.end_ns, c.every_n),
-                                   poses=NO_POSES, with_labels=m.needs_labels, strict=c.strict)
+                                   poses=NO_POSES, with_labels=m.needs_labels, strict=c.strict,
+                                   distinct_stamps=False)  # a descriptor per message, whatever its stamp
                 for frame, vec in described(frames, m, c.batch_size):
                     mo.write_descriptor(
                         frame.namespace, log_time_ns=frame.log_time_ns, stamp_ns=frame.stamp_ns,

@@ -115,3 +115,32 @@ def write_ros2_mcap(path: Path, messages: list[tuple[str, str, int, object]]) ->
                           publish_time=log_time)
         w.finish()
     return path
+
+
+def write_messages(folder: Path, fmt: str, spec: LogSpec, edit: object, name: str = "log") -> Path:
+    """``spec``'s messages as ``edit(messages)`` changes them (doubled, reordered, dropped),
+    written in ``fmt`` ('ros2-mcap', 'ros1-bag', 'rosbag2-db3') by the real writers."""
+    from tests.logfactory import TS1, TS2, ros_messages
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ros1 = fmt == "ros1-bag"
+    messages = edit(ros_messages(spec, ros1))  # type: ignore[operator]
+    if fmt == "ros2-mcap":
+        return write_ros2_mcap(folder / f"{name}.mcap", messages)
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        path, ctx, ts = folder / f"{name}.bag", Writer1(folder / f"{name}.bag"), TS1
+    else:
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        path, ctx, ts = folder / name, Writer2(folder / name, version=9, storage_plugin=StoragePlugin.SQLITE3), TS2
+    with ctx as w:
+        conns: dict[str, object] = {}
+        for topic, typ, log_time, msg in messages:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, typ, typestore=ts)
+            data = ts.serialize_ros1(msg, typ) if ros1 else ts.serialize_cdr(msg, typ)
+            w.write(conns[topic], log_time, bytes(data))  # type: ignore[arg-type]
+    return path
