@@ -99,6 +99,10 @@ class DescriptorError(LoglocError):
     """A descriptor method is unknown, unfitted or given bad images."""
 
 
+class FleetError(LoglocError):
+    """A fleet run could not produce any output: every job failed, or the run folder is busy."""
+
+
 __all__ = [
     "EXIT_BAD_INPUT",
     "EXIT_INTERNAL",
@@ -113,6 +117,7 @@ __all__ = [
     "KIND_TRUNCATED",
     "KIND_UNSUPPORTED",
     "DescriptorError",
+    "FleetError",
     "ImageDecodeError",
     "LogReadError",
     "LoglocError",

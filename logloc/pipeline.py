@@ -25,6 +25,7 @@ from logloc.stages import (
     SegmentConfig,
     SegmentStage,
     SegmentSummary,
+    config_of,
     run_once,
 )
 from logloc.stages.common import (
@@ -36,16 +37,6 @@ from logloc.stages.common import (
 )
 from logloc.stages.evaluate import evaluate
 from logloc.stages.localize import LOCALIZED_METADATA
-
-
-def config_of(cls: type[Any], **options: Any) -> Any:
-    """A stage config from keyword arguments (a list of cameras becomes a tuple)."""
-    if options.get("cameras") is not None:
-        options["cameras"] = tuple(options["cameras"])
-    for key in ("camera_map", "log_names", "method_options"):
-        if key in options and options[key] is None:
-            del options[key]
-    return cls(**options)
 
 
 def describe(logs: Sequence[str | Path], out: str | Path, *, progress: ProgressFn = no_progress,

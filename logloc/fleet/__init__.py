@@ -34,7 +34,6 @@ from logloc.errors import EXIT_PARTIAL
 from logloc.fleet.errors import FleetError
 from logloc.fleet.plan import Job
 from logloc.fleet.run import FleetSummary, JobReport, failure_lines, run_fleet
-from logloc.pipeline import config_of
 from logloc.stages import (
     BuildMapConfig,
     BuildMapStage,
@@ -46,6 +45,7 @@ from logloc.stages import (
     SegmentConfig,
     SegmentStage,
     Stage,
+    config_of,
 )
 from logloc.stages.common import ProgressFn, no_progress
 

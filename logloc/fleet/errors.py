@@ -1,9 +1,8 @@
-"""The fleet's own error."""
+"""The fleet's own error, kept importable here; it lives in logloc.errors, so that stages
+(below the fleet) raise it without importing the fleet."""
 
 from __future__ import annotations
 
-from logloc.errors import LoglocError
+from logloc.errors import FleetError
 
-
-class FleetError(LoglocError):
-    """A fleet run could not produce any output: every job failed, or the run folder is busy."""
+__all__ = ["FleetError"]

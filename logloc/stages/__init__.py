@@ -12,7 +12,7 @@ on an Executor. Both end in the stage's own ``merge``.
 
 from __future__ import annotations
 
-from logloc.stages.base import WHOLE, Files, RunContext, Stage, Window, run_once
+from logloc.stages.base import WHOLE, Files, RunContext, Stage, Window, config_of, run_once
 from logloc.stages.build_map import BuildMapConfig, BuildMapStage, BuildMapSummary
 from logloc.stages.describe import DescribeConfig, DescribeStage, DescribeSummary
 from logloc.stages.localize import (
@@ -47,5 +47,6 @@ __all__ = [
     "SegmentSummary",
     "Stage",
     "Window",
+    "config_of",
     "run_once",
 ]

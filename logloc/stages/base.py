@@ -147,6 +147,17 @@ class Stage(ABC, Generic[C]):
         ``move``: the parts are temporary and may be moved onto the outputs."""
 
 
+def config_of(cls: type[Any], **options: Any) -> Any:
+    """A stage config from keyword arguments (a list of cameras becomes a tuple): how the
+    Python API and the fleet both build a stage's config."""
+    if options.get("cameras") is not None:
+        options["cameras"] = tuple(options["cameras"])
+    for key in ("camera_map", "log_names", "method_options"):
+        if key in options and options[key] is None:
+            del options[key]
+    return cls(**options)
+
+
 def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
              progress: ProgressFn | None = no_progress) -> Any:
     """The single-process pipeline: check, prepare, run once over all inputs, merge.

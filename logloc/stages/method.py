@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from logloc.descriptors import DescriptorMethod, create_method, load_method, save_state
-from logloc.errors import LoglocError
+from logloc.errors import FleetError, LoglocError
 from logloc.io.atomic import atomic_path
 from logloc.io.log import PoseSpec, file_stats, open_log
 from logloc.stages.common import fit_method
@@ -51,8 +51,6 @@ def fit_robustly(m: DescriptorMethod, logs: Sequence[Path], cameras: Sequence[st
                  spec: PoseSpec) -> None:
     """Fit ``m`` on the logs merged, as a single-process run does, leaving out logs that
     fail (a fleet run: a bad log fails its own job, not the fit of all the others)."""
-    from logloc.fleet.errors import FleetError
-
     good: list[Path] = []
     for p in logs:
         try:
