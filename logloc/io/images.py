@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import KIND_UNSUPPORTED, ImageDecodeError, UsageError
-from logloc.io._msg import (
+from logloc.io.msg import (
     COMPRESSED_IMAGE,
     FOXGLOVE_COMPRESSED_IMAGE,
     FOXGLOVE_RAW_IMAGE,

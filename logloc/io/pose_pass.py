@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from logloc.errors import KIND_NOT_FOUND, LogReadError, PoseError
-from logloc.io import _msg
+from logloc.io import msg as _msg
 from logloc.io.base import RawMessage
 from logloc.io.files import _file_stamps
 from logloc.io.frames import CameraStream, PoseSpec

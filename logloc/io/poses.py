@@ -14,8 +14,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from logloc.errors import PoseError
 from logloc.geometry import quat_multiply, quat_to_matrix
-from logloc.io import _msg
-from logloc.io._msg import POSE_TYPES, TF_TYPES, TRANSFORM_STAMPED, canonical_type, get, has
+from logloc.io import msg as _msg
+from logloc.io.msg import POSE_TYPES, TF_TYPES, TRANSFORM_STAMPED, canonical_type, get, has
 from logloc.types import Pose
 
 log = logging.getLogger(__name__)

@@ -38,7 +38,7 @@ class _DepthStream:
 
     def at(self, stamp_ns: int, log_time_ns: int) -> tuple[NDArray[np.float32], str] | None:
         """The depth image (metres) nearest the stamp within the tolerance and its frame_id."""
-        from logloc.io import _msg
+        from logloc.io import msg as _msg
         from logloc.io.images import decode_depth
 
         while not self._done and self._last_log_ns <= log_time_ns + _DEPTH_WAIT_NS:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.io._cdr import CdrWriter, _Cursor, parse_pose_stamped
+from logloc.io.cdr import CdrWriter, _Cursor, parse_pose_stamped
 from logloc.refine.camera import CameraModel
 from logloc.refine.features import DESCRIPTOR_DIM, LocalFeatures
 from logloc.refine.triangulate import MapImage, TriangulationConfig, reconstruct

@@ -16,7 +16,7 @@ from logloc.errors import LoglocError, UsageError
 from logloc.evaluation import QueryResult, evaluate, query_errors
 from logloc.evaluation.ground_truth import Estimates, GroundTruth
 from logloc.evaluation.metrics import ALL
-from logloc.io import _msg
+from logloc.io import msg as _msg
 from logloc.io.log import open_log
 from logloc.io.mcap_logloc import Localization, read_localizations
 from logloc.io.posefile import read_poses

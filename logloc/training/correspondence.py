@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import LogReadError, UsageError
-from logloc.io import _msg
+from logloc.io import msg as _msg
 from logloc.types import CameraInfo, Pose
 
 log = logging.getLogger(__name__)
