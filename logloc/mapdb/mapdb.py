@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from logloc.descriptors import DescriptorMethod, load_method
 from logloc.errors import KIND_CORRUPT, KIND_EMPTY, KIND_MISMATCH, LoglocError, MapError
 from logloc.geometry import quat_to_matrix
-from logloc.io._cdr import parse_global_descriptor, parse_pose_stamped
+from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
 from logloc.refine.camera import CameraModel
 from logloc.refine.store import (

@@ -321,7 +321,7 @@ def _merged_traversals(parts: Sequence[Path], metas: Sequence[dict[str, str]],
                        sources: list[Any]) -> dict[str, list[list[int]]]:
     """Each map image's traversal in the merged map: a part's ids index its own sources,
     re-numbered as indices into the merged sources."""
-    from logloc.io._cdr import parse_global_descriptor
+    from logloc.io.cdr import parse_global_descriptor
 
     per_ns: dict[str, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
     for part, meta in zip(parts, metas, strict=True):

@@ -67,7 +67,7 @@ def evaluate(
 def _warn_other_frame(gt_frames: set[str], localized: Sequence[str | Path], gt_logs: Sequence[str | Path]) -> None:
     """Warn when the ground truth's poses name another frame than the localized poses (the
     map's world frame): the scores then compare positions in two frames."""
-    from logloc.io import _msg
+    from logloc.io import msg as _msg
     from logloc.io.mcap_logloc import read_logloc_messages
 
     est_frames: set[str] = set()
