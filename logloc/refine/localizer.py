@@ -10,7 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.mapdb.mapdb import LocalMap, MapCamera
 from logloc.refine.camera import CameraModel, CameraModelError, camera_model, scaled
 from logloc.refine.features import (
     DEFAULT_RATIO,
@@ -19,6 +18,8 @@ from logloc.refine.features import (
     match_mutual_ratio,
     root_sift,
 )
+from logloc.refine.map_view import MapImages as MapCamera  # mapdb's MapCamera is one
+from logloc.refine.map_view import MapLocalFeatures as LocalMap
 from logloc.refine.pose import BACKEND_PYCOLMAP, DEFAULT_THRESHOLD_PX, estimate_absolute_pose
 from logloc.types import ImageFrame, Pose
 
