@@ -3,11 +3,12 @@
 On disk a map is an MCAP log (see README "Map log"): per camera a descriptor channel and a
 map_pose channel, a metadata record ``logloc.map`` and the descriptor method's fitted state
 as the attachment ``logloc/method.npz``. Loading parses the channels with a fast CDR reader.
+A big map also has a stored search index beside it (logloc.mapdb.index): its cameras'
+descriptors are then memory-mapped from there, not parsed into memory.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,10 +18,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.descriptors import DescriptorMethod, load_method
-from logloc.errors import KIND_CORRUPT, KIND_EMPTY, KIND_MISMATCH, LoglocError, MapError
+from logloc.errors import (
+    KIND_CORRUPT,
+    KIND_EMPTY,
+    KIND_MISMATCH,
+    DescriptorError,
+    LoglocError,
+    MapError,
+)
 from logloc.geometry import quat_to_matrix
 from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
+from logloc.mapdb.index import CameraIndex, MapIndex, map_index_meta, open_index
+from logloc.mapdb.validate import parse_record, read_map_meta, usable_images
 from logloc.refine.camera import CameraModel
 from logloc.refine.store import (
     LOCAL_FEATURES_LEAF,
@@ -81,6 +91,7 @@ class MapCamera:
     camera_info: CameraInfo | None = None  # as the map log's CameraInfo gave it
     local: LocalMap | None = None  # local features and 3-D points (None: retrieval-only)
     traversal: NDArray[np.int64] | None = None  # (N,) source-log index of each image; None: one
+    index: CameraIndex | None = None  # the stored search index (descriptors then memory-mapped from it)
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])
@@ -128,8 +139,21 @@ def _namespace_of(topic: str, leaf: str) -> str | None:
     return topic[: -len(suffix)] or "/"
 
 
-def load_map(path: str | Path) -> MapDB:
-    """Read a map log written by build_map.
+def open_stored_index(path: Path, meta_rec: dict[str, str]) -> MapIndex | None:
+    """The map's stored index, or None (none, or unusable: said, and the map loads without)."""
+    entry = map_index_meta(meta_rec)
+    if entry is None:
+        return None
+    try:
+        return open_index(path.parent / str(entry["file"]), str(entry.get("build_id", "")))
+    except MapError as err:
+        log.warning("%s: stored search index not used (%s); descriptors read from the map", path, err)
+        return None
+
+
+def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
+    """Read a map log written by build_map (``use_index``: memory-map the descriptors of the
+    cameras its stored index holds, instead of parsing them).
 
     Raises:
         MapError: the file is not a logloc map, or its channels disagree.
@@ -164,32 +188,37 @@ def load_map(path: str | Path) -> MapDB:
                 if ours:  # map channels without the map's records: a converted or rewritten map
                     raise MapError(f"{path}: has map channels but no '{MAP_METADATA}' metadata record; {_CONVERTED}", path=path)
                 raise MapError(f"{path}: not a logloc map (no '{MAP_METADATA}' metadata record)", path=path)
+            checked = read_map_meta(path, meta_rec)  # every key, before any is used
             for a in reader.iter_attachments():
                 if a.name == METHOD_ATTACHMENT:
                     state = bytes(a.data)
+            stored = open_stored_index(path, meta_rec) if use_index else None
+            indexed = set(stored.cameras) if stored is not None else set()
             desc: dict[str, dict[int, NDArray[np.float32]]] = {}
             poses: dict[str, dict[int, tuple[tuple[float, ...], tuple[float, ...], str]]] = {}
             local_by_ns: dict[str, dict[int, Any]] = {}
             points_by_ns: dict[str, NDArray[np.float32]] = {}
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 ns = _namespace_of(channel.topic, "descriptor")
+                if ns in indexed:
+                    continue
                 if ns is not None:
-                    rec = parse_global_descriptor(message.data)
+                    rec = parse_record(path, parse_global_descriptor, channel.topic, message)
                     desc.setdefault(ns, {})[rec.stamp_ns] = rec.vector
                     continue
                 ns = _namespace_of(channel.topic, "map_pose")
                 if ns is not None:
-                    p = parse_pose_stamped(message.data)
+                    p = parse_record(path, parse_pose_stamped, channel.topic, message)
                     poses.setdefault(ns, {})[p.stamp_ns] = (p.t_xyz, p.q_xyzw, p.frame_id)
                     continue
                 ns = _namespace_of(channel.topic, LOCAL_FEATURES_LEAF)
                 if ns is not None:
-                    feats = parse_local_features(message.data)
+                    feats = parse_record(path, parse_local_features, channel.topic, message)
                     local_by_ns.setdefault(ns, {})[feats.stamp_ns] = feats
                     continue
                 ns = _namespace_of(channel.topic, MAP_POINTS_LEAF)
                 if ns is not None:
-                    points_by_ns[ns] = parse_point_cloud_xyz(message.data)
+                    points_by_ns[ns] = parse_record(path, parse_point_cloud_xyz, channel.topic, message)
     except LoglocError:
         raise
     except (McapError, ValueError, OSError, EOFError) as err:
@@ -200,41 +229,66 @@ def load_map(path: str | Path) -> MapDB:
         raise MapError(f"{path}: cannot read map: {why}", path=path, kind=KIND_CORRUPT) from err
     if state is None:
         raise MapError(f"{path}: map has no '{METHOD_ATTACHMENT}' attachment (descriptor method state)", path=path)
-    method = load_method(state)
-    cam_meta = {c["namespace"]: c for c in json.loads(meta_rec.get("cameras", "[]"))}
-    runs = json.loads(meta_rec.get("traversals", "{}"))
+    try:
+        method = load_method(state)
+    except DescriptorError as err:
+        raise MapError(f"{path}: attachment '{METHOD_ATTACHMENT}': {err}", path=path, kind=KIND_CORRUPT) from err
+    cam_meta, runs = checked.cameras, checked.traversals
+    skipped: dict[str, int] = {}
     cameras: dict[str, MapCamera] = {}
-    for ns, by_stamp in sorted(desc.items()):
+    for ns in indexed:
+        cam_index = stored.cameras[ns] if stored is not None else None
+        if cam_index is None or not all(int(s) in poses.get(ns, {}) for s in cam_index.stamps_ns):
+            log.warning("%s: %s: stored index does not match the map's poses; reading the map without it", path, ns)
+            return load_map(path, use_index=False)
+    for ns in sorted(set(desc) | indexed):
         pose_by_stamp = poses.get(ns, {})
-        stamps = sorted(s for s in by_stamp if s in pose_by_stamp)
-        if len(stamps) != len(by_stamp):
+        cam_index = stored.cameras[ns] if stored is not None and ns in indexed else None
+        by_stamp = desc.get(ns, {})
+        stamps = ([int(s) for s in cam_index.stamps_ns] if cam_index is not None else
+                  sorted(s for s in by_stamp if s in pose_by_stamp))
+        if cam_index is None and len(stamps) != len(by_stamp):
             log.warning("%s: %s: %d descriptors without a map pose ignored", path, ns, len(by_stamp) - len(stamps))
         if not stamps:
             continue
         name = cam_meta.get(ns, {}).get("name") or ns.strip("/").split("/")[-1]
         t = np.array([pose_by_stamp[s][0] for s in stamps], dtype=np.float64)
-        q_xyzw = np.array([pose_by_stamp[s][1] for s in stamps], dtype=np.float64)
+        q_xyzw = np.array([pose_by_stamp[s][1] for s in stamps], dtype=np.float64).reshape(-1, 4)
+        usable = usable_images(path, ns, t.reshape(-1, 3), q_xyzw, None if cam_index is not None else
+                               np.stack([by_stamp[s] for s in stamps]))
+        if not usable.all():  # a NaN pose, a zero quaternion: skip those images, count them
+            if cam_index is not None:  # the stored index's rows are every image: read without it
+                return load_map(path, use_index=False)
+            skipped[ns] = int((~usable).sum())
+            stamps = [s for s, ok in zip(stamps, usable, strict=True) if ok]
+            t, q_xyzw = t[usable], q_xyzw[usable]
+            if not stamps:
+                continue
         cameras[name] = MapCamera(
             name=name,
             namespace=ns,
             stamps_ns=np.array(stamps, dtype=np.int64),
             positions=t,
             quats_wxyz=q_xyzw[:, [3, 0, 1, 2]],
-            descriptors=np.stack([by_stamp[s] for s in stamps]).astype(np.float32, copy=False),
+            descriptors=(cam_index.descriptors if cam_index is not None else
+                         np.stack([by_stamp[s] for s in stamps]).astype(np.float32, copy=False)),
             world_frame=pose_by_stamp[stamps[0]][2] or "world",
             **_camera_intrinsics(path, cam_meta.get(ns, {})),
             local=_local_map(path, ns, stamps, local_by_ns.get(ns), points_by_ns.get(ns)),
             traversal=traversals_from_runs(runs.get(ns), np.array(stamps, dtype=np.int64)),
+            index=cam_index,
         )
     if not cameras:
-        raise MapError(f"{path}: map holds no posed images", path=path)
+        why = "; ".join(f"camera {ns}: all {n} map images have a pose or descriptor that is not finite"
+                        for ns, n in sorted(skipped.items()))
+        raise MapError(f"{path}: map holds no posed images{' (' + why + ')' if why else ''}", path=path,
+                       kind=KIND_CORRUPT if why else KIND_EMPTY)
+    for ns in sorted(set(skipped) - {c.namespace for c in cameras.values()}):
+        log.warning("%s: camera %s: all %d map images skipped (pose or descriptor not finite)", path, ns, skipped[ns])
     dims = {c.descriptors.shape[1] for c in cameras.values()}
     if dims != {method.dim}:
         raise MapError(f"{path}: descriptor dimension {sorted(dims)} does not match method {method.method_id} ({method.dim})", path=path)
-    meta: dict[str, Any] = dict(meta_rec)
-    for key in ("cameras", "sources", "traversals"):
-        if key in meta:
-            meta[key] = json.loads(meta[key])
+    meta: dict[str, Any] = dict(checked.record)  # JSON keys parsed
     return MapDB(
         path=path,
         method=method,
@@ -256,7 +310,8 @@ def _camera_intrinsics(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
             out["camera_info"] = CameraInfo(int(ci["width"]), int(ci["height"]), tuple(map(float, ci["k"])),
                                             tuple(map(float, ci["d"])), str(ci.get("distortion_model", "")))
     except (KeyError, TypeError, ValueError, AssertionError) as err:
-        raise MapError(f"{path}: camera '{meta.get('name', '?')}' has unreadable intrinsics: {err}") from err
+        raise MapError(f"{path}: camera '{meta.get('name', '?')}' has unreadable intrinsics: {err}", path=path,
+                       kind=KIND_CORRUPT) from err
     return out
 
 

@@ -1,15 +1,19 @@
 """The build-map stage: a map log from logs whose images have poses (several logs = several
 traversals). A run writes each image's descriptor, map pose and raw local features; the
-merge gives the whole map its 3-D structure (triangulation needs every map image) and its
-``logloc.map`` metadata record (logloc.mapdb reads both)."""
+merge gives the whole map its 3-D structure (triangulation needs every map image), its
+``logloc.map`` metadata record (logloc.mapdb reads both) and, for a big map, its stored search
+index (logloc.mapdb.index). With ``append_to`` the new traversals join an existing map: described
+with its method, triangulated among themselves, its messages and index codes kept."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import heapq
 import json
 import logging
 from collections import defaultdict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,10 +25,21 @@ from logloc.cameramap import check_sources as check_camera_map_sources
 from logloc.cameramap import merged_camera
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod
 from logloc.errors import KIND_EMPTY, MapError, UsageError
+from logloc.io.atomic import is_stream
 from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.topics import logloc_topic
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT
+from logloc.mapdb.append import BaseMap, StructureAppender
+from logloc.mapdb.index import (
+    INDEX_AUTO,
+    INDEX_KINDS,
+    INDEX_MIN_ROWS,
+    INDEX_NONE,
+    new_build_id,
+    stale_index_files,
+)
+from logloc.mapdb.index_build import IndexBuilder
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION, traversal_runs, traversals_from_runs
 from logloc.refine.camera import CameraModel
 from logloc.refine.mapping import (
@@ -36,6 +51,7 @@ from logloc.refine.mapping import (
 from logloc.refine.store import (
     LOCAL_FEATURES,
     LOCAL_FEATURES_LEAF,
+    POINT_CLOUD2,
     StructureBuilder,
     encode_local_features,
 )
@@ -50,7 +66,7 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import MethodPayload, hash_json, prepare_method
-from logloc.stages.parts import merged_messages, part_messages, part_metadata, write_raw
+from logloc.stages.parts import Msg, merged_messages, part_messages, part_metadata, write_raw
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +84,10 @@ class BuildMapConfig:
     else triangulated from the map's poses), ``none`` a retrieval-only map. ``camera_map``
     writes a log camera's images into a map camera of another name (``{"front": "cam0"}``).
     Damaged images are skipped and counted; ``strict`` fails on the first instead.
+    ``index_kind`` ``auto`` stores a search index for cameras of at least
+    logloc.mapdb.index.INDEX_MIN_ROWS images (``ivfpq``: always, ``none``: never).
+    ``append_to`` names a map the logs are added to (its method and fitted state are kept;
+    the output may be that map itself, replaced atomically).
     """
 
     method: str | DescriptorMethod = DEFAULT_METHOD
@@ -82,6 +102,8 @@ class BuildMapConfig:
     strict: bool = False
     local_features: str = LOCAL_FEATURES_SIFT
     camera_map: Mapping[str, str] = field(default_factory=dict)
+    index_kind: str = INDEX_AUTO
+    append_to: str | Path | None = None
 
     @property
     def poses(self) -> PoseSpec:
@@ -97,6 +119,8 @@ class BuildMapConfig:
             raise UsageError(f"--every-n must be >= 1, got {self.every_n}")
         if not (self.min_distance_m >= 0 and np.isfinite(self.min_distance_m)):
             raise UsageError(f"--min-distance must be a finite distance >= 0 (m), got {self.min_distance_m}")
+        if self.index_kind not in INDEX_KINDS:
+            raise UsageError(f"unknown --index-kind '{self.index_kind}'; choose one of: {', '.join(INDEX_KINDS)}")
 
 
 @dataclass
@@ -115,9 +139,15 @@ class BuildMapStage(Stage[BuildMapConfig]):
     def check(self, inputs: Sequence[Path], outputs: Files) -> None:
         self.config.validate()
         check_outputs(inputs, outputs.mcap)
+        c = self.config
+        if c.append_to is not None:
+            method = c.method.method_id if isinstance(c.method, DescriptorMethod) else None
+            BaseMap.open(c.append_to).check_new([Path(p) for p in inputs], file_sha256, method)
 
     def prepare(self, inputs: Sequence[Path], cache: Path | None = None, resume: bool = False) -> MethodPayload:
         c = self.config
+        if c.append_to is not None:  # the map's own fitted method: no refit on the new logs
+            return MethodPayload(BaseMap.open(c.append_to).state)
         return prepare_method(c.method, c.method_options, inputs, c.cameras, c.fit_images, c.poses, cache, resume)
 
     def for_workers(self) -> BuildMapStage:
@@ -129,7 +159,8 @@ class BuildMapStage(Stage[BuildMapConfig]):
         c = self.config
         return {"method_id": payload.get().method_id, "pose": [c.pose_topic, c.world_frame], "cameras": list(c.cameras) if c.cameras else None,
                 "every_n": c.every_n, "min_distance_m": c.min_distance_m, "strict": c.strict,
-                "local_features": c.local_features, "camera_map": hash_json(dict(c.camera_map))}
+                "local_features": c.local_features, "camera_map": hash_json(dict(c.camera_map)),
+                "index_kind": c.index_kind, "append_to": str(c.append_to) if c.append_to else None}
 
     def run(self, ctx: RunContext, inputs: Sequence[Path], window: Window, part: Files) -> dict[str, Any]:
         c = self.config
@@ -208,8 +239,11 @@ class BuildMapStage(Stage[BuildMapConfig]):
 
     def merge(self, payload: Any, parts: Sequence[tuple[Files, dict[str, Any]]], outputs: Files, *,
               scratch: Path, move: bool = False) -> BuildMapSummary:
+        base = BaseMap.open(self.config.append_to) if self.config.append_to is not None else None
         paths = [p.mcap for p, _ in parts]
         metas = [part_metadata(p, MAP_METADATA) for p in paths]
+        if base is not None:  # the grown map is read as the first part
+            paths, metas = [base.path, *paths], [base.meta, *metas]
         cameras: dict[str, dict[str, Any]] = {}
         sources: list[Any] = []
         without_pose = 0
@@ -238,7 +272,7 @@ class BuildMapStage(Stage[BuildMapConfig]):
             "sources": json.dumps(sources),
             # one part (a single-process run) keeps its own record: runs of tied stamps in
             # several traversals cannot be read back image by image
-            "traversals": metas[0].get("traversals", "{}") if len(parts) == 1 else
+            "traversals": metas[0].get("traversals", "{}") if len(paths) == 1 else
             json.dumps(_merged_traversals(paths, metas, sources)),
             "frames": str(sum(frames.values())),
             "without_pose": str(without_pose),
@@ -247,24 +281,82 @@ class BuildMapStage(Stage[BuildMapConfig]):
         # once, from every map image.
         models = {ns: CameraModel.from_dict(c["intrinsics"]) for ns, c in cameras.items() if c.get("intrinsics")}
         structure = StructureBuilder(models) if merged_meta.get("local_features", "none") != "none" else None
+        builder = self._index_builder(payload, cameras, base, outputs, scratch)
+        new_parts = paths[1:] if base is not None else paths
+        # (message, whether it is new): an appended-to map's own messages go through as they
+        # are (its local features have their 3-D structure already)
+        streams: Iterable[tuple[Msg, bool]] = ((m, True) for m in merged_messages(new_parts, scratch))
+        if base is not None:
+            streams = heapq.merge(((m, False) for m in base.messages()), streams, key=lambda m: m[0][0])
         with McapOut(outputs.mcap) as mo:
-            for msg in merged_messages(paths, scratch):
-                ns = _structure_namespace(msg[1]) if structure is not None else None
-                if structure is not None and ns is not None and msg[1].endswith(f"/{LOCAL_FEATURES_LEAF}"):
-                    structure.add_features_message(ns, msg[0], msg[3])
-                    continue
-                if structure is not None and ns is not None:
-                    structure.add_pose_message(ns, msg[3])
+            for msg, new in streams:
+                ns = _structure_namespace(msg[1])
+                if builder is not None and ns is not None:
+                    builder.add_message(ns, msg[1], msg[3])
+                if structure is not None and ns is not None and new:
+                    if msg[1].endswith(f"/{LOCAL_FEATURES_LEAF}"):
+                        structure.add_features_message(ns, msg[0], msg[3])
+                        continue
+                    if msg[1].endswith("/logloc/map_pose"):
+                        structure.add_pose_message(ns, msg[3])
                 write_raw(mo, msg)
             if structure is not None:
-                structure.write(mo.write_raw)
+                if base is not None:
+                    appender = StructureAppender(base, mo.write_raw)
+                    structure.write(appender)
+                    appender.finish(POINT_CLOUD2)
+                else:
+                    structure.write(mo.write_raw)
+            build_id = new_build_id()
+            index_meta = builder.finish(outputs.mcap, build_id) if builder is not None else None
+            if index_meta is not None:
+                merged_meta["index"] = json.dumps(index_meta)
+            else:
+                merged_meta.pop("index", None)
             mo.add_metadata(MAP_METADATA, merged_meta)
             mo.add_attachment(METHOD_ATTACHMENT, payload.state)
+        if not is_stream(outputs.mcap):
+            for stale in stale_index_files(outputs.mcap, index_meta["file"] if index_meta else None):
+                with contextlib.suppress(OSError):
+                    stale.unlink()
         damaged: dict[str, dict[str, int]] = {}
         for _, info in parts:
             add_damaged(damaged, info.get("damaged", {}))
         log.info("map %s: %s", outputs.mcap, ", ".join(f"{k}: {v} images" for k, v in sorted(frames.items())))
         return BuildMapSummary(outputs.mcap, merged_meta.get("method_id", ""), dict(frames), without_pose, damaged)
+
+
+    def _index_builder(self, payload: Any, cameras: Mapping[str, Mapping[str, Any]], base: BaseMap | None,
+                       outputs: Files, scratch: Path) -> _MapIndexFeed | None:
+        """The stored index's builder, where some camera will want one."""
+        kind = self.config.index_kind
+        if kind == INDEX_NONE or is_stream(outputs.mcap):
+            return None
+        biggest = max((int(c.get("frames", 0)) for c in cameras.values()), default=0)
+        if kind == INDEX_AUTO and biggest < INDEX_MIN_ROWS and (base is None or base.index is None):
+            return None
+        m: DescriptorMethod = payload.get()
+        return _MapIndexFeed(IndexBuilder(scratch / "index", m.metric, m.dim, kind,
+                                          base.index if base is not None else None))
+
+
+class _MapIndexFeed:
+    """Feeds the map's descriptor and pose messages, as the merge writes them, to the index."""
+
+    def __init__(self, builder: IndexBuilder) -> None:
+        self.builder = builder
+
+    def add_message(self, ns: str, topic: str, data: bytes) -> None:
+        from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
+
+        if topic.endswith("/logloc/descriptor"):
+            rec = parse_global_descriptor(data)
+            self.builder.add_descriptor(ns, rec.stamp_ns, rec.vector)
+        elif topic.endswith("/logloc/map_pose"):
+            self.builder.add_pose(ns, parse_pose_stamped(data).stamp_ns)
+
+    def finish(self, map_path: Path, build_id: str) -> dict[str, Any] | None:
+        return self.builder.finish(map_path, build_id)
 
 
 def _cameras_meta(cams: Sequence[Any], into: Mapping[str, str], map_ns: Mapping[str, str],
@@ -310,7 +402,7 @@ def _traversal_ids(paths: Sequence[Path]) -> Callable[[str], int]:
 
 def _structure_namespace(topic: str) -> str | None:
     """The camera namespace of a map part's local-feature or map-pose topic, else None."""
-    for leaf in (LOCAL_FEATURES_LEAF, "map_pose"):
+    for leaf in (LOCAL_FEATURES_LEAF, "map_pose", "descriptor"):
         suffix = f"/logloc/{leaf}"
         if topic.endswith(suffix):
             return topic[: -len(suffix)] or "/"

@@ -1,0 +1,313 @@
+"""A map's stored search index: per camera an IVF-PQ index (faiss) trained once at build time
+and the float32 descriptors it re-ranks from, in one sidecar file memory-mapped at load.
+
+The file lies beside the map as ``<map name>.<build id>.index`` and the map's ``logloc.map``
+metadata names it (``index``: file, build id, kind); a map without one (older maps, small
+maps) loads as before. Layout: an 8-byte magic, then per camera its stamps (int64, the map
+camera's row order: sorted stamps), its descriptors (float32, rows aligned with the stamps)
+and its serialized faiss index, each 64-byte aligned; a JSON footer with the offsets, its
+length (uint64) and the magic again. Only the faiss index (PQ codes: ``m`` bytes a row) is
+read into memory; a query reads its short list of descriptor rows from the map.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import struct
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc.errors import KIND_CORRUPT, KIND_UNSUPPORTED, MapError, UsageError
+from logloc.io.atomic import atomic_path
+
+log = logging.getLogger(__name__)
+
+INDEX_AUTO = "auto"  # a stored index for every camera of at least INDEX_MIN_ROWS images
+INDEX_NONE = "none"
+INDEX_IVFPQ = "ivfpq"  # faiss IndexIVFPQ (L2 coarse cells + product codes), exact re-rank
+INDEX_KINDS = (INDEX_AUTO, INDEX_NONE, INDEX_IVFPQ)
+# Below this many images a camera's in-memory search (quantized, exact) is as fast and exact:
+# no stored index. Above it the quantized backend's memory (5 bytes a dimension a row) grows.
+INDEX_MIN_ROWS = 50_000
+MAGIC = b"LOGLOCIX"
+FORMAT = 1
+_ALIGN = 64
+
+
+def faiss_or_none() -> Any:
+    try:
+        import faiss  # deferred on purpose: an optional dependency (the search extra)
+    except ImportError:
+        return None
+    return faiss
+
+
+@dataclass(frozen=True)
+class IndexParams:
+    """An IVF-PQ index's shape: ``nlist`` coarse cells, ``m`` product sub-quantizers of
+    ``nbits`` bits (``m`` bytes a row at 8 bits), ``nprobe`` cells probed per query and
+    ``shortlist`` candidates re-ranked exactly."""
+
+    nlist: int
+    m: int
+    nprobe: int
+    shortlist: int
+    nbits: int = 8
+
+    @staticmethod
+    def for_size(n: int, dim: int) -> IndexParams:
+        """Defaults by map size, tuned with scripts/bench_query.py (1M x 1024-D: 1024 cells,
+        64 bytes a row, 48 probes, 256 re-ranked)."""
+        nlist = int(min(1024, max(1, min(n // 39, round(math.sqrt(n))))))
+        m = max((d for d in range(1, min(dim, max(1, dim // 16)) + 1) if dim % d == 0), default=1)
+        nbits = int(max(1, min(8, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
+        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, 48), shortlist=256, nbits=nbits)
+
+
+def wants_index(kind: str, rows: int) -> bool:
+    if kind not in INDEX_KINDS:
+        raise UsageError(f"unknown --index-kind '{kind}'; choose one of: {', '.join(INDEX_KINDS)}")
+    return kind == INDEX_IVFPQ or (kind == INDEX_AUTO and rows >= INDEX_MIN_ROWS)
+
+
+def train_ivfpq(sample: NDArray[np.float32], params: IndexParams, seed: int = 0) -> Any:
+    """An empty IndexIVFPQ (L2) trained on ``sample`` rows."""
+    faiss = faiss_or_none()
+    if faiss is None:
+        raise UsageError("a stored search index needs faiss-cpu: pip install 'logloc[search]' (or --index-kind none)")
+    dim = sample.shape[1]
+    quantizer = faiss.IndexFlatL2(dim)
+    index = faiss.IndexIVFPQ(quantizer, dim, params.nlist, params.m, params.nbits)
+    index.cp.seed = seed
+    index.pq.cp.seed = seed
+    index.train(np.ascontiguousarray(sample, np.float32))
+    index.nprobe = params.nprobe
+    return index
+
+
+def training_sample(rows: NDArray[Any], params: IndexParams, seed: int = 0) -> NDArray[np.float32]:
+    """Rows to train on: up to 64 per cell (at least 40 x 256 for the product codes)."""
+    n = rows.shape[0]
+    want = min(n, max(64 * params.nlist, 40 * 256))
+    pick = np.sort(np.random.default_rng(seed).choice(n, want, replace=False))
+    return np.ascontiguousarray(rows[pick], np.float32)
+
+
+def add_rows(index: Any, rows: NDArray[Any], first_id: int, chunk: int = 65536) -> None:
+    """Add ``rows`` (memory map or array) to ``index`` with ids ``first_id, first_id + 1, ...``."""
+    for a in range(0, rows.shape[0], chunk):
+        blk = np.ascontiguousarray(rows[a : a + chunk], np.float32)
+        index.add_with_ids(blk, np.arange(first_id + a, first_id + a + blk.shape[0], dtype=np.int64))
+
+
+def renumber(index: Any, new_id_of: NDArray[np.int64]) -> None:
+    """Replace every stored id ``i`` by ``new_id_of[i]`` (rows re-sorted after an append)."""
+    faiss = faiss_or_none()
+    ivf = faiss.extract_index_ivf(index)
+    inv = ivf.invlists
+    for lst in range(ivf.nlist):
+        size = inv.list_size(lst)
+        if not size:
+            continue
+        ids = faiss.rev_swig_ptr(inv.get_ids(lst), size).copy()
+        codes = faiss.rev_swig_ptr(inv.get_codes(lst), size * inv.code_size).copy()
+        fresh = np.ascontiguousarray(new_id_of[ids], np.int64)
+        inv.update_entries(lst, 0, size, faiss.swig_ptr(fresh), faiss.swig_ptr(codes))
+
+
+class CameraIndex:
+    """One map camera's stored index: :meth:`candidates` from the PQ codes, ``descriptors`` a
+    read-only memory map of the float32 rows (the map camera's rows, sorted by stamp)."""
+
+    def __init__(self, namespace: str, kind: str, index: Any, stamps_ns: NDArray[np.int64],
+                 descriptors: NDArray[Any], params: IndexParams) -> None:
+        self.namespace = namespace
+        self.kind = kind
+        self.index = index
+        self.stamps_ns = stamps_ns
+        self._descriptors = descriptors
+        self.params = params
+        self.shortlist = params.shortlist
+        index.nprobe = params.nprobe
+
+    @property
+    def descriptors(self) -> NDArray[Any]:
+        return self._descriptors
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held in memory: codes and ids, coarse centroids, product codebooks."""
+        dim = self._descriptors.shape[1]
+        code = -(-self.params.m * self.params.nbits // 8)
+        return int(len(self) * (code + 8) + self.params.nlist * dim * 4 + (1 << self.params.nbits) * dim * 4)
+
+    def candidates(self, q: NDArray[np.float32], c: int) -> NDArray[np.int64]:
+        """(Q, c) map rows nearest in approximate L2, best first; -1 where a list ran short."""
+        _, ids = self.index.search(np.ascontiguousarray(q, np.float32), c)
+        return np.asarray(ids, np.int64)
+
+
+@dataclass
+class MapIndex:
+    """A loaded index file: its build id and its cameras by namespace."""
+
+    path: Path
+    build_id: str
+    metric: str
+    cameras: dict[str, CameraIndex]
+
+    @property
+    def size_bytes(self) -> int:
+        return self.path.stat().st_size
+
+
+def index_file_name(map_name: str, build_id: str) -> str:
+    return f"{map_name}.{build_id}.index"
+
+
+def new_build_id() -> str:
+    return uuid.uuid4().hex[:16]
+
+
+def _pad(f: Any) -> int:
+    pos = f.tell()
+    extra = (-pos) % _ALIGN
+    if extra:
+        f.write(b"\0" * extra)
+    return int(pos + extra)
+
+
+def _write_rows(f: Any, rows: Iterator[NDArray[Any]]) -> tuple[int, int]:
+    off = _pad(f)
+    n = 0
+    for blk in rows:
+        f.write(np.ascontiguousarray(blk, np.float32).tobytes())
+        n += blk.shape[0]
+    return off, n
+
+
+@dataclass
+class CameraRows:
+    """What one camera's index file section is written from: the stamps (row order), the
+    rows as blocks (so a 4 GB camera is never in memory at once) and the filled index."""
+
+    namespace: str
+    stamps_ns: NDArray[np.int64]
+    blocks: Iterator[NDArray[Any]]
+    index: Any
+    params: IndexParams
+    dim: int
+
+
+def write_index_file(target: Path, build_id: str, metric: str, cameras: list[CameraRows]) -> None:
+    """Write the index file atomically (temporary name, renamed when complete)."""
+    faiss = faiss_or_none()
+    footer: dict[str, Any] = {"format": FORMAT, "build_id": build_id, "metric": metric, "cameras": {}}
+    with atomic_path(target) as tmp, tmp.open("wb") as f:
+        f.write(MAGIC)
+        for cam in cameras:
+            st_off = _pad(f)
+            f.write(np.ascontiguousarray(cam.stamps_ns, np.int64).tobytes())
+            d_off, n = _write_rows(f, cam.blocks)
+            if n != cam.stamps_ns.shape[0] or cam.index.ntotal != n:
+                raise MapError(f"{target}: index of {cam.namespace} has {cam.index.ntotal} codes and {n} rows "
+                               f"for {cam.stamps_ns.shape[0]} images", path=target, kind=KIND_CORRUPT)
+            blob = faiss.serialize_index(cam.index)
+            f_off = _pad(f)
+            f.write(blob.tobytes())
+            footer["cameras"][cam.namespace] = {
+                "kind": INDEX_IVFPQ, "rows": n, "dim": cam.dim, "stamps": st_off, "descriptors": d_off,
+                "faiss": [f_off, int(blob.size)], "nlist": cam.params.nlist, "m": cam.params.m,
+                "nprobe": cam.params.nprobe, "shortlist": cam.params.shortlist, "nbits": cam.params.nbits}
+        raw = json.dumps(footer, sort_keys=True).encode()
+        f.write(raw)
+        f.write(struct.pack("<Q", len(raw)))
+        f.write(MAGIC)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_footer(path: Path) -> dict[str, Any]:
+    """The index file's footer (offsets, parameters).
+
+    Raises:
+        MapError: not an index file, or cut off."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(MAGIC))
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            if head != MAGIC or size < 2 * len(MAGIC) + 8:
+                raise MapError(f"{path}: not a logloc index file", path=path, kind=KIND_CORRUPT)
+            f.seek(size - len(MAGIC) - 8)
+            (length,) = struct.unpack("<Q", f.read(8))
+            if f.read(len(MAGIC)) != MAGIC or length > size:
+                raise MapError(f"{path}: index file is cut off (no footer)", path=path, kind=KIND_CORRUPT)
+            f.seek(size - len(MAGIC) - 8 - length)
+            footer: dict[str, Any] = json.loads(f.read(length))
+    except (OSError, ValueError) as err:
+        raise MapError(f"{path}: cannot read index file: {err}", path=path, kind=KIND_CORRUPT) from err
+    if footer.get("format") != FORMAT:
+        raise MapError(f"{path}: index format {footer.get('format')} (this logloc reads {FORMAT}): "
+                       "rebuild it with logloc map index", path=path, kind=KIND_UNSUPPORTED)
+    return footer
+
+
+def open_index(path: Path, build_id: str | None = None) -> MapIndex:
+    """Open an index file: faiss indexes in memory, stamps and descriptors memory-mapped.
+
+    Raises:
+        MapError: not an index file, damaged, of another build than ``build_id``, or faiss
+            missing."""
+    footer = read_footer(path)
+    if build_id is not None and footer.get("build_id") != build_id:
+        raise MapError(f"{path}: index of another build of the map ({footer.get('build_id')}, map says {build_id})",
+                       path=path, kind=KIND_CORRUPT)
+    faiss = faiss_or_none()
+    if faiss is None:
+        raise MapError(f"{path}: reading a stored index needs faiss-cpu: pip install 'logloc[search]'", path=path,
+                       kind=KIND_UNSUPPORTED)
+    cameras: dict[str, CameraIndex] = {}
+    try:
+        with path.open("rb") as f:
+            for ns, c in footer["cameras"].items():
+                n, dim = int(c["rows"]), int(c["dim"])
+                stamps = np.memmap(path, np.int64, "r", offset=int(c["stamps"]), shape=(n,))
+                desc = np.memmap(path, np.float32, "r", offset=int(c["descriptors"]), shape=(n, dim))
+                f.seek(int(c["faiss"][0]))
+                blob = np.frombuffer(f.read(int(c["faiss"][1])), np.uint8)
+                index = faiss.deserialize_index(blob)
+                del blob
+                params = IndexParams(int(c["nlist"]), int(c["m"]), int(c["nprobe"]), int(c["shortlist"]),
+                                     int(c.get("nbits", 8)))
+                cameras[ns] = CameraIndex(ns, str(c["kind"]), index, stamps, desc, params)
+    except (KeyError, TypeError, ValueError, RuntimeError, OSError) as err:
+        raise MapError(f"{path}: damaged index file: {err}", path=path, kind=KIND_CORRUPT) from err
+    return MapIndex(path, str(footer["build_id"]), str(footer.get("metric", "")), cameras)
+
+
+def map_index_meta(meta: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The ``index`` entry of a map's metadata (None: the map has no stored index)."""
+    raw = meta.get("index")
+    if not raw:
+        return None
+    out = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    return out if out.get("file") else None
+
+
+def stale_index_files(map_path: Path, keep: str | None) -> list[Path]:
+    """Index files beside ``map_path`` of builds other than ``keep`` (left by an earlier build
+    or an interrupted append)."""
+    return [p for p in map_path.parent.glob(f"{map_path.name}.*.index") if p.name != keep]
