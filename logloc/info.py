@@ -6,6 +6,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from logloc.errors import KIND_NOT_A_LOG, LogReadError
+from logloc.io.kinds import log_format, logs_in
 from logloc.io.log import NO_POSES, open_log
 
 
@@ -119,3 +121,48 @@ def format_info(info: dict[str, Any]) -> str:
 def _table(rows: Sequence[Sequence[str]]) -> list[str]:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+
+
+def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
+    """Each log the paths name: a file or a rosbag2 folder is one log; a plain folder gives
+    the logs it holds (logloc.io.kinds.logs_in), each on its own.
+
+    Raises:
+        LogReadError: a folder holds no log.
+    """
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir() and log_format(p) is None:
+            found = logs_in(p)
+            if not found:
+                raise LogReadError(f"{p}: folder holds no log files (.mcap, .bag, .db3, rosbag2 folders)",
+                                   path=p, kind=KIND_NOT_A_LOG)
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+def logs_info(paths: Sequence[str | Path], *, check: bool = False) -> dict[str, Any]:
+    """``{"logs": [log_info of each log], "total": {...}}`` for several logs (a folder of
+    bags): each described on its own, then their images per camera, messages and time span."""
+    logs = [log_info([p], check=check) for p in expand_logs(paths)]
+    cameras: dict[str, int] = {}
+    for info in logs:
+        for c in info["cameras"]:
+            cameras[c["name"]] = cameras.get(c["name"], 0) + int(c["count"])
+    starts = [t["start_ns"] for info in logs for t in info["topics"] if t["start_ns"] is not None]
+    ends = [t["end_ns"] for info in logs for t in info["topics"] if t["end_ns"] is not None]
+    total = {"logs": len(logs), "messages": sum(t["count"] for info in logs for t in info["topics"]),
+             "images": cameras, "start_ns": min(starts, default=None), "end_ns": max(ends, default=None)}
+    return {"logs": logs, "total": total}
+
+
+def format_logs_info(info: dict[str, Any]) -> str:
+    """Each log's tables under a line naming it, then one total line."""
+    parts = [f"== {', '.join(i['files'])}\n{format_info(i)}" for i in info["logs"]]
+    t = info["total"]
+    images = ", ".join(f"{k}: {v}" for k, v in sorted(t["images"].items())) or "none"
+    span = "" if t["start_ns"] is None else f", {_fmt_time(t['start_ns'])}..{_fmt_time(t['end_ns'])} s"
+    parts.append(f"total: {t['logs']} logs, {t['messages']} messages{span}; images {images}")
+    return "\n\n".join(parts)

@@ -67,6 +67,28 @@ def _stable_metadata(meta: dict[str, str]) -> dict[str, Any]:
     return out
 
 
+# evaluate --json keys added after the golden was recorded (issue 30: evo-style APE
+# statistics; tests/evaluation/test_ape.py checks them against evo)
+_ADDED_EVALUATE_KEYS = ("ape", "ape_per_log")
+
+
+def comparable_evaluation(out: dict[str, Any]) -> dict[str, Any]:
+    """An ``evaluate --json`` dict as the golden compares it: without the keys added since it
+    was recorded, floats to 12 significant digits (numpy's arccos differs in the last bit
+    between CPUs with and without AVX-512)."""
+
+    def norm(v: Any) -> Any:
+        if isinstance(v, float):
+            return float(f"{v:.12g}")
+        if isinstance(v, dict):
+            return {k: norm(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [norm(x) for x in v]
+        return v
+
+    return norm({k: v for k, v in out.items() if k not in _ADDED_EVALUATE_KEYS})
+
+
 def _cli(argv: list[str], root: Path) -> str:
     """Run the logloc command in this process; its stdout with ``root`` replaced by <tmp>."""
     from logloc.cli import main
@@ -120,7 +142,7 @@ def generate(root: Path) -> dict[str, Any]:
     return {
         "synth": SYNTH,
         "stdout": stdout,
-        "evaluate": {k: json.loads(v) for k, v in evaluations.items()},
+        "evaluate": {k: comparable_evaluation(json.loads(v)) for k, v in evaluations.items()},
         "files": files,
     }
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.golden_outputs import GOLDEN, generate
+from tests.golden_outputs import GOLDEN, comparable_evaluation, generate
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def test_output_file_matches_golden(outputs: dict, golden: dict, name: str) -> N
 
 
 def test_evaluate_and_summaries_match_golden(outputs: dict, golden: dict) -> None:
-    assert outputs["evaluate"] == golden["evaluate"]
+    assert outputs["evaluate"] == {k: comparable_evaluation(v) for k, v in golden["evaluate"].items()}
     assert outputs["stdout"] == golden["stdout"]
 
 

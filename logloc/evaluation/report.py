@@ -9,11 +9,11 @@ from typing import Any
 import polars as pl
 
 from logloc.errors import UsageError
-from logloc.evaluation.metrics import ALL, DEFAULT_RECALL_RADIUS_M, Thresholds
+from logloc.evaluation.metrics import DEFAULT_RECALL_RADIUS_M, Thresholds
+from logloc.evaluation.tables import DEFAULT_WIDTH, render
 
 _THRESHOLD_RE = re.compile(r"^(?P<m>[0-9.e+-]+)m_(?P<deg>[0-9.e+-]+)deg$")
 _RECALL_RE = re.compile(r"^recall@\d+$")
-_MEDIANS = {"median_pos_err_m": ("med m", 3), "median_rot_err_deg": ("med °", 2)}
 
 
 def _split_columns(df: pl.DataFrame) -> tuple[list[str], list[str], list[str]]:
@@ -41,53 +41,29 @@ def _pct(v: float | None) -> str:
     return "-" if v is None or math.isnan(v) else f"{100.0 * v:.1f}"
 
 
-def _num(v: float | None, digits: int) -> str:
-    return "-" if v is None or math.isnan(v) else f"{v:.{digits}f}"
+def format_table(df: pl.DataFrame, width: int = DEFAULT_WIDTH) -> str:
+    """A plain-text table of an ``evaluate`` result, shares in percent with one decimal,
+    that fits in ``width`` columns.
 
-
-def format_table(df: pl.DataFrame) -> str:
-    """A plain-text table of an ``evaluate`` result, shares in percent with one decimal.
-
-    The combined column reads like visuallocalization.net ("52.3 / 71.0 / 88.6" for the
-    thresholds in order); each threshold and recall@N also has its own column.
+    The thresholds' column reads like visuallocalization.net ("52.3 / 71.0 / 88.6" for the
+    thresholds in order), then one column per recall@N. Median errors are in the APE table
+    (logloc.evaluation.ape) and, with every share on its own, in ``to_json``.
     """
     groups, thr_cols, rec_cols = _split_columns(df)
     combined = " / ".join(f"({m:g}m,{d:g}°)" for m, d in thresholds_of(df))
     header = [*groups, "queries", "localized"]
     if thr_cols:
         header.append(combined)
-    header += [f"{m:g}m,{d:g}° %" for m, d in thresholds_of(df)]
     header += [c.replace("recall", "R") + " %" for c in rec_cols]
-    medians = [c for c in _MEDIANS if c in df.columns]
-    header += [_MEDIANS[c][0] for c in medians]
-
     body: list[list[str]] = []
     for row in df.iter_rows(named=True):
         cells = ["-" if row[g] is None else str(row[g]) for g in groups]
         cells += [str(row["queries"]), str(row.get("localized", "-"))]
         if thr_cols:
             cells.append(" / ".join(_pct(row[c]) for c in thr_cols))
-        cells += [_pct(row[c]) for c in thr_cols + rec_cols]
-        cells += [_num(row[c], _MEDIANS[c][1]) for c in medians]
+        cells += [_pct(row[c]) for c in rec_cols]
         body.append(cells)
-
-    widths = [max([len(h), *(len(r[i]) for r in body)]) for i, h in enumerate(header)]
-    n_groups = len(groups)
-
-    def line(cells: list[str]) -> str:
-        parts = [
-            c.ljust(w) if i < n_groups else c.rjust(w)
-            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
-        ]
-        return "  ".join(parts).rstrip()
-
-    rule = "  ".join("-" * w for w in widths)
-    lines = [line(header), rule]
-    for cells in body:
-        if n_groups and all(c == ALL for c in cells[:n_groups]) and len(lines) > 2:
-            lines.append(rule)
-        lines.append(line(cells))
-    return "\n".join(lines)
+    return render(header, body, len(groups), width=width)
 
 
 def _clean(v: Any) -> Any:

@@ -1,0 +1,91 @@
+"""The `logloc` subcommands that score pose files: evaluate and report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from logloc.errors import EXIT_OK
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from logloc.evaluation import format_table, to_json
+    from logloc.evaluation.ape import ape_json, format_ape_table
+    from logloc.evaluation.per_pose import write_errors
+    from logloc.stages.evaluate import score_poses
+
+    by = ("condition", "region") if args.by_region else ("condition",)
+    ev = score_poses(args.poses, args.gt, gt_topic=args.gt_topic, gt_world_frame=args.gt_world_frame,
+                     localized=args.localized or (), name_by=None if args.name_by == "auto" else args.name_by,
+                     regions=args.by_region)
+    ev.require_matches()
+    table, ape = ev.table(by), ev.ape(by)
+    # several query logs (robots): the same scores per log too
+    per_log = (ev.table(("log",)), ev.ape(("log",))) if len(set(args.gt)) > 1 else None
+    if args.errors:
+        write_errors(args.errors, ev.per_pose())
+    if args.json:
+        out = to_json(table)
+        if per_log is not None:
+            out["per_log"] = to_json(per_log[0])["groups"]
+        out["ape"] = ape_json(ape)
+        if per_log is not None:
+            out["ape_per_log"] = ape_json(per_log[1])
+        print(json.dumps(out, indent=2))
+        return EXIT_OK
+    print(format_table(table))
+    print("\nAPE of the localized queries (as evo_ape, no alignment):\n" + format_ape_table(ape))
+    if per_log is not None:
+        print("\nper query log:\n" + format_table(per_log[0]))
+        print("\nAPE per query log:\n" + format_ape_table(per_log[1]))
+    if args.errors:
+        print(f"\nper-pose errors in {args.errors}")
+    return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from logloc.report import write_report
+
+    summary = write_report(
+        args.poses, args.gt, args.map, args.output, localized=args.localized or (),
+        map_logs=args.map_log, labels=args.label, gt_topic=args.gt_topic,
+        gt_world_frame=args.gt_world_frame, worst=args.worst, title=args.title,
+        name_by=None if args.name_by == "auto" else args.name_by,
+    )
+    print(summary.path)
+    return EXIT_OK
+
+
+def add_commands(sub: Any) -> None:
+    """Add these subcommands to the `logloc` subparsers ``sub``."""
+    p = sub.add_parser("evaluate", help="score a pose file against ground-truth poses")
+    p.add_argument("poses")
+    p.add_argument("--gt", action="append", required=True, help="query log with ground-truth poses (repeatable)")
+    p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
+    p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
+    p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N)")
+    p.add_argument("--by-region", action="store_true", help="also group by region (synthetic logs)")
+    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
+                   help="how the pose file names images (localize --name-by); default: detected")
+    p.add_argument("--errors", default=None, metavar="FILE",
+                   help="write one CSV row per query: name, stamp_ns, condition, log, localized, "
+                        "trans_err_m, rot_err_deg, refined (needs --localized)")
+    p.add_argument("--json", action="store_true", help="print every table as JSON")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("report", help="HTML evaluation report with plots (one or several runs)")
+    p.add_argument("poses", nargs="+", help="pose file(s); several = runs shown side by side")
+    p.add_argument("--gt", action="append", required=True, help="query log with ground-truth poses (repeatable)")
+    p.add_argument("--map", required=True, help="the map the queries were localized against")
+    p.add_argument("-o", "--output", required=True, help="report folder (index.html + PNGs)")
+    p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N and the matched images); one per pose file")
+    p.add_argument("--map-log", action="append", help="map image logs (default: the map's recorded sources)")
+    p.add_argument("--label", action="append", help="run label, one per pose file (default: file stems)")
+    p.add_argument("--worst", type=int, default=6, help="failures shown per run (default 6)")
+    p.add_argument("--title", default=None, help="page title")
+    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
+                   help="how the pose files name images (localize --name-by); default: detected")
+    p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
+    p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
+    p.set_defaults(func=_cmd_report)

@@ -1,0 +1,252 @@
+"""The `logloc` subcommands that run a stage (describe, build-map, localize, segment) and train-seg."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from logloc.cli_common import (
+    add_camera_map,
+    add_fleet_options,
+    add_method_options,
+    add_strict,
+    camera_map,
+    cameras,
+    check_inputs,
+    damaged_note,
+    distance,
+    drive,
+    fleet_exit,
+    method_options,
+    methods_help,
+    positive_int,
+    progress_for,
+)
+from logloc.errors import EXIT_OK
+
+
+def _loading(logs: list[str], map_path: str | None = None) -> str:
+    """What the first progress line says is loading: 'loading map.mcap and 2 logs'."""
+    what = f"{len(logs)} logs" if len(logs) > 1 else str(logs[0]) if logs else "logs"
+    return f"loading {map_path} and {what}" if map_path else f"loading {what}"
+
+
+def _cmd_describe(args: argparse.Namespace) -> int:
+    with progress_for(args, "describe", loading=_loading(args.logs)) as progress:
+        check_inputs(args.logs, "a log")
+        from logloc.stages import DescribeConfig, DescribeStage, Files
+
+        config = DescribeConfig(method=args.method, method_options=method_options(args) or {}, map_path=args.map,
+                                cameras=cameras(args), every_n=args.every_n, strict=args.strict)
+        summary, fleet = drive(args, DescribeStage(config), args.logs, Files(Path(args.output)), progress)
+    print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id}){damaged_note(summary.damaged)}")
+    return fleet_exit(args, fleet)
+
+
+def _cmd_build_map(args: argparse.Namespace) -> int:
+    with progress_for(args, "build-map", loading=_loading(args.logs)) as progress:
+        check_inputs(args.logs, "a log")
+        from logloc.stages import BuildMapConfig, BuildMapStage, Files
+
+        config = BuildMapConfig(method=args.method, method_options=method_options(args) or {},
+                                pose_topic=args.pose_topic, world_frame=args.world_frame, cameras=cameras(args),
+                                every_n=args.every_n, min_distance_m=args.min_distance, strict=args.strict,
+                                local_features=args.local_features, camera_map=camera_map(args, args.logs))
+        summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(Path(args.output)), progress)
+    frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
+    extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
+    extra += damaged_note(summary.damaged)
+    print(f"{summary.path}: map of {frames} images ({summary.method_id}){extra}")
+    return fleet_exit(args, fleet)
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    with progress_for(args, "localize", loading=_loading(args.queries, args.map)) as progress:
+        check_inputs(args.queries, "a query log", query=True)
+        from logloc.io.posefile import log_ids
+        from logloc.stages import Files, LocalizeConfig, LocalizeStage
+
+        config = LocalizeConfig(
+            map_path=args.map, pose_format=args.pose_format, top_k=args.top_k, method=args.method,
+            cameras=cameras(args), sequence=args.sequence, two_sided=args.two_sided,
+            sequence_search=args.sequence_search,
+            odometry_topic=args.odometry_topic, pose_from=args.pose_from, pose_k=args.pose_k, index=args.index,
+            index_storage=args.index_storage, strict=args.strict, refine=args.refine,
+            camera_map=camera_map(args, args.queries), name_by=args.name_by,
+            # the ids of all query logs (a fleet job sees one)
+            log_names=log_ids(args.queries) if args.name_by == "log" else {},
+            retrieval_poses=args.retrieval_poses is not None,
+        )
+        outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
+        summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
+    counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
+    note = f" ({sum(summary.refined.values())} refined to 6-DoF)" if summary.refined else ""
+    print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"
+          f"{damaged_note(summary.damaged)}")
+    return fleet_exit(args, fleet)
+
+
+def _cmd_segment(args: argparse.Namespace) -> int:
+    with progress_for(args, "segment", loading=_loading(args.logs)) as progress:
+        check_inputs(args.logs, "a log")
+        from logloc.stages import Files, SegmentConfig, SegmentStage
+
+        config = SegmentConfig(checkpoint=args.checkpoint, cameras=cameras(args), every_n=args.every_n,
+                               colour=not args.no_colour, threads=args.threads, strict=args.strict)
+        summary, fleet = drive(args, SegmentStage(config), args.logs, Files(Path(args.output)), progress)
+    counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
+    print(f"{summary.path}: segmented {counts} ({summary.checkpoint_id}, {summary.images_per_s:.1f} images/s)"
+          f"{damaged_note(summary.damaged)}")
+    return fleet_exit(args, fleet)
+
+
+def _cmd_train_seg(args: argparse.Namespace) -> int:
+    from logloc.errors import UsageError
+    from logloc.training.segmentation import SegTrainConfig, train_seg
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must be WxH, e.g. 160x120, got {args.size!r}") from None
+    config = SegTrainConfig(
+        preset=args.preset, input_size=(w, h), steps=args.steps, batch_labeled=args.batch,
+        batch_pairs=args.pairs, lr=args.lr, omega=args.omega, corr_warmup=args.corr_warmup,
+        clusters=args.clusters,
+        seed=args.seed, threads=args.threads,
+    )
+    with progress_for(args, "train-seg", unit="steps", loading="") as progress:
+        summary = train_seg(
+            args.logs, args.output, config, reference=args.reference, label_logs=args.label_log,
+            every_n=args.every_n, correspondences=args.correspondences, camera=args.camera,
+            init=args.init, progress=progress,
+        )
+    print(f"{summary.path}: {summary.steps} steps on {summary.labeled_images} labelled images and "
+          f"{summary.pairs} pairs; L_ce {summary.loss_ce:.3f}, L_corr {summary.loss_corr:.3f} "
+          f"({summary.seconds:.0f} s, {summary.images_per_s:.1f} images/s)")
+    return EXIT_OK
+
+
+def add_commands(sub: Any) -> None:
+    """Add these subcommands to the `logloc` subparsers ``sub``."""
+    from logloc.descriptors import DEFAULT_METHOD, available_methods
+
+    methods = ", ".join(available_methods())
+    from logloc.localize.pose_from_neighbours import POSE_METHODS
+    from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES
+    from logloc.localize.sequence import SEARCH_FLEX, SEARCHES
+
+    p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
+    p.add_argument("logs", nargs="+")
+    p.add_argument("-o", "--output", required=True, help="output MCAP file")
+    p.add_argument("--method", default=None, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}, "
+                   "or the map's with --map (another one is refused)")
+    p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
+    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
+    add_method_options(p)
+    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
+    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
+    add_strict(p)
+    p.set_defaults(func=_cmd_describe)
+    add_fleet_options(p)
+
+    p = sub.add_parser("build-map", help="make a map from logs whose images have poses",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
+    p.add_argument("logs", nargs="+", help="one or several traversals")
+    p.add_argument("-o", "--output", required=True, help="map file (MCAP)")
+    p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--pose-topic", default=None, help="topic giving camera poses")
+    src.add_argument("--world-frame", default=None, help="chain /tf from this frame to each image frame")
+    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
+    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
+    p.add_argument("--min-distance", type=distance, default=0.0, help="skip frames closer than this (m)")
+    p.add_argument("--local-features", default="sift", choices=["sift", "none"],
+                   help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
+    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
+    add_method_options(p)
+    add_strict(p)
+    add_camera_map(p, "write this log camera's images into the map camera of another name, e.g. front=cam0")
+    p.set_defaults(func=_cmd_build_map)
+    add_fleet_options(p)
+
+    p = sub.add_parser("localize", help="localize query logs against a map")
+    p.add_argument("queries", nargs="+", help="query logs")
+    p.add_argument("--map", required=True)
+    p.add_argument("-o", "--output", required=True, help="output MCAP with pose and localization channels")
+    p.add_argument("--poses", required=True, help="pose file to write")
+    p.add_argument("--pose-format", default="vl", choices=["vl", "tum", "kapture"],
+                   help="vl (benchmark lines, default), tum (evo), kapture (--poses names a folder)")
+    p.add_argument("--top-k", type=int, default=DEFAULT_TOP_K,
+                   help=f"map matches kept per query (default {DEFAULT_TOP_K}, as in the Python API)")
+    p.add_argument("--method", default=None, help="check the map was built with this method")
+    p.add_argument("--camera", action="append", help="query camera (repeatable)")
+    p.add_argument("--sequence", type=int, default=1, metavar="N",
+                   help="match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)")
+    p.add_argument("--two-sided", action="store_true",
+                   help="offline: centre the --sequence window on each frame instead of ending it there")
+    p.add_argument("--sequence-search", default=SEARCH_FLEX, choices=list(SEARCHES),
+                   help="--sequence paths: flex (default) may change speed, stop and restart at any "
+                        "frame; lines are SeqSLAM's straight paths")
+    p.add_argument("--odometry-topic", default=None, metavar="T",
+                   help="query pose topic of wheel/visual odometry: its travelled distance constrains "
+                        "--sequence paths (never guessed; drift of a few percent is tolerated)")
+    p.add_argument("--pose-from", default="top1", choices=list(POSE_METHODS),
+                   help="pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)")
+    p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
+    p.add_argument("--index", default="exact", choices=list(BACKENDS),
+                   help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
+    p.add_argument("--retrieval-poses", default=None, metavar="FILE",
+                   help="also write the retrieval-only poses (as --refine none) to FILE, e.g. for report")
+    p.add_argument("--refine", default="auto", choices=["auto", "pnp", "none"],
+                   help="6-DoF refinement by local features + PnP: auto (default) when the map has local "
+                        "features, pnp (say so when it has none), none: retrieval poses")
+    p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
+                   help="map descriptor storage of the exact backend")
+    add_strict(p)
+    add_camera_map(p, "match this query camera against the map camera of another name, e.g. front=cam0")
+    p.add_argument("--name-by", default="camera", choices=["camera", "log"],
+                   help="pose-file names <camera>/<stamp_us>.jpg (default; two logs giving one name is refused) "
+                        "or <log>/<camera>/<stamp_us>.jpg, which cannot collide")
+    p.set_defaults(func=_cmd_localize)
+    add_fleet_options(p)
+
+    p = sub.add_parser("segment", help="write semantic class-id and colour channels into a new MCAP")
+    p.add_argument("logs", nargs="+")
+    p.add_argument("-o", "--output", required=True, help="output MCAP file")
+    p.add_argument("--checkpoint", default=None,
+                   help="segmentation checkpoint, or a shipped one: camvid, synth (default: camvid; synth "
+                        "when every log is synthetic)")
+    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
+    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
+    p.add_argument("--no-colour", action="store_true", help="write only the class-id channel")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: torch's choice)")
+    add_strict(p)
+    p.set_defaults(func=_cmd_segment)
+    add_fleet_options(p)
+
+    p = sub.add_parser("train-seg", help="train the PSPNet segmenter (cross-entropy + correspondence loss)")
+    p.add_argument("logs", nargs="+", help="traversals: labels where a log has them, pairs between them")
+    p.add_argument("-o", "--output", required=True, help="checkpoint to write (.pt)")
+    p.add_argument("--reference", action="append", help="traversal correspondences point into (repeatable; "
+                   "default: the synthetic reference traversal, else the first log)")
+    p.add_argument("--label-log", action="append", help="use labels only from these logs (repeatable; default: all)")
+    p.add_argument("--correspondences", default="auto", choices=["auto", "depth", "sift"],
+                   help="exact from depth, SIFT matching, or depth where present (default)")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--size", default="160x120", help="model input WxH (default 160x120)")
+    p.add_argument("--steps", type=int, default=400)
+    p.add_argument("--batch", type=int, default=6, help="labelled images per step")
+    p.add_argument("--pairs", type=int, default=3, help="correspondence pairs per step")
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--omega", type=float, default=1.0, help="weight of the correspondence loss (0: off)")
+    p.add_argument("--corr-warmup", type=float, default=0.3,
+                   help="share of the steps over which that weight ramps up from 0 (default 0.3)")
+    p.add_argument("--clusters", type=int, default=0, help="k-means classes instead of labels (FGSN)")
+    p.add_argument("--init", default=None, help="start from this checkpoint")
+    p.add_argument("--camera", default=None, help="camera name, namespace or topic")
+    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.set_defaults(func=_cmd_train_seg)
