@@ -25,15 +25,26 @@ class BagLog:
         # rosbag2 recordings made before Iron carry no message definitions: fall back to
         # the standard ROS 2 types so sensor_msgs & co still decode.
         store = Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE
+        self.truncated = False
+        self._recovery: Any = None
         try:
             self._reader: Any = AnyReader([path], default_typestore=get_typestore(store))
             self._reader.open()
         except Exception as err:  # rosbags raises several unrelated types for bad files
-            raise LogReadError(f"{path}: not a readable rosbag: {_describe(err)}") from err
-        self.truncated = False
-        self._recovery: Any = None
+            failure = LogReadError(f"{path}: not a readable rosbag: {_describe(err)}")
+            if path.suffix == ".bag" or not _sqlite_damage(err):
+                raise failure from err
+            self._reader = None
+            self._recovered(failure)  # a damaged database: its rows one by one
+
+    @property
+    def damaged_chunks(self) -> dict[int, tuple[int | None, int | None, int | None, str]]:
+        """What the record-by-record or row-by-row read lost (empty while rosbags reads it)."""
+        return dict(getattr(self._recovery, "damaged_chunks", {}))
 
     def topics(self) -> list[TopicInfo]:
+        if self._reader is None:
+            return list(self._recovery.topics())
         out: dict[str, TopicInfo] = {}
         for conn in self._reader.connections:
             prev = out.get(conn.topic)
@@ -61,7 +72,7 @@ class BagLog:
         except Exception as err:
             failure = LogReadError(f"{self.path}: corrupt data: {_describe(err)}", path=self.path,
                                    kind=KIND_CORRUPT)
-            if self.path.suffix != ".bag":
+            if self.path.suffix != ".bag" and not _sqlite_damage(err):
                 raise failure from err
             # Counts and ranges of what a record-by-record read gives (the messages too).
             return self._recovered(failure).topics()
@@ -80,6 +91,9 @@ class BagLog:
         start_ns: int | None = None,
         end_ns: int | None = None,
     ) -> Iterator[RawMessage]:
+        if self._reader is None:
+            yield from self._recovery.messages(topics, start_ns, end_ns)
+            return
         wanted = set(topics) if topics is not None else None
         conns = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
         if not conns:
@@ -97,7 +111,7 @@ class BagLog:
         except Exception as err:
             failure = LogReadError(f"{self.path}: corrupt data: {_describe(err)}", path=self.path,
                                    kind=KIND_CORRUPT)
-            if self.path.suffix != ".bag":
+            if self.path.suffix != ".bag" and not _sqlite_damage(err):
                 raise failure from err
             yield from self._recover_after(failure, last_t, topics, start_ns, end_ns)
 
@@ -105,25 +119,32 @@ class BagLog:
         self, failure: LogReadError, last_t: int | None, topics: Iterable[str] | None,
         start_ns: int | None, end_ns: int | None,
     ) -> Iterator[RawMessage]:
-        """The rest of a ROS 1 bag after damage rosbags stops at, read record by record: a
-        damaged chunk costs that chunk, not the log."""
+        """The rest of a bag after damage rosbags stops at, read record by record (ROS 1) or
+        row by row (sqlite3): a damaged chunk or page costs what it holds, not the log."""
         rest = self._recovered(failure)
         for m in rest.messages(topics, start_ns, end_ns):
             if last_t is None or m.log_time_ns > last_t:
                 yield m
 
     def _recovered(self, failure: LogReadError) -> Any:
-        """This bag read record by record (logloc.io.bag1_recover), once; ``failure`` when
-        that finds nothing either."""
+        """This bag read record by record (ROS 1, logloc.io.bag1_recover) or row by row
+        (sqlite3, logloc.io.db3_recover), once; ``failure`` when that finds nothing either."""
         if self._recovery is None:
             from logloc.io.bag1_recover import RecoveredBag
+            from logloc.io.db3_recover import RecoveredDb3
 
             try:
-                self._recovery = RecoveredBag(self.path, quiet=True)
-            except LogReadError:
-                raise failure from None
-            log.warning("%s; reading the bag record by record instead (a damaged chunk costs that chunk)",
-                        failure)
+                if self.path.suffix == ".bag":
+                    self._recovery = RecoveredBag(self.path, quiet=True)
+                    log.warning("%s; reading the bag record by record instead (a damaged chunk costs that "
+                                "chunk)", failure)
+                else:
+                    self._recovery = RecoveredDb3(self.path)
+            except LogReadError as err:
+                if self.path.suffix == ".bag":
+                    raise failure from err
+                raise LogReadError(f"{failure.message}; reading it row by row: {err.message}",
+                                   path=failure.path or self.path, kind=KIND_CORRUPT) from err
         return self._recovery
 
     def _make_decode(self, conn: Any, raw: bytes) -> Any:
@@ -152,3 +173,17 @@ def _ros1_spelling(msgtype: str) -> str:
 
 def _describe(err: BaseException) -> str:
     return str(err) or type(err).__name__
+
+
+def _sqlite_damage(err: BaseException) -> bool:
+    """The error, or one it came from, is sqlite's (apsw's or sqlite3's) for a damaged database."""
+    seen: BaseException | None = err
+    for _ in range(8):
+        if seen is None:
+            return False
+        name = type(seen).__name__
+        text = str(seen).lower()
+        if name in ("CorruptError", "NotADBError", "DatabaseError") or "malformed" in text or "not a database" in text:
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
