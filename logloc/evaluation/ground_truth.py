@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from logloc.errors import KIND_EMPTY, LogReadError
 from logloc.io.log import FrameFilter, Log, PoseSpec, open_log
 from logloc.io.posefile import PoseFileEntry, log_ids
+from logloc.io.regions import region_at
 from logloc.types import Pose, QueryKey
 
 log = logging.getLogger(__name__)
@@ -60,8 +61,6 @@ def log_condition(lg: Log) -> str:
 def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], str | None]:
     if not meta:
         return lambda xyz: None
-    from logloc.synth import region_at
-
     return lambda xyz: region_at(meta, xyz)
 
 

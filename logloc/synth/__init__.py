@@ -18,7 +18,8 @@ from logloc.synth.generate import (
     render_traversal,
     traversals,
 )
-from logloc.synth.render import Scene, build_scene, camera_info, render_frame
+from logloc.synth.render import render_frame
+from logloc.synth.scene import Scene, build_scene, camera_info
 from logloc.synth.traversal import (
     BASE_FROM_CAMERA,
     FramePlan,

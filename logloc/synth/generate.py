@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from logloc.errors import UsageError
 from logloc.io.atomic import atomic_path, output_group
 from logloc.synth.conditions import REFERENCE_CONDITION, parse_condition
-from logloc.synth.render import CAMERA_FRAME, build_scene, camera_info, render_frame
+from logloc.synth.render import render_frame
+from logloc.synth.scene import CAMERA_FRAME, build_scene, camera_info
 from logloc.synth.traversal import (
     BASE_FRAME,
     MOTIONS,
