@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bz2
 import logging
+import os
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -113,6 +114,39 @@ def _past_bag_header(f: Any) -> None:
         pass
     log.debug("%s: damaged bag header record; reading on from byte %d", getattr(f, "name", "bag"), FIRST_RECORD_AT)
     f.seek(FIRST_RECORD_AT)
+
+
+OP_CHUNK_INFO = 0x06
+
+
+def unindexed_chunks(path: Path) -> int:
+    """Chunk records of a ROS 1 bag that its index does not list (a recorder that stopped
+    while re-indexing leaves chunks after the index). Reads only record headers, seeking over
+    the data; 0 where the file cannot be walked (damage is the other readers' business)."""
+    chunks: set[int] = set()
+    indexed: set[int] = set()
+    try:
+        with path.open("rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                return 0
+            size = os.fstat(f.fileno()).st_size
+            pos = len(MAGIC)
+            while pos + 8 <= size:
+                f.seek(pos)
+                (hlen,) = struct.unpack("<I", f.read(4))
+                if hlen > MAX_RECORD_BYTES or pos + 8 + hlen > size:
+                    break
+                header = _fields(f.read(hlen))
+                (dlen,) = struct.unpack("<I", f.read(4))
+                op = header.get("op", b"\x00")[:1]
+                if op == bytes([OP_CHUNK]):
+                    chunks.add(pos)
+                elif op == bytes([OP_CHUNK_INFO]) and len(header.get("chunk_pos", b"")) == 8:
+                    indexed.add(struct.unpack("<Q", header["chunk_pos"])[0])
+                pos += 8 + hlen + dlen
+    except (OSError, ValueError, struct.error):
+        return 0
+    return len(chunks - indexed) if indexed else 0
 
 
 @dataclass

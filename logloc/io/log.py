@@ -41,7 +41,14 @@ from logloc.io.frames import (
 )
 from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
-from logloc.io.topics import aux_role, camera_name, camera_namespace, registered_depth
+from logloc.io.topics import (
+    aux_role,
+    camera_name,
+    camera_namespace,
+    depth_owner,
+    info_namespace,
+    registered_depth,
+)
 from logloc.types import CameraInfo, ImageFrame
 
 log = logging.getLogger(__name__)
@@ -124,18 +131,25 @@ def _open_backends(path: Path) -> list[LogBackend]:
     if head.startswith(_BAG_MAGIC):
         if path.suffix != ".bag":
             raise LogReadError(f"{path}: a ROS 1 bag must have the .bag suffix to be read")
+        from logloc.io.bag1_recover import RecoveredBag, unindexed_chunks
+
         try:
-            return [BagLog(path)]
+            bag = BagLog(path)
         except LogReadError as err:
             # rosbags needs the index a bag gets when recording stops cleanly; a bag with
             # the right magic whose index cannot be read (cut off, damaged) is read record
             # by record instead. Only when that finds nothing is the bag unreadable.
-            from logloc.io.bag1_recover import RecoveredBag
-
             try:
                 return [RecoveredBag(path)]
             except LogReadError:
                 raise err from None
+        missed = unindexed_chunks(path)
+        if missed:  # chunks the index does not list (written after it): read them too
+            bag.close()
+            log.warning("%s: %d chunks are not in the bag's index (a recorder stopped while re-indexing?); "
+                        "reading the bag record by record to use them", path, missed)
+            return [RecoveredBag(path, quiet=True)]
+        return [bag]
     if head.startswith(_SQLITE_MAGIC):
         if path.suffix != ".db3":
             raise LogReadError(f"{path}: a rosbag2 sqlite3 file must have the .db3 suffix")
@@ -272,13 +286,13 @@ class Log:
                 # the depth sensor's own frame, and with several cameras it is no one's
                 if parent in primary or not registered_depth(topic):
                     continue
-                under = [ns for ns in primary if ns.startswith(parent.rstrip("/") + "/")]
-                if len(under) == 1:
-                    aux.setdefault((under[0], role_name), topic)
+                owner = depth_owner(parent, list(primary))
+                if owner is not None:
+                    aux.setdefault((owner, role_name), topic)
             info_by_ns: dict[str, str] = {}
             for t in topics:
                 if t.canonical_type in _msg.CAMERA_INFO_TYPES and t.count:
-                    info_by_ns.setdefault(camera_namespace(t.topic.rsplit("/", 1)[0] or "/"), t.topic)
+                    info_by_ns.setdefault(info_namespace(t.topic, list(primary)), t.topic)
             cams: list[CameraStream] = []
             names: dict[str, int] = defaultdict(int)
             for ns in primary:

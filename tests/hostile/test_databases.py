@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
+import struct
 from pathlib import Path
 
 import pytest
@@ -103,3 +104,66 @@ def test_damage_that_leaves_nothing_is_one_line(tmp_path: Path, bag: Path, capfd
     r = run_cli(capfd, "build-map", bad, "-o", tmp_path / "map.mcap", "--method", "thumbnail")
     assert_bad_input(r, str(bad), needle)
     assert not (tmp_path / "map.mcap").exists()
+
+
+def _chunks_after_index(tmp_path: Path, n_indexed: int, n: int = N) -> Path:
+    """A ROS 1 bag of ``n`` frames whose index lists the chunks of the first ``n_indexed``: the
+    bag rosbags' writer makes of those, then the raw chunk and index-data records of the rest
+    (from the bag of all frames, one message a chunk), appended after its index."""
+    from logloc.io.bag1_recover import MAGIC, OP_CHUNK, _file_records, _records
+    from tests.logfactory import LogSpec, _write_rosbags
+
+    spec = simple_spec(n)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    full = _write_rosbags(tmp_path / "full.bag", spec, "ros1-bag", bag_chunk_bytes=1)
+    first = _write_rosbags(tmp_path / "first.bag", LogSpec(frames=spec.frames[:n_indexed]), "ros1-bag",
+                           bag_chunk_bytes=1)
+    cut = spec.frames[n_indexed].stamp_ns
+    data = full.read_bytes()
+    tail = bytearray()
+    with full.open("rb") as f:
+        f.seek(len(MAGIC))
+        recs = list(_file_records(f))
+    ends = [at for at, _, _ in recs[1:]] + [len(data)]
+    keep = False
+    for (at, header, payload), end in zip(recs, ends, strict=True):
+        op = header.get("op", b"")[:1]
+        if op == bytes([OP_CHUNK]):
+            h = next(h for h, _ in _records(payload) if h.get("op", b"")[:1] == b"\x02")
+            sec, nsec = struct.unpack("<II", h["time"])
+            keep = sec * 1_000_000_000 + nsec >= cut
+        elif op != b"\x04":
+            keep = False
+        if keep:
+            tail += data[at:end]
+    out = tmp_path / "reindexing.bag"
+    out.write_bytes(first.read_bytes() + bytes(tail))
+    full.unlink()
+    first.unlink()
+    return out
+
+
+@pytest.mark.parametrize("n_indexed", [14, 1, N - 1])
+def test_ros1_chunks_after_the_index_are_used(tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                                              n_indexed: int) -> None:
+    bag = _chunks_after_index(tmp_path / "in", n_indexed)
+    before = digest([bag])
+    with open_log(bag) as lg:
+        frames = list(lg.frames())
+    assert [f.stamp_ns for f in frames] == [f.stamp_ns for f in simple_spec(N).frames]
+    assert all(f.world_from_camera is not None and f.camera_info is not None for f in frames)
+    out = tmp_path / "map.mcap"
+    r = run_cli(capfd, "build-map", bag, "-o", out, "--method", "thumbnail")
+    assert r.code == 0 and f"{N} images" in r.out, (r.out, r.err)
+    assert "not in the bag's index" in r.err
+    assert digest([bag]) == before
+
+
+def test_ros1_bag_with_a_whole_index_reads_through_rosbags(tmp_path: Path) -> None:
+    from logloc.io.bag1_recover import unindexed_chunks
+    from tests.logfactory import _write_rosbags
+
+    bag = _write_rosbags(tmp_path / "ok.bag", simple_spec(N), "ros1-bag", bag_chunk_bytes=1)
+    assert unindexed_chunks(bag) == 0
+    with open_log(bag) as lg:
+        assert len(list(lg.frames())) == N
