@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
 from logloc.io.posefile import read_poses
+from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
 from tests.hostile.helpers import assert_bad_input, digest, leftovers, run_cli
 from tests.logfactory import TS2, simple_spec, write_log
 
