@@ -29,7 +29,7 @@ import torch
 
 from logloc.localize.search import NNIndex, faiss_available
 from logloc.localize.sequence import SEARCH_FLEX, SEARCHES, SequenceConfig
-from logloc.localize.sequencer import CameraSequencer
+from logloc.localize.sequence.camera import CameraSequencer
 
 DIM = 1024
 PAPER_MS = {10_000: "31.42 (10,338 imgs)", 20_000: "52.17 (20,862 imgs)"}

@@ -43,7 +43,7 @@ import _nordland as N
 
 from logloc.descriptors import DEFAULT_METHOD, pairwise_distances
 from logloc.localize.sequence import CLOCK_FRAME, SEARCH_LINES, SequenceConfig, local_contrast
-from logloc.localize.sequencer import CameraSequencer
+from logloc.localize.sequence.camera import CameraSequencer
 from logloc.mapdb import load_map
 from logloc.pipeline import build_map
 

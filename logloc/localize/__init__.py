@@ -8,9 +8,9 @@ from logloc.localize.pose_from_neighbours import (
 from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES, NNIndex, faiss_available
 from logloc.localize.sequence import (
     MapRoute,
+    RouteSearch,
     SequenceConfig,
     SequenceMatch,
-    SequenceMatcher,
     match_sequences,
 )
 
@@ -21,9 +21,9 @@ __all__ = [
     "STORAGES",
     "MapRoute",
     "NNIndex",
+    "RouteSearch",
     "SequenceConfig",
     "SequenceMatch",
-    "SequenceMatcher",
     "faiss_available",
     "match_sequences",
     "neighbour_weights",

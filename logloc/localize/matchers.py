@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.localize.search import NNIndex
-from logloc.localize.sequencer import CameraSequencer
+from logloc.localize.sequence.camera import CameraSequencer
 
 Token = TypeVar("Token")
 Stream = Hashable

@@ -38,7 +38,7 @@ from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, Sin
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
 from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
 from logloc.localize.sequence import SEARCH_FLEX, SequenceConfig
-from logloc.localize.sequencer import CameraSequencer
+from logloc.localize.sequence.camera import CameraSequencer
 from logloc.mapdb import MapDB, load_map
 from logloc.refine.localizer import (
     REFINE_AUTO,

@@ -12,8 +12,8 @@ from logloc.localize.sequence import (
     SEARCH_LINES,
     SEARCHES,
     MapRoute,
+    RouteSearch,
     SequenceConfig,
-    SequenceMatcher,
     local_contrast,
     match_sequences,
 )
@@ -152,7 +152,7 @@ def test_column_statistics_cover_travel_not_frames(by_distance: bool) -> None:
     rng = np.random.default_rng(0)
     kept = []
     for cells_per_frame in (1.0, 2.5):
-        m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=3, column_window=w,
+        m: RouteSearch[int] = RouteSearch(SequenceConfig(length=3, column_window=w,
                                                                  column_by_distance=by_distance), route)
         for k in range(600):
             m.push(k, rng.random(n).astype(np.float32), int(k * cells_per_frame * 1e9))
@@ -202,7 +202,7 @@ def test_sequences_never_cross_traversals(search: str) -> None:
 def test_two_sided_memory_is_the_window(search: str) -> None:
     n, length = 500, 9
     route = MapRoute.by_index(n)
-    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(search=search, length=length, two_sided=True), route)
+    m: RouteSearch[int] = RouteSearch(SequenceConfig(search=search, length=length, two_sided=True), route)
     rng = np.random.default_rng(0)
     out = []
     for t in range(300):
@@ -234,7 +234,7 @@ def test_velocity_steps_are_at_most_a_cell_at_the_window_end() -> None:
     a denser set of speeds: between two searched paths, the far end is at most one cell off."""
     n = 400
     route = MapRoute.from_poses(np.c_[np.arange(n, dtype=float), np.zeros((n, 2))], np.arange(n) * 100_000_000)
-    m = SequenceMatcher(SequenceConfig(length=10), route)
+    m = RouteSearch(SequenceConfig(length=10), route)
     base = m._velocities_for(9.0)  # 10 frames at the map's rate: 0.9 s, 9 cells
     assert base is m._velocities  # the configured 0.5..2.0 in 0.1 steps already suffice
     dense = m._velocities_for(22.5)  # 10 frames at 4 Hz: 2.25 s, 22.5 cells
@@ -262,7 +262,7 @@ def test_variable_speed_paths_follow_speed_changes_that_break_straight_ones() ->
 
 def test_flex_keeps_no_window_of_rows() -> None:
     n = 500
-    m: SequenceMatcher[int] = SequenceMatcher(SequenceConfig(length=9), MapRoute.by_index(n))
+    m: RouteSearch[int] = RouteSearch(SequenceConfig(length=9), MapRoute.by_index(n))
     rng = np.random.default_rng(0)
     for t in range(50):
         assert len(m.push(t, rng.random(n).astype(np.float32), t * 1_000_000_000)) == 1
@@ -271,7 +271,7 @@ def test_flex_keeps_no_window_of_rows() -> None:
 
 @pytest.mark.parametrize("forward", [True, False])
 def test_predecessors_min_against_brute_force(forward: bool) -> None:
-    from logloc.localize.sequence_flex import predecessors_min
+    from logloc.localize.sequence.flex import predecessors_min
 
     rng = np.random.default_rng(4)
     for _ in range(100):
@@ -289,7 +289,7 @@ def test_predecessors_min_against_brute_force(forward: bool) -> None:
 
 
 def test_flex_advance_bands() -> None:
-    from logloc.localize.sequence_flex import FlexPaths
+    from logloc.localize.sequence.flex import FlexPaths
 
     f = FlexPaths(np.ones(500, bool), length=10, velocities=(0.5, 2.0), penalty=0.6, reverse=True, max_jump=63)
     assert f._bands(1.0, False, None) == [(1, 1, 0.0), (0, 2, 0.6)]  # the map's rate: 1 cell free
@@ -318,7 +318,7 @@ def test_query_faster_than_the_map(search: str) -> None:
 
 
 def test_a_held_frame_is_a_stop_and_a_step_is_not() -> None:
-    from logloc.localize.sequencer import CameraSequencer
+    from logloc.localize.sequence.camera import CameraSequencer
 
     n, dim = 200, 16
     walk = np.cumsum(np.random.default_rng(0).normal(size=(n, dim)), axis=0).astype(np.float32)

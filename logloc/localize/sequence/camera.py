@@ -1,4 +1,4 @@
-"""One query camera's sequence matching as ``localize`` runs it (logloc.localize.sequence).
+"""One query camera's sequence matching as ``localize`` runs it (over a RouteSearch).
 
 Fed each frame's descriptor and distance row, a :class:`CameraSequencer` detects stops,
 keeps the query's odometry distance and returns results with exact distances.
@@ -12,7 +12,8 @@ from typing import Generic
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.localize.sequence import MapRoute, SequenceConfig, SequenceMatch, SequenceMatcher, Token
+from logloc.localize.sequence.config import MapRoute, SequenceConfig, SequenceMatch, Token
+from logloc.localize.sequence.search import RouteSearch
 
 
 @dataclass
@@ -44,7 +45,7 @@ class CameraSequencer(Generic[Token]):
         self.descriptors = descriptors
         step = _median_step_distance(descriptors, metric, traversal, stamps_ns)
         self.route = MapRoute.from_poses(positions, stamps_ns, traversal, step_distance=step)
-        self.matcher: SequenceMatcher[tuple[Token, NDArray[np.float32]]] = SequenceMatcher(config, self.route)
+        self.matcher: RouteSearch[tuple[Token, NDArray[np.float32]]] = RouteSearch(config, self.route)
         self._prev: NDArray[np.float32] | None = None
         self._odo_pos: NDArray[np.float64] | None = None
         self._odo_m = 0.0

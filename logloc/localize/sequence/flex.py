@@ -1,4 +1,4 @@
-"""Variable-speed sequence search: paths that may change speed, stop and restart at any frame.
+"""The "flex" sequence search: paths that may change speed, stop and restart at any frame.
 
 A Viterbi search over the map's cells with forgetting (in the manner of Hansen & Browning's
 HMM sequence matching, with SeqSLAM's normalised distances as the emission costs). For each
