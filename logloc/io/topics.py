@@ -18,7 +18,16 @@ AUX_ROLES: dict[str, str] = {
     "segmentation": "labels",
     "depth": "depth",
     "depth_registered": "depth",
+    "confidence": "confidence",  # ZED's confidence map beside its depth
+    "confidence_map": "confidence",
+    "disparity": "disparity",
 }
+# Driver segments below a depth stream's own (OpenNI's hw/sw registration, ZED's
+# 'depth/depth_registered'): the stream is the depth of the camera above them.
+_DEPTH_SUBSTREAMS = ("hw_registered", "sw_registered", "depth_registered")
+# With several colour cameras under an RGB-D device, its registered depth belongs to the one
+# the driver registers it to, named so (ZED: rgb = the left camera).
+_REGISTERED_TO = ("rgb", "color", "colour", "left")
 LOGLOC_SEGMENT = "logloc"
 _REGISTERED_DEPTH_PREFIXES = ("aligned_depth_to_", "depth_to_")
 
@@ -50,6 +59,9 @@ def aux_role(topic: str) -> tuple[str, str] | None:
         idx = parts.index(LOGLOC_SEGMENT)
         return "logloc", "/" + "/".join(parts[:idx])
     ns_parts = [p for p in camera_namespace(topic).split("/") if p]
+    # '/camera/depth_registered/hw_registered/image_rect_raw', '/zed/zed_node/depth/depth_registered'
+    while len(ns_parts) >= 3 and ns_parts[-1] in _DEPTH_SUBSTREAMS and ns_parts[-2] in ("depth", "depth_registered"):
+        ns_parts = ns_parts[:-1]
     if len(ns_parts) >= 2 and ns_parts[-1] in AUX_ROLES:
         return AUX_ROLES[ns_parts[-1]], "/" + "/".join(ns_parts[:-1])
     # Depth registered to a sibling colour camera, as RGB-D drivers name it:
@@ -66,8 +78,30 @@ def aux_role(topic: str) -> tuple[str, str] | None:
 def registered_depth(topic: str) -> bool:
     """Whether a depth topic says by its name that it is registered to a colour camera."""
     ns_parts = [p for p in camera_namespace(topic).split("/") if p]
-    return bool(ns_parts) and (ns_parts[-1] == "depth_registered"
+    return bool(ns_parts) and (ns_parts[-1] in _DEPTH_SUBSTREAMS
                                or any(ns_parts[-1].startswith(p) for p in _REGISTERED_DEPTH_PREFIXES))
+
+
+def depth_owner(parent: str, cameras: list[str]) -> str | None:
+    """The camera namespace (of ``cameras``) that a registered depth stream of an RGB-D
+    device ``parent`` belongs to: the only camera under it, else the one the drivers register
+    depth to ('rgb', 'color', 'left'); None when that is not clear."""
+    under = [ns for ns in cameras if ns.startswith(parent.rstrip("/") + "/")]
+    if len(under) == 1:
+        return under[0]
+    for name in _REGISTERED_TO:
+        named = [ns for ns in under if ns.rstrip("/").rsplit("/", 1)[-1] == name]
+        if len(named) == 1:
+            return named[0]
+    return None
+
+
+def info_namespace(info_topic: str, cameras: list[str]) -> str:
+    """The camera namespace a CameraInfo topic belongs to: the folder it sits in when that is
+    a camera's ('/camera/rgb/camera_info' -> '/camera/rgb', as OpenNI and ZED publish it
+    beside '/camera/rgb/image_color'), else that folder read as an image topic's namespace."""
+    folder = info_topic.rsplit("/", 1)[0] or "/"
+    return folder if folder in cameras else camera_namespace(folder)
 
 
 def logloc_topic(namespace: str, leaf: str) -> str:

@@ -111,3 +111,38 @@ def match_mutual_ratio(
     else:
         ok = mutual
     return np.stack([rows[ok], nn12[ok]], axis=1).astype(np.intp)
+
+
+def match_batched(
+    q: NDArray[np.float32], r: NDArray[np.float32], offsets: NDArray[np.int64], ratio: float = DEFAULT_RATIO
+) -> list[NDArray[np.intp]]:
+    """``match_mutual_ratio`` of ``q`` against each of several images at once: ``r`` holds
+    their descriptors stacked, image j in rows ``offsets[j]:offsets[j + 1]``. One matrix
+    product for all of them (the cost of verifying many retrieved images); matches of image
+    j index its own rows."""
+    n_img = int(offsets.shape[0]) - 1
+    empty = np.zeros((0, 2), np.intp)
+    if q.shape[0] == 0 or r.shape[0] == 0:
+        return [empty] * n_img
+    sim = np.asarray(cv2.gemm(np.ascontiguousarray(q, np.float32), np.ascontiguousarray(r, np.float32), 1.0,
+                              None, 0.0, flags=cv2.GEMM_2_T))  # type: ignore[call-overload]
+    nn21 = np.argmax(sim, axis=0)  # columns are one image's rows: the mutual check stays per image
+    rows = np.arange(q.shape[0])
+    out: list[NDArray[np.intp]] = []
+    for j in range(n_img):
+        a, b = int(offsets[j]), int(offsets[j + 1])
+        if b <= a:
+            out.append(empty)
+            continue
+        s = sim[:, a:b]
+        nn12 = np.argmax(s, axis=1)
+        mutual = nn21[a + nn12] == rows
+        if b - a >= 2:
+            top2 = -np.partition(-s, 1, axis=1)[:, :2]
+            d1 = np.sqrt(np.maximum(2.0 - 2.0 * top2[:, 0], 0.0))
+            d2 = np.sqrt(np.maximum(2.0 - 2.0 * top2[:, 1], 0.0))
+            ok = mutual & (d1 < ratio * d2)
+        else:
+            ok = mutual
+        out.append(np.stack([rows[ok], nn12[ok]], axis=1).astype(np.intp))
+    return out

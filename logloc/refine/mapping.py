@@ -23,40 +23,63 @@ LOCAL_FEATURES_NONE = "none"
 LOCAL_FEATURES_SIFT = "sift"
 LOCAL_FEATURE_CHOICES = (LOCAL_FEATURES_SIFT, LOCAL_FEATURES_NONE)
 _DEPTH_WAIT_NS = 2_000_000_000  # how far a depth image may trail or lead its colour image
-_DEPTH_STAMP_TOL_NS = 5_000_000
+# RGB-D drivers stamp depth and colour separately: a Kinect-class camera's are up to ~16 ms
+# apart at 30 Hz, so a depth image pairs with the colour image nearest it within 20 ms.
+DEFAULT_DEPTH_TOLERANCE_NS = 20_000_000
 
 
 class _DepthStream:
     """Depth images of one camera read alongside its colour frames (both in log-time order),
-    keeping only the few within the pairing wait in memory."""
+    keeping only the few within the pairing wait in memory. Pairing is one to one: a depth
+    image pairs with at most one colour frame, the nearest by stamp within the tolerance;
+    the counts of paired and unpaired frames are kept."""
 
-    def __init__(self, messages: Iterator[Any]) -> None:
+    def __init__(self, messages: Iterator[Any], tolerance_ns: int = DEFAULT_DEPTH_TOLERANCE_NS) -> None:
         self._it = messages
+        self.tolerance_ns = int(tolerance_ns)
         self._buf: dict[int, tuple[int, Any]] = {}  # stamp -> (log time, raw message)
         self._last_log_ns = -(2**62)
         self._done = False
+        self.depth_seen = 0
+        self.paired = 0
+        self.colour_unpaired = 0
 
-    def at(self, stamp_ns: int, log_time_ns: int) -> tuple[NDArray[np.float32], str] | None:
-        """The depth image (metres) nearest the stamp within the tolerance and its frame_id."""
+    def _read_until(self, log_time_ns: int | None) -> None:
         from logloc.io import msg as _msg
-        from logloc.io.images import decode_depth
 
-        while not self._done and self._last_log_ns <= log_time_ns + _DEPTH_WAIT_NS:
+        while not self._done and (log_time_ns is None or self._last_log_ns <= log_time_ns + _DEPTH_WAIT_NS):
             raw = next(self._it, None)
             if raw is None:
                 self._done = True
                 break
             self._last_log_ns = raw.log_time_ns
             st = _msg.header_stamp_ns(raw.decoded) or raw.log_time_ns
+            if int(st) not in self._buf:
+                self.depth_seen += 1
             self._buf[int(st)] = (raw.log_time_ns, raw)
+
+    @property
+    def depth_unpaired(self) -> int:
+        return self.depth_seen - self.paired
+
+    def drain(self) -> None:
+        """Read the rest of the stream, so that the unpaired depth count is complete."""
+        self._read_until(None)
+
+    def at(self, stamp_ns: int, log_time_ns: int) -> tuple[NDArray[np.float32], str] | None:
+        """The depth image (metres) nearest the stamp within the tolerance and its frame_id."""
+        from logloc.io import msg as _msg
+        from logloc.io.images import decode_depth
+
+        self._read_until(log_time_ns)
         for s in [s for s, (t, _) in self._buf.items() if t < log_time_ns - _DEPTH_WAIT_NS]:
             del self._buf[s]
-        if not self._buf:
+        best = min(self._buf, key=lambda s: (abs(s - stamp_ns), s)) if self._buf else None
+        if best is None or abs(best - stamp_ns) > self.tolerance_ns:
+            self.colour_unpaired += 1
             return None
-        best = min(self._buf, key=lambda s: abs(s - stamp_ns))
-        if abs(best - stamp_ns) > _DEPTH_STAMP_TOL_NS:
-            return None
-        raw = self._buf[best][1]
+        raw = self._buf.pop(best)[1]  # one to one: a depth image pairs once
+        self.paired += 1
         try:
             return decode_depth(raw.canonical_type, raw.decoded), _msg.frame_id(raw.decoded)
         except LoglocError as err:
@@ -69,7 +92,8 @@ class MapFeatureExtractor:
     is retrieval-only), said once on stderr through the log."""
 
     def __init__(self, lg: Any, cams: Sequence[Any], *, start_ns: int | None = None, end_ns: int | None = None,
-                 extractor: SiftExtractor | None = None, use_depth: bool = True) -> None:
+                 extractor: SiftExtractor | None = None, use_depth: bool = True,
+                 depth_tolerance_ns: int = DEFAULT_DEPTH_TOLERANCE_NS) -> None:
         self.extractor = extractor or SiftExtractor()
         self._lg = lg
         self._cams = {c.name: c for c in cams}
@@ -78,7 +102,9 @@ class MapFeatureExtractor:
         self._scaled: dict[str, CameraModel] = {}
         self._depth: dict[str, _DepthStream] = {}
         self._use_depth = use_depth
+        self._depth_tolerance_ns = int(depth_tolerance_ns)
         self._unregistered: set[str] = set()
+        self._said_pairing: set[str] = set()
         self._window = (None if start_ns is None else start_ns - _DEPTH_WAIT_NS,
                         None if end_ns is None else end_ns + _DEPTH_WAIT_NS)
 
@@ -100,7 +126,7 @@ class MapFeatureExtractor:
             cam = self._cams.get(frame.camera)
             if model is not None and self._use_depth and cam is not None and cam.depth_topic:
                 self._depth[frame.camera] = _DepthStream(
-                    iter(self._lg.messages([cam.depth_topic], *self._window)))
+                    iter(self._lg.messages([cam.depth_topic], *self._window)), self._depth_tolerance_ns)
         model = self._models[frame.camera]
         if model is None:
             return None
@@ -142,6 +168,30 @@ class MapFeatureExtractor:
         """The camera's model at its images' size (None: retrieval-only or not seen)."""
         return self._scaled.get(name)
 
+    def depth_pairing(self, name: str) -> dict[str, int] | None:
+        """How a camera's depth paired with its colour frames (None: no depth stream): colour
+        frames paired, colour frames without depth, depth frames without colour, tolerance.
+        Said on stderr through the log when frames went unpaired."""
+        stream = self._depth.get(name)
+        if stream is None:
+            return None
+        stream.drain()
+        if name in self._said_pairing:
+            return None
+        self._said_pairing.add(name)
+        out = {"paired": stream.paired, "colour_unpaired": stream.colour_unpaired,
+               "depth_unpaired": stream.depth_unpaired, "tolerance_ns": stream.tolerance_ns}
+        if not (stream.colour_unpaired or stream.depth_unpaired):
+            log.info("map camera '%s': all %d colour frames paired with depth within %.0f ms", name, stream.paired,
+                     stream.tolerance_ns / 1e6)
+        else:
+            log.warning("map camera '%s': %d colour frames paired with depth within %.0f ms; %d colour frames "
+                        "without depth, %d depth frames without a colour frame", name, stream.paired,
+                        stream.tolerance_ns / 1e6, stream.colour_unpaired, stream.depth_unpaired)
+        return out
+
     def camera_meta(self, name: str) -> dict[str, Any]:
-        """Metadata of a camera's intrinsics for the map's ``cameras`` record."""
+        """Metadata of a camera's intrinsics for the map's ``cameras`` record (called once
+        per camera when its frames are done: the depth pairing is said then)."""
+        self.depth_pairing(name)
         return camera_record(self._scaled.get(name), self._infos.get(name))

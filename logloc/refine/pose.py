@@ -23,6 +23,7 @@ BACKEND_PYCOLMAP = "pycolmap"
 BACKEND_OPENCV = "opencv"
 BACKENDS = (BACKEND_PYCOLMAP, BACKEND_OPENCV)
 DEFAULT_THRESHOLD_PX = 8.0
+DEFAULT_MAX_TRIALS = 2000
 _MIN_POINTS = 6
 
 
@@ -58,19 +59,23 @@ def estimate_absolute_pose(
     threshold_px: float = DEFAULT_THRESHOLD_PX,
     backend: str = BACKEND_PYCOLMAP,
     seed: int = 0,
+    max_trials: int = DEFAULT_MAX_TRIALS,
 ) -> PoseEstimate | None:
     """The camera pose that best explains the correspondences, or None (too few points,
-    no consensus). ``xy_norm`` (N, 2) normalised coordinates, ``xyz_world`` (N, 3)."""
+    no consensus, a solver that gave no finite pose). ``xy_norm`` (N, 2) normalised
+    coordinates, ``xyz_world`` (N, 3); ``max_trials`` bounds the RANSAC hypotheses."""
     xy = np.ascontiguousarray(xy_norm, dtype=np.float64).reshape(-1, 2)
     xyz = np.ascontiguousarray(xyz_world, dtype=np.float64).reshape(-1, 3)
     if xy.shape[0] < _MIN_POINTS:
         return None
-    if backend == BACKEND_PYCOLMAP:
-        est = _pycolmap(xy, xyz, focal_px, threshold_px, seed)
-    elif backend == BACKEND_OPENCV:
-        est = _opencv(xy, xyz, focal_px, threshold_px)
-    else:
+    if backend not in BACKENDS:
         raise ValueError(f"unknown absolute pose backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    try:
+        est = (_pycolmap(xy, xyz, focal_px, threshold_px, seed, max_trials) if backend == BACKEND_PYCOLMAP
+               else _opencv(xy, xyz, focal_px, threshold_px, max_trials))
+    except ValueError as exc:  # a degenerate solve: NaN or infinite translation
+        log.debug("absolute pose gave no finite pose: %s", exc)
+        return None
     if est is None:
         return None
     err = reprojection_errors_px(est, xy, xyz, focal_px)
@@ -80,7 +85,7 @@ def estimate_absolute_pose(
 
 
 def _pycolmap(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, threshold_px: float,
-              seed: int) -> Pose | None:
+              seed: int, max_trials: int) -> Pose | None:
     import pycolmap
 
     # A pinhole camera of the given focal length centred at 0 turns normalised coordinates
@@ -90,7 +95,7 @@ def _pycolmap(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float
     opts.ransac.max_error = float(threshold_px)
     opts.ransac.random_seed = int(seed)
     opts.ransac.min_inlier_ratio = 0.05
-    opts.ransac.max_num_trials = 2000
+    opts.ransac.max_num_trials = int(max_trials)
     ref = pycolmap.AbsolutePoseRefinementOptions()
     ref.refine_focal_length = False
     ref.refine_extra_params = False
@@ -102,13 +107,14 @@ def _pycolmap(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float
     return Pose(q_xyzw[[3, 0, 1, 2]], np.asarray(rig.translation, dtype=np.float64))
 
 
-def _opencv(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, threshold_px: float) -> Pose | None:
+def _opencv(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, threshold_px: float,
+            max_trials: int) -> Pose | None:
     import cv2
 
     k = np.array([[focal_px, 0, 0], [0, focal_px, 0], [0, 0, 1.0]])
     px = xy * focal_px
     ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        xyz, px, k, None, iterationsCount=2000, reprojectionError=float(threshold_px),
+        xyz, px, k, None, iterationsCount=int(max_trials), reprojectionError=float(threshold_px),
         confidence=0.9999, flags=cv2.SOLVEPNP_AP3P)
     if not ok or inl is None or len(inl) < _MIN_POINTS:
         return None

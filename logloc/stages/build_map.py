@@ -43,6 +43,7 @@ from logloc.mapdb.index_build import IndexBuilder
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION, traversal_runs, traversals_from_runs
 from logloc.refine.camera import CameraModel
 from logloc.refine.mapping import (
+    DEFAULT_DEPTH_TOLERANCE_NS,
     LOCAL_FEATURE_CHOICES,
     LOCAL_FEATURES_NONE,
     LOCAL_FEATURES_SIFT,
@@ -87,7 +88,8 @@ class BuildMapConfig:
     ``index_kind`` ``auto`` stores a search index for cameras of at least
     logloc.mapdb.index.INDEX_MIN_ROWS images (``ivfpq``: always, ``none``: never).
     ``append_to`` names a map the logs are added to (its method and fitted state are kept;
-    the output may be that map itself, replaced atomically).
+    the output may be that map itself, replaced atomically). ``depth_tolerance_ms``: a depth
+    image pairs (one to one) with the colour image nearest it by stamp within this.
     """
 
     method: str | DescriptorMethod = DEFAULT_METHOD
@@ -104,6 +106,7 @@ class BuildMapConfig:
     camera_map: Mapping[str, str] = field(default_factory=dict)
     index_kind: str = INDEX_AUTO
     append_to: str | Path | None = None
+    depth_tolerance_ms: float = DEFAULT_DEPTH_TOLERANCE_NS / 1e6
 
     @property
     def poses(self) -> PoseSpec:
@@ -119,6 +122,8 @@ class BuildMapConfig:
             raise UsageError(f"--every-n must be >= 1, got {self.every_n}")
         if not (self.min_distance_m >= 0 and np.isfinite(self.min_distance_m)):
             raise UsageError(f"--min-distance must be a finite distance >= 0 (m), got {self.min_distance_m}")
+        if not (self.depth_tolerance_ms >= 0 and np.isfinite(self.depth_tolerance_ms)):
+            raise UsageError(f"--depth-tolerance must be a finite time >= 0 (ms), got {self.depth_tolerance_ms}")
         if self.index_kind not in INDEX_KINDS:
             raise UsageError(f"unknown --index-kind '{self.index_kind}'; choose one of: {', '.join(INDEX_KINDS)}")
 
@@ -160,7 +165,8 @@ class BuildMapStage(Stage[BuildMapConfig]):
         return {"method_id": payload.get().method_id, "pose": [c.pose_topic, c.world_frame], "cameras": list(c.cameras) if c.cameras else None,
                 "every_n": c.every_n, "min_distance_m": c.min_distance_m, "strict": c.strict,
                 "local_features": c.local_features, "camera_map": hash_json(dict(c.camera_map)),
-                "index_kind": c.index_kind, "append_to": str(c.append_to) if c.append_to else None}
+                "index_kind": c.index_kind, "append_to": str(c.append_to) if c.append_to else None,
+                "depth_tolerance_ms": c.depth_tolerance_ms}
 
     def run(self, ctx: RunContext, inputs: Sequence[Path], window: Window, part: Files) -> dict[str, Any]:
         c = self.config
@@ -177,7 +183,8 @@ class BuildMapStage(Stage[BuildMapConfig]):
             map_ns = {t: own_ns.get(t, "/" + t) for t in into.values()}  # a map camera's channels
             counts: dict[str, int] = defaultdict(int)
             total = frame_total(lg, c.cameras, c.every_n, window.start_ns, window.end_ns)
-            lf = (MapFeatureExtractor(lg, cams, start_ns=window.start_ns, end_ns=window.end_ns)
+            lf = (MapFeatureExtractor(lg, cams, start_ns=window.start_ns, end_ns=window.end_ns,
+                                      depth_tolerance_ns=round(c.depth_tolerance_ms * 1e6))
                   if c.local_features != LOCAL_FEATURES_NONE else None)
             traversal_of = _traversal_ids(lg.paths)
             traversed: dict[str, list[tuple[int, int]]] = defaultdict(list)  # namespace -> (stamp, traversal)

@@ -33,6 +33,7 @@ from logloc.io.posefile import (
     tum_paths,
     write_poses,
 )
+from logloc.io.refinement import REFINEMENT, REFINEMENT_LEAF, Refinement, encode_refinement
 from logloc.io.topics import logloc_topic
 from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, SingleFrameMatcher
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
@@ -143,6 +144,8 @@ class LocalizeSummary:
     queries: dict[str, int] = field(default_factory=dict)
     damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
     refined: dict[str, int] = field(default_factory=dict)
+    # refined poses that failed the sanity checks (logloc.refine.sanity): retrieval kept, flagged
+    rejected: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -286,7 +289,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
             # The pose files are renamed into place only with the complete MCAP (and neither
             # is left behind on a failure).
             with output_group(), McapOut(part.mcap) as mo:
-                writer = _QueryWriter(c, mp, pairing, mo, refiner)
+                writer = _QueryWriter(c, mp, pairing, mo, refiner, index_of)
                 odometry = PoseSpec(topic=c.odometry_topic) if c.odometry_topic and c.use_sequence else NO_POSES
                 frames = lg.frames(c.cameras, FrameFilter(window.start_ns, window.end_ns), poses=odometry,
                                    with_labels=m.needs_labels, strict=c.strict, pose_passes=ctx.pose_passes)
@@ -317,7 +320,11 @@ class LocalizeStage(Stage[LocalizeConfig]):
                              if part.retrieval_poses is not None else [])
         if refiner is not None:
             log.info("refined %d of %d query poses", sum(writer.refined.values()), sum(writer.counts.values()))
-        return {"queries": dict(writer.counts), "refined": dict(writer.refined), "count": sum(writer.counts.values()),
+            if writer.rejected:
+                log.warning("%d refined poses failed the sanity checks (retrieval poses kept, flagged in "
+                            "<camera>/logloc/refinement)", sum(writer.rejected.values()))
+        return {"queries": dict(writer.counts), "refined": dict(writer.refined),
+                "rejected": dict(writer.rejected), "count": sum(writer.counts.values()),
                 "poses": [str(p) for p in written], "retrieval_poses": [str(p) for p in retrieval], "damaged": frames.stats.damaged_by_camera(),
                 "intrinsics": {k: dataclasses.asdict(v) for k, v in intrinsics.items()}}
 
@@ -326,6 +333,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
         assert outputs.poses is not None
         queries: dict[str, int] = defaultdict(int)
         refined: dict[str, int] = defaultdict(int)
+        rejected: dict[str, int] = defaultdict(int)
         damaged: dict[str, dict[str, int]] = {}
         intrinsics: dict[str, CameraInfo] = {}
         for _, info in parts:
@@ -333,6 +341,8 @@ class LocalizeStage(Stage[LocalizeConfig]):
                 queries[cam] += int(n)
             for cam, n in info.get("refined", {}).items():
                 refined[cam] += int(n)
+            for cam, n in info.get("rejected", {}).items():
+                rejected[cam] += int(n)
             add_damaged(damaged, info.get("damaged", {}))
             for cam, d in info.get("intrinsics", {}).items():
                 intrinsics.setdefault(cam, _camera_info(d))
@@ -345,7 +355,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
                     os.replace(parts[0][0].mcap, tmp)
             else:
                 self._merge_mcap([p.mcap for p, _ in parts], outputs.mcap, scratch)
-        return LocalizeSummary(outputs.mcap, written, dict(queries), damaged, dict(refined))
+        return LocalizeSummary(outputs.mcap, written, dict(queries), damaged, dict(refined), dict(rejected))
 
     def _merge_poses(self, parts: Sequence[tuple[Files, dict[str, Any]]], target: Path,
                      file_of: Callable[[Files], Path | None], intrinsics: Mapping[str, CameraInfo]) -> list[Path]:
@@ -406,12 +416,14 @@ class _QueryWriter:
     file entries; refuses two query logs giving one pose-file name."""
 
     def __init__(self, config: LocalizeConfig, mp: MapDB, pairing: Mapping[str, str], mo: McapOut,
-                 refiner: QueryRefiner | None) -> None:
+                 refiner: QueryRefiner | None, index_of: Callable[[str], NNIndex] | None = None) -> None:
         self.config, self.mp, self.pairing, self.mo, self.refiner = config, mp, pairing, mo, refiner
+        self.index_of = index_of
         self.entries: list[PoseFileEntry] = []
         self.retrieval_entries: list[PoseFileEntry] = []
         self.counts: dict[str, int] = defaultdict(int)  # by pose-file camera (<log>/<camera> by log)
         self.refined: dict[str, int] = defaultdict(int)
+        self.rejected: dict[str, int] = defaultdict(int)  # refined poses not believed (retrieval kept)
         self._named_from: dict[QueryKey, str] = {}
         self._paths_written: set[str] = set()
 
@@ -437,10 +449,19 @@ class _QueryWriter:
                                                      cam.local.observations()), f.log_time_ns)
         world_from_camera = self._retrieval_pose(vec, cam, idx)
         self.retrieval_entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
-        outcome = self.refiner.refine(f, cam, idx) if self.refiner is not None else RefineOutcome(None)
+        outcome = (self.refiner.refine(f, cam, idx, self._candidates(f.camera, vec, len(idx)))
+                   if self.refiner is not None else RefineOutcome(None))
         if outcome.world_from_camera is not None:
             world_from_camera = outcome.world_from_camera
             self.refined[f.camera] += 1
+        if outcome.rejected:
+            self.rejected[f.camera] += 1
+        if outcome.refined or outcome.rejected:
+            best = int(cam.stamps_ns[outcome.best_candidate]) if outcome.best_candidate >= 0 else 0
+            rec = Refinement(outcome.refined, outcome.reason, outcome.inliers, outcome.correspondences,
+                             outcome.reprojection_error_px, outcome.verified, best, outcome.distance_m)
+            self.mo.write_raw(logloc_topic(f.out_namespace, REFINEMENT_LEAF), REFINEMENT,
+                              encode_refinement(f.stamp_ns, f.frame_id, rec), f.log_time_ns)
         self.mo.write_pose(
             logloc_topic(f.out_namespace, "pose"), log_time_ns=f.log_time_ns, stamp_ns=f.stamp_ns,
             frame_id=cam.world_frame, world_from_camera=world_from_camera,
@@ -457,6 +478,14 @@ class _QueryWriter:
         )
         self.entries.append(PoseFileEntry(f.key_camera, f.stamp_ns, world_from_camera))
         self.counts[f.key_camera] += 1
+
+    def _candidates(self, camera: str, vec: NDArray[np.float32], retrieved: int) -> NDArray[np.int64] | None:
+        """Global candidates beyond the retrieved ones for verification by local features."""
+        assert self.refiner is not None
+        k = self.refiner.config.verify_k
+        if self.index_of is None or k <= retrieved:
+            return None
+        return self.index_of(camera).search(vec.reshape(1, -1).astype(np.float32), k)[1][0]
 
     def _retrieval_pose(self, vec: NDArray[np.float32], cam: Any, idx: NDArray[np.int64]) -> Pose:
         c = self.config
