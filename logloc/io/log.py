@@ -25,6 +25,7 @@ from logloc.errors import (
 from logloc.io import _msg
 from logloc.io._prefetch import prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
+from logloc.io.camera_info import camera_info_from_message, fit_to_image
 from logloc.io.duplicates import StampGuard
 from logloc.io.files import content_fingerprint, file_stats, log_files
 from logloc.io.frames import (
@@ -441,6 +442,16 @@ class Log:
 
         by_topic = {c.topic: c for c in cams}
         infos = self._camera_infos(cams)
+        fitted: dict[tuple[str, int, int], CameraInfo | None] = {}
+
+        def info_for(cam: CameraStream, raw: RawMessage, image: np.ndarray) -> CameraInfo | None:
+            """The camera's calibration fitted to this image's size (logloc.io.camera_info)."""
+            key = (cam.name, int(image.shape[1]), int(image.shape[0]))
+            if key not in fitted:
+                fitted[key], said = fit_to_image(infos.get(cam.name), key[1], key[2])
+                if said:
+                    log.warning("%s: camera %s: %s", raw.source, cam.name, said)
+            return fitted[key]
         label_topics = {c.labels_topic: c for c in cams if with_labels and c.labels_topic}
         last: dict[str, tuple[int, np.ndarray | None]] = {}  # name -> (last stamp, last position)
         start_ns, end_ns = select.start_ns, select.end_ns
@@ -512,7 +523,7 @@ class Log:
                 frame_id=fid,
                 image=image,
                 source=raw.source,
-                camera_info=infos.get(cam.name),
+                camera_info=info_for(cam, raw, image) if decode else infos.get(cam.name),
                 world_from_camera=pose,
             )
 
@@ -600,7 +611,12 @@ class Log:
         for raw in self._merged(list(want)):
             cam = want[raw.topic]
             if cam.name not in out:
-                out[cam.name] = camera_info_from_message(raw.canonical_type, raw.decoded)
+                try:
+                    out[cam.name] = camera_info_from_message(raw.canonical_type, raw.decoded)
+                except (LogReadError, TypeError, ValueError) as err:  # a damaged one: the next may do
+                    log.warning("%s: topic %s: camera info at %d ns unusable (%s); trying the next",
+                                raw.source, raw.topic, raw.log_time_ns, err)
+                    continue
             if len(out) == len(want):
                 break
         return out
@@ -644,27 +660,6 @@ def _with_labels(frame: ImageFrame, labels: np.ndarray | None) -> ImageFrame:
     from dataclasses import replace
 
     return replace(frame, labels=labels)
-
-
-def camera_info_from_message(type_name: str, msg: Any) -> CameraInfo:
-    """CameraInfo from sensor_msgs/CameraInfo (ROS 1 'K' or ROS 2 'k') or foxglove.CameraCalibration."""
-    def field(*names: str) -> Any:
-        for n in names:
-            v = _msg.get(msg, n)
-            if v is not None:
-                return v
-        return None
-
-    k = field("k", "K")
-    d = field("d", "D")
-    return CameraInfo(
-        width=int(field("width") or 0),
-        height=int(field("height") or 0),
-        k=tuple(float(x) for x in (k if k is not None else [])),
-        d=tuple(float(x) for x in (d if d is not None else [])),
-        distortion_model=str(field("distortion_model") or ""),
-        frame_id=_msg.frame_id(msg),
-    )
 
 
 __all__ = [  # the readers' API, wherever its parts live
