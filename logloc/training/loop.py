@@ -141,7 +141,7 @@ def _same_run(saved: object, config: TrainConfig) -> bool:
 def _classes_from_segmenter(config: TrainConfig, seg: Segmenter | None) -> TrainConfig:
     """``config`` with the model's class count taken from its named segmenter's.
 
-    A cluster segmenter (``scripts/train_seg_nordland.py --clusters K``) has K classes, not
+    A cluster segmenter (``experiments/train_seg_nordland.py --clusters K``) has K classes, not
     the preset's 12; the semantic branch's class lookup must have as many rows.
     """
     if not config.model.segmenter or not config.model.uses_semantic:

@@ -19,7 +19,7 @@
    (a model that gives every pixel one cluster scores 1.0 agreement but 0 NMI), plus the
    clusters used. Prints a markdown table.
 
-    python scripts/train_seg_nordland.py [--out-dir DIR] [--steps 300] [--clusters 12]
+    python experiments/train_seg_nordland.py [--out-dir DIR] [--steps 300] [--clusters 12]
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 
 import _nordland
 
@@ -148,7 +149,7 @@ def main() -> int:
             cfg = SegTrainConfig(input_size=size, steps=args.steps, omega=omega,
                                  clusters=args.clusters, threads=args.threads)
             seg, summary = train_segmenter(data, cfg, init=init)
-            seg.info["trained_by"] = "scripts/train_seg_nordland.py"
+            seg.info["trained_by"] = "experiments/train_seg_nordland.py"
             seg.save(path)
             print(f"{path}: omega {omega}, {summary.steps} steps, L_ce {summary.loss_ce:.3f}, "
                   f"L_corr {summary.loss_corr:.3f}, {summary.seconds:.0f} s", file=sys.stderr)

@@ -19,7 +19,7 @@ database is those places' summer frames only (the training loop's validation sea
 whole summer traversal), so the numbers run higher than the loop's validation recall.
 ``--split held``: the evaluation split, for reporting only; never choose on it.
 
-    python scripts/branch_diag.py MODEL.pt [MODEL.pt ...] [--split val] [--shares 0.5,0.8]
+    python experiments/branch_diag.py MODEL.pt [MODEL.pt ...] [--split val] [--shares 0.5,0.8]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 
 import _nordland
 from eval_nordland import recalls

@@ -7,7 +7,7 @@ reference traversal with ``--method``, then localizes one query traversal with
 loaded machine's wall clock hides) and the functions with the most
 cumulative and own time (to stderr: the profile; to stdout: one summary line).
 
-    python scripts/profile_localize.py [--frames 300] [--method thumbnail] [--threads 1]
+    python experiments/profile_localize.py [--frames 300] [--method thumbnail] [--threads 1]
 """
 
 from __future__ import annotations

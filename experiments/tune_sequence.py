@@ -3,7 +3,7 @@
 
 The training part (images-00010 .. images-14300) is cut into blocks as long as the
 held-out split (358 places; three whole blocks); each block's summer images are a map,
-its winter images the queries, as ``scripts/eval_sequence.py`` does on the held-out split:
+its winter images the queries, as ``experiments/eval_sequence.py`` does on the held-out split:
 the winter drive at the map's rate (10 Hz), at 4 Hz with gaps, and backwards with stops and
 double-speed stretches (the same seeded plans). Prints recall@1 within 25 m per block and
 the mean, for each configuration given (``SequenceConfig`` keyword arguments, Python
@@ -11,7 +11,7 @@ syntax). This is where the defaults of logloc.localize.sequence (the variable-sp
 its penalty, the per-cell prior, stop handling) were chosen; the held-out split is only
 scored, by eval_sequence.py.
 
-    python scripts/tune_sequence.py OUT_DIR [--methods densevlad,thumbnail]
+    python experiments/tune_sequence.py OUT_DIR [--methods densevlad,thumbnail]
         [--config "search='lines'" --config "flex_penalty=1.0" ...]
 """
 
@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 import _nordland as N
 from eval_sequence import RADIUS_M, STEP_NS, adversarial_order, low_rate, prepare_out, run_logloc
 

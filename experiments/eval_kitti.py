@@ -5,7 +5,7 @@ point (0, +-30, +-90 degrees; the ground truth and the camera info rotated with 
 map (triangulated from the map's poses), then localize (default settings, --retrieval-poses)
 and evaluate per rotation. Prints one table.
 
-    python scripts/eval_kitti.py [--data ../shared/data/kitti07] [--work DIR] [--angles 0,30,-30,90,-90]
+    python experiments/eval_kitti.py [--data ../shared/data/kitti07] [--work DIR] [--angles 0,30,-30,90,-90]
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def write_log(path: Path, frames: list[tuple[int, np.ndarray, tuple[float, float
     """A ROS 2 MCAP: CompressedImage (JPEG), CameraInfo and a PoseStamped ground truth."""
     with path.open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="ros2", library="logloc scripts/eval_kitti.py")
+        w.start(profile="ros2", library="logloc experiments/eval_kitti.py")
         ch: dict[str, int] = {}
 
         def put(topic: str, typ: str, stamp: int, msg: object) -> None:

@@ -12,7 +12,7 @@ apart, so within 25 m is |index difference| <= 2). Methods: the shipped hybrid (
 
 Not a test and never a tuning loop: run it once per trained model.
 
-    python scripts/eval_nordland.py [--weights MODEL.pt] [--model NAME=PATH ...]
+    python experiments/eval_nordland.py [--weights MODEL.pt] [--model NAME=PATH ...]
         [--sequence 10] [--methods hybrid,densevlad,thumbnail]
 """
 
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 
 import _nordland
 

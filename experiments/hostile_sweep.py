@@ -1,7 +1,7 @@
 """Hostile-input sweep: damage real logs (bad images, truncations, byte flips) at many
 offsets, read each back and print the summary table.
 
-    python scripts/hostile_sweep.py [--offsets N] [--only TEXT ...]
+    python experiments/hostile_sweep.py [--offsets N] [--only TEXT ...]
 
 Columns: cases tried, clean exits (read, or one of logloc's errors), tracebacks (goal 0),
 frames lost beyond the damaged piece (goal 0; see tests/hostile/sweep.py for the rule).

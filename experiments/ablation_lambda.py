@@ -8,18 +8,18 @@ the paper's Table-7 layout: share of queries within (0.25 m, 2 deg) / (0.5 m, 5 
 (5 m, 10 deg) per condition and region, then one summary row per lambda1 (with
 recall@1 within 25 m). lambda1 = 1 is RGB-only, lambda1 = 0 semantic-only.
 
-    python scripts/ablation_lambda.py [--epochs 1] [--tuples 64] [--frames 60]
+    python experiments/ablation_lambda.py [--epochs 1] [--tuples 64] [--frames 60]
 
 With ``--real``, the paper's Table 7 on real cross-season data instead: for each lambda1 in
 0, 0.2, 0.5, 0.8, 0.9, 1 a `cpu`-preset model is trained on nordland-train's training part
 (summer and winter, images-00010 .. 14300; frames read once, in memory) for the same fixed
 time budget (``--budget`` minutes of training each), its semantic branch fed by the
-self-supervised cluster segmenter ``--segmenter`` (scripts/train_seg_nordland.py; its
+self-supervised cluster segmenter ``--segmenter`` (experiments/train_seg_nordland.py; its
 classes are stored in each model), then scored on the held-out split (images-14310 ..
 17880: summer database, winter queries, recall@1 within 25 m, single frame and with
 10-frame sequences). Nothing is tuned on the held-out split.
 
-    python scripts/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
+    python experiments/ablation_lambda.py --real --segmenter SEG.pt [--budget 6] [--lambdas ...]
 
 With ``--two-stage``, the paper's own recipe instead of one joint training per lambda1:
 the lambda1 = 1 (RGB) and lambda1 = 0 (semantic) models of that table (trained for
@@ -28,7 +28,7 @@ the lambda1 = 1 (RGB) and lambda1 = 0 (semantic) models of that table (trained f
 minutes (``logloc.training.head_stage``), the untrained head counting as epoch 0 of the
 validation choice. Every row has the same branches and the same head minutes.
 
-    python scripts/ablation_lambda.py --real --segmenter SEG.pt --budget 12 --two-stage
+    python experiments/ablation_lambda.py --real --segmenter SEG.pt --budget 12 --two-stage
 
 A mix there stands on two branch trainings, RGB-only on one. ``--control-rgb`` adds the
 control that separates the two: the same head stage with a second RGB-only model (another
@@ -168,6 +168,7 @@ def real(args: argparse.Namespace) -> int:
     import numpy as np
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
     import _nordland
     from eval_nordland import recalls
 
@@ -181,7 +182,7 @@ def real(args: argparse.Namespace) -> int:
     from logloc.training.loop import train
 
     if not args.segmenter:
-        raise SystemExit("--real needs --segmenter SEG.pt (scripts/train_seg_nordland.py)")
+        raise SystemExit("--real needs --segmenter SEG.pt (experiments/train_seg_nordland.py)")
     seg_path = str(Path(args.segmenter).resolve())
     seg = load_segmenter(seg_path)
     work = Path(args.work) / ((f"real_t{args.equal_tuples}" if args.equal_tuples else "real")

@@ -3,7 +3,7 @@
 // count and first message, and the metadata records. Not a test (CI has no npm); README
 // "Working with other tools" says how it was run:
 //   npm install @mcap/core@2.2.2 @foxglove/rosmsg@5.0.5 @foxglove/rosmsg2-serialization@3.1.0 fzstd@0.1.1
-//   node scripts/foxglove_read.js localized.mcap
+//   node experiments/foxglove_read.js localized.mcap
 const fs = require("fs");
 const { McapStreamReader } = require("@mcap/core");
 const { parse } = require("@foxglove/rosmsg");

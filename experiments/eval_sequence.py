@@ -24,7 +24,7 @@ OUT_DIR, so a second run only matches.
 
 Tune nothing here: the defaults were chosen on images-00010..14300 only.
 
-    python scripts/eval_sequence.py OUT_DIR [--methods densevlad,thumbnail] [--seed 0]
+    python experiments/eval_sequence.py OUT_DIR [--methods densevlad,thumbnail] [--seed 0]
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 import _nordland as N
 
 from logloc.descriptors import DEFAULT_METHOD, pairwise_distances
