@@ -52,8 +52,10 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 def _cmd_export_map(args: argparse.Namespace) -> int:
     from logloc.export import export_colmap
 
-    summary = export_colmap(args.map, args.output)
-    print(f"{summary.folder}: COLMAP text model of {summary.images} images, {summary.cameras} cameras")
+    summary = export_colmap(args.map, args.output, binary=args.binary, localized=args.localized or ())
+    pairs = f", {summary.pairs} retrieval pairs" if args.localized else ""
+    print(f"{summary.folder}: COLMAP {'binary' if args.binary else 'text'} model of {summary.images} images, "
+          f"{summary.cameras} cameras, {summary.points} points{pairs}")
     return EXIT_OK
 
 
@@ -87,9 +89,12 @@ def add_commands(sub: Any) -> None:
                         "stretches), reverse (the route backwards, in reverse gear); comma-separated")
     p.set_defaults(func=_cmd_synth)
 
-    p = sub.add_parser("export-map", help="write a map's poses and intrinsics as a COLMAP text model (hloc)")
+    p = sub.add_parser("export-map", help="write a map as a COLMAP model with its 3-D points (hloc)")
     p.add_argument("map", help="map file (MCAP) written by build-map")
     p.add_argument("-o", "--output", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
+    p.add_argument("--binary", action="store_true", help="write cameras.bin, images.bin, points3D.bin instead")
+    p.add_argument("--localized", action="append", metavar="LOC.mcap",
+                   help="a localized log: also write hloc's pairs-from-retrieval.txt of its queries (repeatable)")
     p.set_defaults(func=_cmd_export_map)
 
     p = sub.add_parser("layout", help="write the Foxglove layout for localized logs")
