@@ -293,12 +293,12 @@ def test_wrong_calibration_never_puts_a_pose_far_from_the_map(world: dict[str, P
     assert near.max() <= 15 * 100.0 / 30, near.max()
 
 
-@pytest.mark.slow
 _FLOAT32_POINTS = pytest.mark.xfail(strict=True, reason="map points are float32 world coordinates (refine/store.py, "
                                     "refine/triangulate.py) and PnP/DLT run in the world frame: refinement is lost "
                                     "past ~1e8 m (issue 31; docs/hostile-input.md)")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("off", [(1e6, 0.0, 0.0), pytest.param((1e9, -1e9, 0.0), marks=_FLOAT32_POINTS),
                                  pytest.param((1e12, 1e12, 0.0), marks=_FLOAT32_POINTS)])
 def test_far_coordinates_refine_as_well_as_near_zero(world: dict[str, Path], off: tuple[float, float, float]) -> None:
