@@ -82,6 +82,17 @@ def plane_axes(points: NDArray[np.float64]) -> tuple[int, int]:
     return int(a), int(b)
 
 
+def view_box(xy: NDArray[np.float64], margin: float = 0.1) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Lower and upper corners of a top-down view of points (N, 2): their extent and a
+    margin of ``margin`` of it (at least 0.5 m) on every side."""
+    finite = xy[np.isfinite(xy).all(axis=1)]
+    if finite.shape[0] == 0:
+        return np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    lo, hi = finite.min(axis=0), finite.max(axis=0)
+    pad = max(margin * float(np.max(hi - lo)), 0.5)
+    return lo - pad, hi + pad
+
+
 def _error_scale(thresholds: Thresholds) -> tuple[list[float], list[str]]:
     metres = sorted({m for m, _ in thresholds})
     bounds = [0.0, *metres]
@@ -115,15 +126,25 @@ def save_trajectory(path: Path, run: RunData, mp: MapDB) -> FigureFile:
     cmap = ListedColormap(_ERROR_COLORS[: len(labels)])
     norm = BoundaryNorm(np.arange(len(labels) + 1), cmap.N)
     done = [r for r in run.records if r.est_world_from_camera is not None]
+    lo, hi = view_box(np.concatenate([map_xyz, gt_xyz])[:, [ax0, ax1]])
     if done:
         est = np.stack([r.est_world_from_camera.t_xyz for r in done if r.est_world_from_camera is not None])
         gt = np.stack([r.gt.world_from_camera.t_xyz for r in done])
         # Class i holds errors in (bounds[i], bounds[i + 1]]; the last class is open-ended.
         err_class = np.searchsorted(np.array(bounds[1:]), [r.sort_error for r in done], side="left")
-        for g, e in zip(gt, est, strict=True):
-            ax.plot([g[ax0], e[ax0]], [g[ax1], e[ax1]], "-", color="#555555", lw=0.5, alpha=0.35, zorder=3)
-        sc = ax.scatter(est[:, ax0], est[:, ax1], c=err_class, cmap=cmap, norm=norm, s=22,
+        # An estimate far outside the map (a wrong pose, however absurd) is drawn at the
+        # view's edge, so that the view stays on the map and the ground truth.
+        shown = est[:, [ax0, ax1]]
+        outside = ~np.all((shown >= lo) & (shown <= hi), axis=1)
+        shown = np.clip(shown, lo, hi)
+        for g, e in zip(gt, shown, strict=True):
+            ax.plot([g[ax0], e[0]], [g[ax1], e[1]], "-", color="#555555", lw=0.5, alpha=0.35, zorder=3)
+        sc = ax.scatter(shown[~outside, 0], shown[~outside, 1], c=err_class[~outside], cmap=cmap, norm=norm, s=22,
                         edgecolors="black", linewidths=0.3, zorder=4)
+        if outside.any():
+            ax.scatter(shown[outside, 0], shown[outside, 1], c=err_class[outside], cmap=cmap, norm=norm, s=40,
+                       marker="D", edgecolors="black", linewidths=0.6, zorder=4,
+                       label=f"estimate beyond the view, drawn at its edge ({int(outside.sum())})")
         ax.scatter([], [], color="#bbbbbb", edgecolors="black", linewidths=0.3, s=22,
                    label="estimate (colour: its error)")
         bar = fig.colorbar(sc, ax=ax, shrink=0.8, ticks=np.arange(len(labels)) + 0.5)
@@ -134,6 +155,8 @@ def save_trajectory(path: Path, run: RunData, mp: MapDB) -> FigureFile:
         xyz = np.stack([r.gt.world_from_camera.t_xyz for r in missing])
         ax.scatter(xyz[:, ax0], xyz[:, ax1], marker="x", color="#a50026", s=30, zorder=5,
                    label=f"not localized ({len(missing)})")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(f"{names[ax0]} (m)")
     ax.set_ylabel(f"{names[ax1]} (m)")

@@ -120,3 +120,25 @@ def test_map_sources_resolve_relative_to_the_map_folder(run: Run, tmp_path: Path
     assert [p.resolve() for p in found] == [run.map_log.resolve()]
     lost = dataclasses.replace(mp, path=tmp_path / "map.mcap", meta={**mp.meta, "sources": [{"path": "nowhere.mcap"}]})
     assert map_source_logs(lost) == []
+
+
+def test_trajectory_view_stays_on_the_map_with_an_absurd_estimate(run: Run, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from logloc.report import figures
+
+    lines = run.poses.read_text().splitlines()
+    name, *vals = lines[0].split()
+    vals[4] = "4.5e14"  # tx of camera_from_world: the camera centre ~4.5e14 m away
+    absurd = tmp_path / "absurd.txt"
+    absurd.write_text("\n".join([" ".join([name, *vals]), *lines[1:]]) + "\n")
+    mp = load_map(run.map)
+    data = score_run("absurd", absurd, read_ground_truth([run.query]), mp)
+    seen: list[object] = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path, alt: seen.append(fig))
+    figures.save_trajectory(tmp_path / "t.png", data, mp)
+    (ax, *_) = seen[0].axes  # type: ignore[attr-defined]
+    span = max(abs(v) for v in (*ax.get_xlim(), *ax.get_ylim()))
+    extent = float(np.abs(np.concatenate([c.positions for c in mp.cameras.values()])).max())
+    assert span < 3 * extent + 10  # the map's scale, not the outlier's
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("beyond the view" in t and "(1)" in t for t in labels)
