@@ -1,5 +1,6 @@
 """Read ahead on a second thread, so chunk I/O and decompression (which release the GIL)
-overlap with image decoding and descriptor work on the consumer's thread."""
+overlap with image decoding and descriptor work on the consumer's thread; and images decoded
+on that thread too, where cv2 runs without the GIL."""
 
 from __future__ import annotations
 
@@ -7,6 +8,12 @@ import queue
 import threading
 from collections.abc import Iterator
 from typing import TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from logloc.errors import LogReadError
+from logloc.io.base import RawMessage
 
 T = TypeVar("T")
 
@@ -59,3 +66,28 @@ def prefetch(it: Iterator[T], depth: int = 64) -> Iterator[T]:
     finally:
         stop.set()
         worker.join(timeout=5.0)
+
+
+# Read-ahead depth in messages: raw ones are small (compressed payloads); decoded images
+# of up to MAX_IMAGE_PIXELS are not, so fewer of them wait.
+RAW_AHEAD = 64
+DECODED_AHEAD = 8
+Decoded = NDArray[np.uint8] | LogReadError | None
+
+
+def decoding_ahead(stream: Iterator[RawMessage], image_topics: set[str], start_ns: int | None,
+                   end_ns: int | None) -> Iterator[tuple[RawMessage, Decoded]]:
+    """Each message with its decoded image (or the error decoding gave; None for messages
+    of other topics or outside [start_ns, end_ns)): the same calls ``accept`` makes."""
+    from logloc.io.images import decode_image
+
+    for raw in stream:
+        now = raw.log_time_ns
+        if raw.topic not in image_topics or (start_ns is not None and now < start_ns) \
+                or (end_ns is not None and now >= end_ns):
+            yield raw, None
+            continue
+        try:
+            yield raw, decode_image(raw.canonical_type, raw.decoded)
+        except LogReadError as err:
+            yield raw, err

@@ -4,18 +4,14 @@ from __future__ import annotations
 
 import heapq
 import logging
-from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from logloc.errors import (
-    KIND_CORRUPT,
     KIND_EMPTY,
-    KIND_NOT_A_LOG,
     KIND_NOT_FOUND,
     ImageDecodeError,
     LoglocError,
@@ -23,9 +19,10 @@ from logloc.errors import (
     UsageError,
 )
 from logloc.io import _msg
-from logloc.io._prefetch import prefetch
+from logloc.io._prefetch import DECODED_AHEAD, RAW_AHEAD, Decoded, decoding_ahead, prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
 from logloc.io.camera_info import camera_info_from_message, fit_to_image
+from logloc.io.cameras import find_cameras
 from logloc.io.duplicates import StampGuard
 from logloc.io.files import content_fingerprint, file_stats, log_files
 from logloc.io.frames import (
@@ -40,126 +37,18 @@ from logloc.io.frames import (
     FrameStream,
     PoseSpec,
 )
+from logloc.io.open_backends import open_backends
 from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
-from logloc.io.topics import (
-    aux_role,
-    camera_name,
-    camera_namespace,
-    depth_owner,
-    info_namespace,
-    registered_depth,
-)
 from logloc.types import CameraInfo, ImageFrame
 
 log = logging.getLogger(__name__)
 
-_BAG_MAGIC = b"#ROSBAG V2.0"
-_SQLITE_MAGIC = b"SQLite format 3\x00"
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
 # Labels are matched to their image by header stamp; an image waits at most this long (log
 # time) for its label before it is given out without one.
 _LABEL_WAIT_NS = 2_000_000_000
 # Images looked at for a camera's size before giving up (a damaged first image is skipped).
 _PROBE_TRIES = 20
-LOG_SUFFIXES = (".mcap", ".bag", ".db3")
-
-
-def _sniff(path: Path) -> bytes:
-    try:
-        with path.open("rb") as f:
-            return f.read(16)
-    except OSError as err:
-        raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind=KIND_NOT_FOUND) from err
-
-
-def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
-    from ruamel.yaml import YAML  # rosbags' own YAML library, so always installed
-
-    where = folder / "metadata.yaml"
-    try:
-        text = where.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
-        raise LogReadError(f"{where}: cannot read: {why}", path=where, kind=KIND_NOT_FOUND) from err
-    try:
-        meta = YAML(typ="safe").load(text)
-    except Exception as err:
-        raise LogReadError(f"{where}: not valid YAML: {str(err).splitlines()[0] if str(err) else err}",
-                           path=where, kind=KIND_CORRUPT) from err
-    info = meta.get("rosbag2_bagfile_information") if isinstance(meta, dict) else None
-    if not isinstance(info, dict):
-        got = type(meta).__name__ if not isinstance(meta, dict) else "a mapping without it"
-        raise LogReadError(f"{where}: not rosbag2 metadata (expected a mapping with "
-                           f"rosbag2_bagfile_information, got {got})", path=where, kind=KIND_CORRUPT)
-    storage = str(info.get("storage_identifier", "") or "")
-    rel = info.get("relative_file_paths") or []
-    if not isinstance(rel, list) or not all(isinstance(p, str) for p in rel):
-        raise LogReadError(f"{where}: relative_file_paths is not a list of file names",
-                           path=where, kind=KIND_CORRUPT)
-    files = [folder / p for p in rel]
-    missing = [f for f in files if not f.exists()]
-    if missing:
-        raise LogReadError(f"{missing[0]}: storage file listed in {where} is missing",
-                           path=missing[0], kind=KIND_NOT_FOUND)
-    return storage, files
-
-
-def _open_backends(path: Path) -> list[LogBackend]:
-    from logloc.io.bag_reader import BagLog
-    from logloc.io.mcap_reader import McapLog
-
-    if not path.exists():
-        raise LogReadError(f"{path}: no such file or folder", path=path, kind=KIND_NOT_FOUND)
-    if path.is_dir():
-        if (path / "metadata.yaml").exists():
-            storage, files = _rosbag2_storage_files(path)
-            if storage == "mcap" or (not storage and any(path.glob("*.mcap"))):
-                # rosbags reads only ros2-profile MCAP; the mcap library reads every profile.
-                files = files or sorted(path.glob("*.mcap"))
-                return [McapLog(f) for f in files]
-            return [BagLog(path)]
-        inner = sorted(p for p in path.iterdir() if p.suffix in LOG_SUFFIXES)
-        if not inner:
-            raise LogReadError(f"{path}: folder holds no log files ({', '.join(LOG_SUFFIXES)})", path=path,
-                               kind=KIND_NOT_A_LOG)
-        return [b for p in inner for b in _open_backends(p)]
-    head = _sniff(path)
-    if not head:
-        raise LogReadError(f"{path}: file is empty", path=path, kind=KIND_EMPTY)
-    if head.startswith(_MCAP_MAGIC):
-        return [McapLog(path)]
-    if head.startswith(_BAG_MAGIC):
-        if path.suffix != ".bag":
-            raise LogReadError(f"{path}: a ROS 1 bag must have the .bag suffix to be read")
-        from logloc.io.bag1_recover import RecoveredBag, unindexed_chunks
-
-        try:
-            bag = BagLog(path)
-        except LogReadError as err:
-            # rosbags needs the index a bag gets when recording stops cleanly; a bag with
-            # the right magic whose index cannot be read (cut off, damaged) is read record
-            # by record instead. Only when that finds nothing is the bag unreadable.
-            try:
-                return [RecoveredBag(path)]
-            except LogReadError:
-                raise err from None
-        missed = unindexed_chunks(path)
-        if missed:  # chunks the index does not list (written after it): read them too
-            bag.close()
-            log.warning("%s: %d chunks are not in the bag's index (a recorder stopped while re-indexing?); "
-                        "reading the bag record by record to use them", path, missed)
-            return [RecoveredBag(path, quiet=True)]
-        return [bag]
-    if head.startswith(_SQLITE_MAGIC):
-        if path.suffix != ".db3":
-            raise LogReadError(f"{path}: a rosbag2 sqlite3 file must have the .db3 suffix")
-        return [BagLog(path)]
-    if path.suffix in LOG_SUFFIXES:
-        raise LogReadError(f"{path}: not a valid {path.suffix} log (unrecognised file header)")
-    raise LogReadError(
-        f"{path}: not a log file (expected MCAP, ROS 1 bag or rosbag2 .db3 / folder)"
-    )
 
 
 def open_log(paths: str | Path | Sequence[str | Path]) -> Log:
@@ -180,7 +69,7 @@ class Log:
         try:
             for p in self.paths:
                 try:
-                    self._backends.extend(_open_backends(p))
+                    self._backends.extend(open_backends(p))
                 except LoglocError as err:
                     err.with_path(p)
                     raise
@@ -267,59 +156,7 @@ class Log:
     def cameras(self, *, probe_size: bool = True) -> list[CameraStream]:
         """Cameras, found by message type. Width/height come from each camera's first image."""
         if self._cameras is None:
-            topics = self.topics()
-            image_topics = [t for t in topics if t.canonical_type in _msg.IMAGE_TYPES and t.count]
-            aux: dict[tuple[str, str], str] = {}
-            primary: dict[str, list[TopicInfo]] = defaultdict(list)
-            for t in image_topics:
-                role = aux_role(t.topic)
-                if role is None:
-                    primary[camera_namespace(t.topic)].append(t)
-                elif role[0] != "logloc":
-                    key = (role[1], role[0])
-                    # depth registered to the colour camera wins over raw depth beside it
-                    if key not in aux or (role[0] == "depth" and registered_depth(t.topic)
-                                          and not registered_depth(aux[key])):
-                        aux[key] = t.topic
-            for (parent, role_name), topic in sorted(aux.items()):
-                # '/camera/depth_registered/...' beside the only camera '/camera/rgb' is that
-                # camera's registered depth (an RGB-D driver's layout); raw depth there is in
-                # the depth sensor's own frame, and with several cameras it is no one's
-                if parent in primary or not registered_depth(topic):
-                    continue
-                owner = depth_owner(parent, list(primary))
-                if owner is not None:
-                    aux.setdefault((owner, role_name), topic)
-            info_by_ns: dict[str, str] = {}
-            for t in topics:
-                if t.canonical_type in _msg.CAMERA_INFO_TYPES and t.count:
-                    info_by_ns.setdefault(info_namespace(t.topic, list(primary)), t.topic)
-            cams: list[CameraStream] = []
-            names: dict[str, int] = defaultdict(int)
-            for ns in primary:
-                names[camera_name(ns)] += 1
-            for ns, cands in sorted(primary.items()):
-                # One camera per namespace; with raw and compressed transports of the same
-                # stream, take the one with more messages, raw (lossless) on a tie.
-                cands.sort(key=lambda t: (-t.count, t.canonical_type != _msg.IMAGE, t.topic))
-                chosen = cands[0]
-                for other in cands[1:]:
-                    log.info("%s: camera %s: using %s, ignoring %s", self.name, ns, chosen.topic, other.topic)
-                name = camera_name(ns)
-                if names[name] > 1:
-                    name = ns.strip("/").replace("/", "_") or name
-                cams.append(
-                    CameraStream(
-                        name=name,
-                        namespace=ns,
-                        topic=chosen.topic,
-                        type=chosen.canonical_type,
-                        count=chosen.count,
-                        camera_info_topic=info_by_ns.get(ns),
-                        labels_topic=aux.get((ns, "labels")),
-                        depth_topic=aux.get((ns, "depth")),
-                    )
-                )
+            cams = find_cameras(self.topics(), self.name)
             if probe_size:
                 cams = [self._probe(c) for c in cams]
             self._cameras = cams
@@ -468,7 +305,7 @@ class Log:
                 log.warning("%s: %s; skipping it and counting such frames", where, err)
             counts[reason] = counts.get(reason, 0) + 1
 
-        def accept(cam: CameraStream, raw: RawMessage, pre: _Decoded) -> ImageFrame | None:
+        def accept(cam: CameraStream, raw: RawMessage, pre: Decoded) -> ImageFrame | None:
             st = stats.cameras[cam.name]
             index = st.messages
             st.messages += 1
@@ -558,9 +395,9 @@ class Log:
         # keep, so that no core is spent on images they drop (fleet workers fill all cores).
         ahead = decode and select.every_n == 1 and not select.min_interval_ns \
             and not select.min_distance_m and not (select.require_pose and resolver is not None)
-        pairs = (_decoding_ahead(stream, set(by_topic), start_ns, end_ns) if ahead
+        pairs = (decoding_ahead(stream, set(by_topic), start_ns, end_ns) if ahead
                  else ((raw, None) for raw in stream))
-        for raw, pre in prefetch(pairs, depth=_DECODED_AHEAD if ahead else _RAW_AHEAD):
+        for raw, pre in prefetch(pairs, depth=DECODED_AHEAD if ahead else RAW_AHEAD):
             now = raw.log_time_ns
             cam = label_topics.get(raw.topic)
             if cam is not None:
@@ -620,31 +457,6 @@ class Log:
             if len(out) == len(want):
                 break
         return out
-
-
-# Read-ahead depth in messages: raw ones are small (compressed payloads); decoded images
-# of up to MAX_IMAGE_PIXELS are not, so fewer of them wait.
-_RAW_AHEAD = 64
-_DECODED_AHEAD = 8
-_Decoded = NDArray[np.uint8] | LogReadError | None
-
-
-def _decoding_ahead(stream: Iterator[RawMessage], image_topics: set[str], start_ns: int | None,
-                    end_ns: int | None) -> Iterator[tuple[RawMessage, _Decoded]]:
-    """Each message with its decoded image (or the error decoding gave; None for messages
-    of other topics or outside [start_ns, end_ns)): the same calls ``accept`` makes."""
-    from logloc.io.images import decode_image
-
-    for raw in stream:
-        now = raw.log_time_ns
-        if raw.topic not in image_topics or (start_ns is not None and now < start_ns) \
-                or (end_ns is not None and now >= end_ns):
-            yield raw, None
-            continue
-        try:
-            yield raw, decode_image(raw.canonical_type, raw.decoded)
-        except LogReadError as err:
-            yield raw, err
 
 
 def _naming_path(stream: Iterator[RawMessage], path: Path) -> Iterator[RawMessage]:
