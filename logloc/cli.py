@@ -127,21 +127,35 @@ def _finish_logging() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None or args.command == "help":
-        return _help(parser, getattr(args, "topic", None))
-    if args.json and getattr(args, "_no_json", None):
-        sys.stderr.write(f"logloc: error: --json does not apply to {args._no_json}\n")
-        return EXIT_BAD_INPUT
-    _setup_logging(args.verbose, args.quiet)
-    previous = signal.getsignal(signal.SIGTERM)
+    previous = _install_sigterm()
     try:
+        return _main(list(sys.argv[1:] if argv is None else argv))
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _install_sigterm() -> Any:
+    """Turn SIGTERM into Terminated from the first moment; the previous handler, or None when
+    signals cannot be set here (not the main thread: a notebook's worker thread)."""
+    try:
+        previous = signal.getsignal(signal.SIGTERM)
         signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # not the main thread (a notebook's worker thread): leave signals alone
-        previous = None
+    except ValueError:
+        return None
+    return previous
+
+
+def _main(argv: list[str]) -> int:
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.command is None or args.command == "help":
+            return _help(parser, getattr(args, "topic", None))
+        if args.json and getattr(args, "_no_json", None):
+            sys.stderr.write(f"logloc: error: --json does not apply to {args._no_json}\n")
+            return EXIT_BAD_INPUT
+        _setup_logging(args.verbose, args.quiet)
         return int(args.func(args))
     except LoglocError as err:
         sys.stderr.write(f"logloc: error: {err}\n")
@@ -165,5 +179,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERNAL
     finally:
         _finish_logging()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)

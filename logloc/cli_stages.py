@@ -23,7 +23,7 @@ from logloc.cli_common import (
     positive_int,
     progress_for,
 )
-from logloc.errors import EXIT_OK
+from logloc.errors import EXIT_OK, UsageError
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -64,6 +64,8 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
 def _cmd_localize(args: argparse.Namespace) -> int:
     with progress_for(args, "localize", loading=_loading(args.queries, args.map)) as progress:
         check_inputs(args.queries, "a query log", query=True)
+        if args.rig and args.pose_format != "kapture":
+            raise UsageError("--rig describes the cameras of a kapture export: give --pose-format kapture")
         from logloc.io.posefile import log_ids
         from logloc.stages import Files, LocalizeConfig, LocalizeStage
 
@@ -80,6 +82,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         )
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
         summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
+        if args.pose_format == "kapture" and summary is not None:
+            from logloc.io.kapture_rig import finish_kapture
+
+            prefixes = {k: v + "/" for k, v in log_ids(args.queries).items()} if args.name_by == "log" else {}
+            finish_kapture(args.poses, args.output, args.queries, rig_file=args.rig, log_prefixes=prefixes)
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
     note = f" ({sum(summary.refined.values())} refined to 6-DoF)" if summary.refined else ""
     print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"
@@ -102,7 +109,6 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_seg(args: argparse.Namespace) -> int:
-    from logloc.errors import UsageError
     from logloc.training.segmentation import SegTrainConfig, train_seg
 
     try:
@@ -178,6 +184,9 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--poses", required=True, help="pose file to write")
     p.add_argument("--pose-format", default="vl", choices=["vl", "tum", "kapture"],
                    help="vl (benchmark lines, default), tum (evo), kapture (--poses names a folder)")
+    p.add_argument("--rig", default=None, metavar="FILE",
+                   help="kapture: rigs.txt for the cameras (rig_id, sensor_id, qw..tz as sensor_from_rig, "
+                        "sensor ids the camera names); default: from the query logs' /tf_static")
     p.add_argument("--top-k", type=int, default=DEFAULT_TOP_K,
                    help=f"map matches kept per query (default {DEFAULT_TOP_K}, as in the Python API)")
     p.add_argument("--method", default=None, help="check the map was built with this method")

@@ -3,7 +3,9 @@ warning once; library code takes a progress callback and logs, never prints."""
 
 from __future__ import annotations
 
+import io
 import logging
+import os
 import sys
 import time
 from typing import Any, TextIO
@@ -34,10 +36,12 @@ class Progress:
         if self.enabled:
             from tqdm import tqdm
 
+            # a pty nobody sized says 0 x 0: tqdm would hide the bar (row 0 of 0 rows)
+            sized = self.tty and _columns(self.stream) is not None
             self._bar = tqdm(total=total, desc=f"{label}: {loading}" if loading else label, unit=f" {unit}",
                              file=self.stream, mininterval=interval_s if interval_s is not None else (0.2 if self.tty else 5.0),
-                             dynamic_ncols=self.tty, ncols=None if self.tty else 100, leave=True,
-                             smoothing=0.1)
+                             dynamic_ncols=sized, ncols=None if sized else 100, nrows=None if sized else 24,
+                             leave=True, smoothing=0.1)
             self._bar.refresh()
 
     def __call__(self, done: int, total: int | None = None) -> None:
@@ -84,6 +88,14 @@ class Progress:
             # line, so the error line that follows is the last word
             self._bar.leave = False
         self.close()
+
+
+def _columns(stream: TextIO) -> int | None:
+    """The terminal's width, when it says one."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or None
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        return None
 
 
 class OnceFilter(logging.Filter):

@@ -12,6 +12,7 @@ One reader for ``logloc evaluate`` and ``logloc report``, so both score a pose f
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -51,11 +52,33 @@ class GroundTruth:
 
 
 def log_condition(lg: Log) -> str:
-    """The condition a log was recorded under: its synth metadata, else the file name."""
+    """The condition a log was recorded under, spelled alike whatever its format: the synth
+    condition (its ``logloc.synth`` metadata, or the ``/logloc/synth_info`` message a ROS 1
+    bag carries instead, having no metadata), else the file name's stem."""
     meta = lg.metadata().get(SYNTH_METADATA, {})
     if meta.get("condition"):
         return str(meta["condition"])
+    if from_info := _synth_info_condition(lg):
+        return from_info
     return Path(lg.paths[0]).stem
+
+
+SYNTH_INFO_TOPIC = "/logloc/synth_info"  # logloc.synth.writers.INFO_TOPIC: the metadata as one message
+
+
+def _synth_info_condition(lg: Log) -> str | None:
+    if not any(t.topic == SYNTH_INFO_TOPIC for t in lg.topics()):
+        return None
+    for raw in lg.messages([SYNTH_INFO_TOPIC]):
+        msg = raw.decoded
+        data = msg.get("data", msg) if isinstance(msg, dict) else getattr(msg, "data", None)
+        try:
+            info = json.loads(data) if isinstance(data, str) else data
+        except ValueError:
+            return None
+        cond = info.get("condition") if isinstance(info, dict) else None
+        return str(cond) if cond else None
+    return None
 
 
 def _region_fn(meta: dict[str, str] | None) -> Callable[[NDArray[np.float64]], str | None]:

@@ -3,7 +3,9 @@ a log whose every segment was empty, and the stage's merge at the end."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -126,7 +128,11 @@ def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *
         jobs = plan_jobs(stage.for_workers(), paths, parts, seg_ns)
         if len(jobs) > len(paths):
             log.info("%d logs in %d jobs (segments of %.0f s)", len(paths), len(jobs), (seg_ns or 0) / 1e9)
+        sigterm = _sigterm_handler()
         ex, owned = resolve_executor(executor, address)
+        # ray.init puts its own SIGTERM handler (sys.exit) in place of the caller's; the CLI's
+        # ends the run like Ctrl-C: actors killed, the manifest as after the last finished job
+        _restore_sigterm(sigterm)
         try:
             finished, reports = _run_jobs(stage, jobs, rd, config, payload, ex, resume, progress)
         finally:
@@ -146,6 +152,31 @@ def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *
         manifest["partial"] = summary.partial
         write_manifest(rd / MANIFEST, manifest)
     return summary
+
+
+def _report_progress(progress: ProgressFn, done: dict[int, dict[str, Any]], finished: int, n_jobs: int) -> None:
+    """Images done across the jobs finished (their ``count``), of a total estimated from the
+    images per job so far (exact once every job is done), so the bar has a rate and an ETA;
+    a logloc.progress.Progress also shows the jobs."""
+    images = sum(int(r.get("info", {}).get("count", 0)) for r in done.values())
+    total = images if finished >= n_jobs else (round(images * n_jobs / finished) if finished and images else None)
+    progress(images, total)
+    if hasattr(progress, "jobs"):
+        progress.jobs(finished, n_jobs)
+
+
+def _sigterm_handler() -> Any:
+    try:
+        return signal.getsignal(signal.SIGTERM)
+    except ValueError:
+        return None
+
+
+def _restore_sigterm(handler: Any) -> None:
+    if handler is None or signal.getsignal(signal.SIGTERM) is handler:
+        return
+    with contextlib.suppress(ValueError):  # not the main thread: signals are not ours to set
+        signal.signal(signal.SIGTERM, handler)
 
 
 def _run_jobs(stage: Stage[Any], jobs: list[Job], run_dir: Path, config: dict[str, Any], payload: Any,
@@ -176,7 +207,7 @@ def _run_jobs(stage: Stage[Any], jobs: list[Job], run_dir: Path, config: dict[st
     if reports:
         log.info("resume: %d of %d jobs already done", len(reports), len(jobs))
     write_manifest(manifest_path, manifest)
-    progress(len(done), len(jobs))
+    _report_progress(progress, done, len(reports), len(jobs))
     outcome: Outcome
     for outcome in executor.run(setup_worker, payload, run_job, [jobs[i] for i in todo]):
         i = todo[outcome.index]
@@ -198,7 +229,7 @@ def _run_jobs(stage: Stage[Any], jobs: list[Job], run_dir: Path, config: dict[st
             manifest["jobs"][job.key] = {**where, "status": "failed", "error": outcome.error}
             log.warning("%s: job failed: %s", job.where(), outcome.error)
         write_manifest(manifest_path, manifest)
-        progress(len(done), len(jobs))
+        _report_progress(progress, done, len(reports), len(jobs))
     _fail_empty_logs(stage, jobs, done, reports)
     return [(jobs[i], done[i]) for i in sorted(done)], [reports[i] for i in range(len(jobs))]
 
