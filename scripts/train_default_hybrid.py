@@ -1,146 +1,101 @@
 #!/usr/bin/env python3
-"""Reproduce the shipped hybrid checkpoint (logloc/data/hybrid_default.pt) and its segmenter.
+"""Reproduce the shipped hybrid checkpoint (logloc/data/hybrid_default.pt): the generic descriptor.
 
-Training data (nothing of the evaluation split, nothing of the seed-0 synthetic world):
+    python scripts/train_default_hybrid.py [--work DIR] [-o OUT] [--budget 60] [--threads 1]
 
-- synthetic seasons logs, world seed 1 (``logloc synth``; the seed-0 world of the demo
-  and of scripts/ablation_lambda.py stays unseen);
-- nordland-train's training part, summer and winter, every frame (images-00010 ..
-  images-14300, as MCAP logs). The last 10% of each traversal (a contiguous block at the
-  end of that training part, images-12880 .. 14300 on Nordland) is the validation set of
-  the per-epoch recall and of early stopping; the evaluation split images-14310 ..
-  images-17880 is never written to the training logs.
+Trains ``logloc.training.generic`` on the mix of ``logloc.training.generic_mix``:
+nordland-train's training part (never its held-out part images-14310 ..), synthetic
+seasons worlds 1001-1016 (every condition family; generated once under ``--work``) and
+CamVid train images (no poses), warm-started from the previous shipped model's RGB branch
+(``--init``; hybrid@473d5f107d from git), with the fleet augmentation (roll, lenses, night, fog,
+glare, motion blur, JPEG, crops, aspect ratios). The checkpoint kept is the one with the
+best mean recall@1 over the validation mix (a held-apart Nordland block of the training
+part, synthetic worlds 2001-2002, CamVid val frames against augmented copies). Corridor,
+kitti07 and Nordland's held-out part are never read.
 
-Steps:
-
-1. with a semantic branch (``--lambda1`` below 1), its classes: k-means (12 clusters,
-   the model's class count) of the shipped PSPNet's (seg_cpu.pt) features on
-   training-log frames, at the hybrid's input size, written as a segmenter checkpoint
-   (``--segmenter-out``, default logloc/data/seg_clusters.pt): self-supervised classes
-   for logs without a label channel (FGSN), used for every log, synthetic ones included;
-2. exactly this command (``--resume`` continues the run after an interruption):
-
-    logloc -v train SYNTH_LOGS... --route NORDLAND_SUMMER NORDLAND_WINTER \
-        -o logloc/data/hybrid_default.pt --preset cpu --semantic-source none \
-        --fusion sum --sem-scale 1 --lambda1 1.0 --seed 0 --threads 1 --time-budget 75 --resume
-
-   (with ``--lambda1`` below 1: ``--semantic-source segmenter --segmenter seg_clusters.pt``).
-
-The shipped model is RGB-only (lambda1 = 1): at equal minutes the semantic branch ties it
-on validation and trails it held out (scripts/ablation_lambda.py --real; README), and it
-describes at half the speed. With one torch thread the run takes at most the time budget
-(75 minutes, log reading included); early stopping usually ends it first, and the
-checkpoint is the epoch with the best validation recall. The shipped file
-(hybrid@473d5f107d, the cpu preset's ``local`` head and branch loss) was made by
-``python scripts/train_default_hybrid.py -o /tmp/shipH/hybrid_default.pt --time-budget 60``
-(then copied into logloc/data) on this 2-core machine with a 12-minute lambda-table run
-beside it: early stopping ended it after 17 epochs of 500 optimizer steps (8,500 steps,
-34,000 tuples; 40 minutes of training, 41 in all), the best validation recall, 0.815, at
-epoch 11. Its predecessor (hybrid@eb94a73aa6, the first head) had 68,000 tuples in 75
-minutes and 0.610. The time budget makes the epoch count depend on the machine's load;
-the epochs themselves are seeded.
+Resumable: the state is saved every few minutes under ``--work``; running the same
+command again continues where it stopped (the seconds already trained count against
+``--budget``, minutes of training steps; evaluation and data preparation come on top).
+At the end the best checkpoint is copied to ``-o`` (atomically). Records the wall-clock
+times in ``--work``/times.json.
 """
 
 from __future__ import annotations
 
 import argparse
-import shlex
+import json
+import logging
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _nordland
-
 REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+# The commit whose logloc/data/hybrid_default.pt (hybrid@473d5f107d: the RGB branch trained on
+# nordland-train's training part by this script's previous version) is the warm start.
+PREVIOUS_COMMIT = "a6f0efa"
+PREVIOUS_HASH = "473d5f107d"
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", default="/tmp/logloc-hybrid-train", help="folder for the training logs")
+    ap.add_argument("--work", default="/tmp/logloc-generic-train", help="folder for synthetic logs and state")
     ap.add_argument("-o", "--output", default=str(REPO / "logloc" / "data" / "hybrid_default.pt"))
-    ap.add_argument("--segmenter-out", default=str(REPO / "logloc" / "data" / "seg_clusters.pt"))
-    ap.add_argument("--synth-frames", type=int, default=240)
-    ap.add_argument("--time-budget", type=float, default=75.0, help="minutes")
-    ap.add_argument("--lambda1", type=float, default=1.0)
-    ap.add_argument("--segmenter", default=None,
-                    help="with --lambda1 below 1: this segmenter's classes feed the semantic branch "
-                         "(e.g. seg_nordland_corr.pt of scripts/train_seg_nordland.py) instead of "
-                         "step 1's untrained k-means classes")
+    ap.add_argument("--data", default=str(DATA), help="the shared data folder")
+    ap.add_argument("--budget", type=float, default=70.0, help="minutes of training steps")
+    ap.add_argument("--eval-every", type=float, default=7.0, help="minutes between validations")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--no-resume", action="store_true")
-    ap.add_argument("--extra", default="", help="further `logloc train` options (quoted)")
+    ap.add_argument("--init", default=None,
+                    help="warm start (default: the previous shipped model, hybrid@473d5f107d, "
+                         f"taken from git commit {PREVIOUS_COMMIT})")
     args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
 
-    import numpy as np
+    import cv2
     import torch
 
-    from logloc.models.segmentation import default_segmenter
-    from logloc.models.segmentation.clusters import cluster_segmenter
-    from logloc.synth import SynthConfig, generate
-    from logloc.training.config import PRESETS
+    from logloc.io.atomic import atomic_path
+    from logloc.models.checkpoint import load_checkpoint
+    from logloc.training.generic import GenericConfig, train_generic
+    from logloc.training.generic_mix import SOURCE_WEIGHTS, build_mix
 
     torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
     work = Path(args.work)
-    synth_dir = work / f"synth_seed1_f{args.synth_frames}"
-    synth = sorted(synth_dir.glob("*.mcap"))
-    if not synth:
-        synth = generate(synth_dir, SynthConfig(frames=args.synth_frames, width=160, height=120, seed=1))
-    train_names, held_out = _nordland.split()
-    print(f"nordland: training on {train_names[0]} .. {train_names[-1]} ({len(train_names)} places); "
-          f"held out {held_out[0]} .. {held_out[-1]} ({len(held_out)} places), never read here",
-          file=sys.stderr)
-    nordland = []
-    for season in _nordland.SEASONS:
-        path = work / f"nordland_{season}_all.mcap"
-        if not path.exists():
-            _nordland.write_log(path, season, train_names)
-        nordland.append(path)
-
-    seg_out = Path(args.segmenter_out)
-    model_cfg = PRESETS["cpu"].model
-    semantic = args.lambda1 < 1.0
-    if semantic and args.segmenter:
-        seg_out = Path(args.segmenter).resolve()
-        if not seg_out.is_file():
-            raise SystemExit(f"{seg_out}: no such segmenter checkpoint")
-    if semantic and not seg_out.exists():
-        rng = np.random.default_rng(0)
-        sample_names = [train_names[i] for i in np.sort(rng.choice(len(train_names), 300, replace=False))]
-        images = [_nordland.read_rgb(_nordland.ROOT / s / n) for s in _nordland.SEASONS for n in sample_names]
-        from logloc.io.log import open_log
-
-        with open_log([synth[0]]) as lg:
-            images += [f.image for i, f in enumerate(lg.frames()) if i % 4 == 0]
-        seg = cluster_segmenter(default_segmenter(), images, model_cfg.num_classes,
-                                input_size=(model_cfg.width, model_cfg.height))
-        seg.save(seg_out)
-        print(f"{seg_out}: {model_cfg.num_classes} k-means classes of {len(images)} training images",
-              file=sys.stderr)
-
-    cmd = [sys.executable, "-m", "logloc", "-v", "train", *map(str, synth), "--route", *map(str, nordland),
-           "-o", args.output, "--preset", "cpu"]
-    if semantic:
-        cmd += ["--semantic-source", "segmenter", "--segmenter",
-                seg_out.name if seg_out.parent == REPO / "logloc" / "data" else str(seg_out)]
-    else:
-        # No semantic branch: the preset's fusion and class-map scale change nothing in an
-        # RGB-only model's training, and the shipped one was made before the preset took
-        # "energy" and 0.5; its values keep the checkpoint's hash reproducible.
-        cmd += ["--semantic-source", "none", "--fusion", "sum", "--sem-scale", "1"]
-    cmd += ["--lambda1", str(args.lambda1), "--seed", "0", "--threads", str(args.threads),
-           "--time-budget", str(args.time_budget)]
-    if not args.no_resume:
-        cmd.append("--resume")
-    cmd += shlex.split(args.extra)
-    print(shlex.join(cmd), file=sys.stderr, flush=True)
-    rc = subprocess.call(cmd)
-    # The resume state (optimizer moments, 3x the model) must not ship inside the package.
-    resume = Path(args.output + ".last")
-    if rc == 0 and resume.exists() and resume.parent == REPO / "logloc" / "data":
-        resume.rename(work / resume.name)
-    return rc
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    mix = build_mix(Path(args.data), work / "synth")
+    t_data = time.time() - t0
+    cfg = GenericConfig(budget_s=60.0 * args.budget, eval_every_s=60.0 * args.eval_every,
+                        weights=SOURCE_WEIGHTS)
+    best = work / "best.pt"
+    init_path = Path(args.init) if args.init else work / f"hybrid_{PREVIOUS_HASH}.pt"
+    if not init_path.exists():
+        blob = subprocess.run(["git", "-C", str(REPO), "show",
+                               f"{PREVIOUS_COMMIT}:logloc/data/hybrid_default.pt"],
+                              check=True, capture_output=True).stdout
+        init_path.write_bytes(blob)
+    init = load_checkpoint(init_path)
+    if not args.init and init.hash != PREVIOUS_HASH:
+        raise SystemExit(f"{init_path}: hybrid@{init.hash}, expected hybrid@{PREVIOUS_HASH}")
+    result = train_generic(mix.sources, mix.valsets, best, cfg, init=init.state_dict)
+    out = Path(args.output)
+    with atomic_path(out) as tmp:
+        shutil.copyfile(best, tmp)
+    times_file = work / "times.json"
+    runs = json.loads(times_file.read_text()) if times_file.exists() else []
+    runs.append({"data_s": round(t_data), "wall_s": round(time.time() - t0),
+                 "trained_s": round(result.trained_s), "steps": result.steps,
+                 "best_mean": result.best_score})
+    times_file.write_text(json.dumps(runs, indent=1) + "\n")
+    print(f"{out}: best validation mean {result.best_score:.3f} after {result.steps} steps "
+          f"({result.trained_s / 60:.1f} min of training; this run {(time.time() - t0) / 60:.1f} "
+          f"min wall clock, {t_data / 60:.1f} of them preparing data)")
+    for h in result.history:
+        print(json.dumps(h))
+    return 0
 
 
 if __name__ == "__main__":

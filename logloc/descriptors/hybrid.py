@@ -45,6 +45,20 @@ def _load_segmenter() -> Segmenter | None:
     return seg
 
 
+def _size_groups(images: Sequence[NDArray[np.uint8]], cfg: Any) -> list[tuple[list[int], tuple[int, int]]]:
+    """Indices of ``images`` grouped by their network input size (w, h): the model's
+    width x height, or with ``resize`` ``keep`` the aspect-kept size of each image shape."""
+    from logloc.models.hybrid import RESIZE_KEEP
+    from logloc.models.preprocess import input_size
+
+    if cfg.resize != RESIZE_KEEP:
+        return [(list(range(len(images))), (cfg.width, cfg.height))]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, im in enumerate(images):
+        groups.setdefault(input_size(im.shape[0], im.shape[1], cfg.width, cfg.height), []).append(i)
+    return [(idx, size) for size, idx in groups.items()]
+
+
 @register("hybrid")
 class HybridDescriptor(DescriptorMethod):
     """The paper's hybrid descriptor from a logloc checkpoint (``logloc train``).
@@ -236,13 +250,13 @@ class HybridDescriptor(DescriptorMethod):
         with torch.no_grad():
             for start in range(0, len(checked), self.batch_size):
                 part = checked[start : start + self.batch_size]
-                rgb = rgb_tensor(part, cfg.width, cfg.height).to(device)
-                lab = None
-                if label_maps is not None:
-                    lab = label_tensor(
-                        label_maps[start : start + len(part)], cfg.width, cfg.height
-                    ).to(device)
-                out[start : start + len(part)] = self._model(rgb, lab).cpu().numpy()
+                for idx, (w, h) in _size_groups(part, cfg):
+                    rgb = rgb_tensor([part[i] for i in idx], w, h).to(device)
+                    lab = None
+                    if label_maps is not None:
+                        lab = label_tensor([label_maps[start + i] for i in idx], w, h).to(device)
+                    rows = [start + i for i in idx]
+                    out[rows] = self._model(rgb, lab).cpu().numpy()
         return out
 
     def _labels(

@@ -22,6 +22,12 @@ logger = logging.getLogger(__name__)
 RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
 INPUT_NORMS = ("imagenet", "image")
+# How an image becomes the network's input: ``stretch`` to width x height (the first
+# models'), or ``keep`` its aspect ratio at the area of width x height (any size and shape
+# keeps its content: a 2:1 frame is not squashed into 3:2; NetVLAD pools any grid).
+RESIZE_STRETCH = "stretch"
+RESIZE_KEEP = "keep"
+RESIZES = (RESIZE_STRETCH, RESIZE_KEEP)
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,9 @@ class HybridConfig:
     # segmenter's Nordland maps keep 99% of their pixels through a halving and back (200
     # random training frames), and at 0.5 the semantic trunk costs a quarter as much.
     sem_scale: float = 1.0
+    # ``stretch`` or ``keep`` (RESIZES): whether inputs are squashed to width x height or
+    # keep their aspect ratio at that many pixels (``models/preprocess.py: input_size``).
+    resize: str = RESIZE_STRETCH
 
     def __post_init__(self) -> None:
         check_fusion(self.fusion, self.lambda1)
@@ -85,6 +94,8 @@ class HybridConfig:
             raise ValueError(f"sem_scale must be in (0, 1], got {self.sem_scale}")
         if self.head not in HEADS:
             raise ValueError(f"unknown head '{self.head}'; choose one of: {', '.join(HEADS)}")
+        if self.resize not in RESIZES:
+            raise ValueError(f"unknown resize '{self.resize}'; choose one of: {', '.join(RESIZES)}")
         if self.input_norm not in INPUT_NORMS:
             raise ValueError(f"unknown input_norm '{self.input_norm}'; choose one of: "
                              f"{', '.join(INPUT_NORMS)}")

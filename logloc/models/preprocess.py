@@ -46,3 +46,22 @@ def label_tensor(labels: Sequence[NDArray[np.uint8]] | NDArray[np.uint8], width:
     """(B, height, width) int64 class ids from uint8 label images."""
     batch = np.stack([resize_labels(lb, width, height) for lb in labels])
     return torch.from_numpy(batch.astype(np.int64))
+
+
+def input_size(image_h: int, image_w: int, width: int, height: int) -> tuple[int, int]:
+    """(w, h) of an ``image_w`` x ``image_h`` image at the area of ``width`` x ``height``
+    with its aspect ratio kept (each side at least 16 pixels, so extreme shapes stay usable)."""
+    area = float(width * height)
+    aspect = image_w / max(1, image_h)
+    w = max(16, round((area * aspect) ** 0.5))
+    h = max(16, round((area / aspect) ** 0.5))
+    return w, h
+
+
+def keep_aspect_batches(images: Sequence[NDArray[np.uint8]], width: int,
+                        height: int) -> list[tuple[list[int], Tensor]]:
+    """The images in groups of one input size (``input_size``): (indices, tensor) each."""
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, im in enumerate(images):
+        groups.setdefault(input_size(im.shape[0], im.shape[1], width, height), []).append(i)
+    return [(idx, rgb_tensor([images[i] for i in idx], w, h)) for (w, h), idx in groups.items()]

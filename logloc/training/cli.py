@@ -57,6 +57,10 @@ def add_train_command(sub: Any) -> None:
                         "ids feed the semantic branch; stored in the model")
     p.add_argument("--init-weights", default=None,
                    help="start from a torchvision VGG16 / pytorch-NetVLAD / logloc checkpoint")
+    p.add_argument("--finetune", nargs="?", const="shipped", default=None, metavar="CHECKPOINT",
+                   help="continue an RGB-only logloc checkpoint (default: the shipped generic "
+                        "model) on these posed logs with the generic recipe: minutes "
+                        "(--time-budget, default 10), the best on their last 10%% kept")
     p.add_argument("--compose", nargs=2, default=None, metavar=("RGB", "SEMANTIC"),
                    help="the paper's two-stage recipe: RGB's RGB branch and SEMANTIC's semantic "
                         "branch (and segmenter), two models trained apart (--lambda1 1 and 0), "
@@ -127,6 +131,8 @@ def run_train(args: argparse.Namespace) -> int:
     routes = [list(args.logs), *[list(r) for r in args.route]]
     if args.compose:
         return _run_compose(args, routes, overrides)
+    if args.finetune:
+        return _run_finetune(args, routes, overrides)
     config = preset(args.preset, **overrides)
 
     def on_epoch(s: EpochStats) -> None:
@@ -172,4 +178,29 @@ def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: d
             sys.stderr.write(f"head epoch {h['epoch']}: val recall@1 {h['val_recall_at_1']:.3f}\n")
     print(f"{args.output}: hybrid@{result.checkpoint.hash} (lambda1 {lambda1:g}, head epoch "
           f"{result.best_epoch} of {len(history) - 1})")
+    return 0
+
+
+def _run_finetune(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
+    from dataclasses import replace
+
+    from logloc.errors import UsageError
+    from logloc.training.finetune import FinetuneConfig, finetune
+
+    allowed = {"lr", "seed", "val_fraction"}
+    extra = sorted(set(overrides) - allowed)
+    if extra or args.compose or args.init_weights:
+        raise UsageError("--finetune keeps its checkpoint's network and the generic recipe: only "
+                         "--time-budget, --lr, --seed, --val-fraction and --resume apply")
+    cfg = replace(FinetuneConfig(), **{k: overrides[k] for k in allowed if k in overrides})
+    if args.time_budget is not None:
+        cfg = replace(cfg, minutes=float(args.time_budget))
+    start = None if args.finetune == "shipped" else args.finetune
+    result = finetune(routes, args.output, start, cfg, resume=args.resume)
+    if not args.quiet:
+        for h in result.history:
+            sys.stderr.write(f"step {h['step']}: validation recall@1 {h['mean']:.3f}\n")
+    digest = result.checkpoint.hash if result.checkpoint is not None else "unchanged"
+    print(f"{args.output}: hybrid@{digest} (best validation recall@1 {result.best_score:.3f}, "
+          f"{result.steps} steps, {result.trained_s / 60:.1f} min)")
     return 0

@@ -61,8 +61,12 @@ def default_segmenter() -> Segmenter | None:
 def read_traversal(
     path: str | Path, width: int, height: int, *, semantic_source: str = SEMANTIC_AUTO,
     every_n: int = 1, camera: str | None = None, segmenter: Segmenter | None = None,
+    keep_aspect: bool = False,
 ) -> Traversal:
     """Posed frames of one log resized to ``width`` x ``height`` (frames without a pose skipped).
+
+    ``keep_aspect``: frames are instead shrunk to fit inside ``width`` x ``height`` with
+    their aspect ratio kept, never enlarged (the generic trainer crops them itself).
 
     Labels come from the log's label channel (``labels``, ``auto``), from ``segmenter``
     (``segmenter``; ``auto`` for frames the log has none for), or are all zero (``none``,
@@ -90,14 +94,20 @@ def read_traversal(
                            with_labels=semantic_source in (SEMANTIC_LABELS, SEMANTIC_AUTO))
         for frame in frames:
             assert frame.world_from_camera is not None
-            images.append(resize_image(frame.image, width, height))
+            if keep_aspect:
+                fh, fw = frame.image.shape[:2]
+                scale = min(width / fw, height / fh, 1.0)
+                size = (max(1, round(fw * scale)), max(1, round(fh * scale)))
+            else:
+                size = (width, height)
+            images.append(resize_image(frame.image, *size))
             centres.append(np.asarray(frame.world_from_camera.t_xyz, dtype=np.float64))
             forwards.append(np.asarray(frame.world_from_camera.rotation[:, 2], dtype=np.float64))
             if semantic_source != SEMANTIC_SEGMENTER and frame.labels is not None:
-                labels.append(resize_labels(frame.labels, width, height))
+                labels.append(resize_labels(frame.labels, *size))
                 has.append(True)
             else:
-                labels.append(np.zeros((height, width), dtype=np.uint8))
+                labels.append(np.zeros((size[1], size[0]), dtype=np.uint8))
                 has.append(False)
                 if semantic_source in (SEMANTIC_AUTO, SEMANTIC_SEGMENTER) and segmenter is not None:
                     raw_for_seg.append(len(images) - 1)
@@ -106,7 +116,7 @@ def read_traversal(
         raise LogReadError(f"{path}: no image with a pose to train on")
     if raw_for_seg and segmenter is not None:
         for index, predicted in zip(raw_for_seg, segmenter(raw_images), strict=True):
-            labels[index] = resize_labels(predicted, width, height)
+            labels[index] = resize_labels(predicted, images[index].shape[1], images[index].shape[0])
             has[index] = True
     name = Path(path).name
     logger.info("%s: %d posed frames (%d with labels)", name, len(images), sum(has))
