@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import logging
 from collections.abc import Iterator
@@ -14,7 +13,7 @@ from typing import Any
 
 from logloc.fleet.errors import FleetError
 from logloc.io.atomic import atomic_path
-from logloc.io.log import content_fingerprint, log_files
+from logloc.io.files import content_fingerprint, content_sha256
 
 log = logging.getLogger(__name__)
 
@@ -23,14 +22,8 @@ MANIFEST_VERSION = 2  # 2: one config record per stage (logloc.stages); a versio
 PARTS = "parts"
 
 
-def sha256(path: Path) -> str:
-    """sha256 of a file, or of every file of a rosbag2 folder in name order."""
-    h = hashlib.sha256()
-    for p in log_files(path):
-        with p.open("rb") as f:
-            while chunk := f.read(1 << 20):
-                h.update(chunk)
-    return h.hexdigest()
+# sha256 of a file, or of every file of a rosbag2 folder in name order (logloc.io.files).
+sha256 = content_sha256
 
 
 def read_manifest(path: Path) -> dict[str, Any]:

@@ -1,4 +1,8 @@
-"""A log's files on disk: which files, their size and mtime, and a content fingerprint."""
+"""Log fingerprints, the one owner: a log's files on disk, their size and mtime (cheap change
+detection), a fast content fingerprint (MCAP CRCs) and the sha256 of every byte.
+
+The fleet manifest (inputs and outputs of jobs), the descriptor-fit cache and the map's
+``sources`` record all fingerprint logs with these."""
 
 from __future__ import annotations
 
@@ -29,6 +33,16 @@ def file_stats(path: Path) -> dict[str, int]:
         }
     except OSError as err:
         raise LogReadError(f"{path}: cannot stat: {err.strerror or err}", path=path) from err
+
+
+def content_sha256(path: Path) -> str:
+    """sha256 of every byte of a file, or of every file of a folder (rosbag2) in name order."""
+    h = hashlib.sha256()
+    for f in log_files(path):
+        with f.open("rb") as stream:
+            while block := stream.read(1 << 20):
+                h.update(block)
+    return h.hexdigest()
 
 
 def content_fingerprint(path: Path) -> str:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
@@ -13,6 +12,7 @@ from numpy.typing import NDArray
 from logloc.descriptors import DescriptorMethod
 from logloc.errors import KIND_EMPTY, LogReadError, UsageError
 from logloc.io.atomic import check_output
+from logloc.io.files import content_sha256
 from logloc.io.log import FrameFilter, Log, PoseSpec
 from logloc.types import ImageFrame
 
@@ -67,15 +67,8 @@ def fit_method(method: DescriptorMethod, lg: Log, cameras: Sequence[str] | None,
     return len(frames)
 
 
-def file_sha256(path: Path) -> str:
-    """sha256 of a file, or of every file of a folder (a rosbag2 log) in name order."""
-    h = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for p in files:
-        with p.open("rb") as f:
-            while chunk := f.read(1 << 20):
-                h.update(chunk)
-    return h.hexdigest()
+# sha256 of a file, or of every file of a folder (a rosbag2 log): logloc.io.files owns it.
+file_sha256 = content_sha256
 
 
 def check_outputs(inputs: Sequence[str | Path], *outputs: str | Path | None) -> None:

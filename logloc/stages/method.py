@@ -15,7 +15,8 @@ from typing import Any
 from logloc.descriptors import DescriptorMethod, create_method, load_method, save_state
 from logloc.errors import FleetError, LoglocError
 from logloc.io.atomic import atomic_path
-from logloc.io.log import PoseSpec, file_stats, open_log
+from logloc.io.files import file_stats
+from logloc.io.log import PoseSpec, open_log
 from logloc.stages.common import fit_method
 
 log = logging.getLogger(__name__)
