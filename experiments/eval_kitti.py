@@ -52,7 +52,7 @@ def rotate(grey: np.ndarray, k: tuple[float, float, float, float], deg: float) -
     """The image turned by ``deg`` about the principal point (a canvas of swapped size for
     +-90), its intrinsics, and rotated_camera_from_camera (a turn about the optical axis)."""
     fx, fy, cx, cy = k
-    h, w = grey.shape
+    h, w = grey.shape[:2]
     if deg == 0:
         return grey, k, Pose.identity()
     w2, h2 = (h, w) if abs(abs(deg) - 90) < 1e-9 else (w, h)
@@ -71,8 +71,10 @@ def _header(stamp_ns: int, frame: str) -> object:
                                     frame_id=frame)
 
 
-def write_log(path: Path, frames: list[tuple[int, np.ndarray, tuple[float, float, float, float], Pose]]) -> None:
-    """A ROS 2 MCAP: CompressedImage (JPEG), CameraInfo and a PoseStamped ground truth."""
+def write_log(path: Path, frames: list[tuple[int, np.ndarray, tuple[float, float, float, float], Pose]],
+              ns: str = NS, frame_id: str = FRAME, metadata: dict[str, dict[str, str]] | None = None) -> None:
+    """A ROS 2 MCAP: CompressedImage (JPEG; grey or RGB images), CameraInfo and a PoseStamped
+    ground truth under the camera namespace ``ns``."""
     with path.open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library="logloc experiments/eval_kitti.py")
@@ -87,19 +89,21 @@ def write_log(path: Path, frames: list[tuple[int, np.ndarray, tuple[float, float
         for stamp, img, (fx, fy, cx, cy), world_from_camera in frames:
             h, wd = img.shape[:2]
             kk = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1.0])
-            put(f"{NS}/camera_info", "sensor_msgs/msg/CameraInfo", stamp, T["sensor_msgs/msg/CameraInfo"](
-                header=_header(stamp, FRAME), height=h, width=wd, distortion_model="plumb_bob", d=np.zeros(5), k=kk,
+            put(f"{ns}/camera_info", "sensor_msgs/msg/CameraInfo", stamp, T["sensor_msgs/msg/CameraInfo"](
+                header=_header(stamp, frame_id), height=h, width=wd, distortion_model="plumb_bob", d=np.zeros(5), k=kk,
                 r=np.eye(3).ravel(), p=np.concatenate([kk.reshape(3, 3), np.zeros((3, 1))], 1).ravel(),
                 binning_x=0, binning_y=0,
                 roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))
-            data = encode_jpeg(np.repeat(img[:, :, None], 3, axis=2), quality=95)
-            put(f"{NS}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", stamp, T["sensor_msgs/msg/CompressedImage"](
-                header=_header(stamp, FRAME), format="rgb8; jpeg compressed bgr8", data=np.frombuffer(data, np.uint8)))
+            data = encode_jpeg(img if img.ndim == 3 else np.repeat(img[:, :, None], 3, axis=2), quality=95)
+            put(f"{ns}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", stamp, T["sensor_msgs/msg/CompressedImage"](
+                header=_header(stamp, frame_id), format="rgb8; jpeg compressed bgr8", data=np.frombuffer(data, np.uint8)))
             q, t = world_from_camera.q_wxyz, world_from_camera.t_xyz
-            put(f"{NS}/pose", "geometry_msgs/msg/PoseStamped", stamp, T["geometry_msgs/msg/PoseStamped"](
+            put(f"{ns}/pose", "geometry_msgs/msg/PoseStamped", stamp, T["geometry_msgs/msg/PoseStamped"](
                 header=_header(stamp, "world"), pose=T["geometry_msgs/msg/Pose"](
                     position=T["geometry_msgs/msg/Point"](x=t[0], y=t[1], z=t[2]),
                     orientation=T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0]))))
+        for name, rec in (metadata or {}).items():
+            w.add_metadata(name, rec)
         w.finish()
 
 
