@@ -179,3 +179,32 @@ def test_a_model_with_its_own_segmenter_predicts_its_classes(tmp_path: Path) -> 
     (tmp_path / "clusters.pt").unlink()
     with pytest.raises(DescriptorError, match="segmenter"):
         HybridDescriptor(weights=str(tmp_path / "m.pt")).describe(images)
+
+
+def test_a_keep_aspect_model_describes_any_shape_without_squashing(tmp_path: Path) -> None:
+    """``resize`` ``keep``: each image goes in at its own aspect ratio (the area of width x
+    height), so a batch of mixed shapes gives what each image gives alone, and a 2:1 frame
+    is not the same input as that frame squashed to 4:3."""
+    from logloc.models.preprocess import input_size, rgb_tensor
+
+    torch.manual_seed(0)
+    cfg = HybridConfig(width=32, height=24, trunk_width=4, lambda1=1.0, fusion="sum",
+                       head="local", resize="keep")
+    save_checkpoint(tmp_path / "k.pt", make_checkpoint(HybridNet(cfg)))
+    method = HybridDescriptor(weights=str(tmp_path / "k.pt"))
+    rng = np.random.default_rng(0)
+    wide = rng.integers(0, 255, (32, 64, 3), dtype=np.uint8)
+    square = rng.integers(0, 255, (48, 48, 3), dtype=np.uint8)
+    fisheye = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    mixed = method.describe([wide, square, fisheye])
+    alone = np.concatenate([method.describe([im]) for im in (wide, square, fisheye)])
+    assert np.allclose(mixed, alone, atol=1e-6)
+    w, h = input_size(32, 64, 32, 24)
+    assert (w, h) == (39, 20)
+    model = HybridNet(cfg)
+    model.load_state_dict(method._model.state_dict())
+    with torch.no_grad():
+        direct = model.eval()(rgb_tensor([wide], w, h), None).numpy()
+        squashed = model(rgb_tensor([wide], 32, 24), None).numpy()
+    assert np.allclose(mixed[0], direct[0], atol=1e-6)
+    assert not np.allclose(direct, squashed, atol=1e-3)
