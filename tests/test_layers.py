@@ -266,7 +266,7 @@ def test_no_import_cycle_between_modules() -> None:
 MAX_LINES = 500
 # Modules still over MAX_LINES while their owners split them (issue 26); a module leaves this
 # list when it is split, and the test fails if a listed one is already short.
-LONG_FOR_NOW = {"logloc.io.log", "logloc.io.mcap_reader"}
+LONG_FOR_NOW: set[str] = set()  # io.log and io.mcap_reader were split (issue 31)
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))

@@ -53,7 +53,7 @@ def content_fingerprint(path: Path) -> str:
     bags, rosbag2 sqlite3, MCAP files without CRCs): the sha256 of every byte. Used to
     tell a log rewritten with its size and mtime kept from the one a part was made from.
     """
-    from logloc.io.mcap_reader import mcap_fingerprint
+    from logloc.io.mcap_fingerprint import mcap_fingerprint
 
     h = hashlib.sha256()
     for f in log_files(path):

@@ -1,16 +1,14 @@
-"""MCAP backend: ROS 2 (cdr), ROS 1, Foxglove protobuf and JSON channels via mcap's readers.
+"""MCAP backend: ROS 2 (cdr), ROS 1, Foxglove protobuf and JSON channels.
 
-One cohesive thing, kept in one module past the 600-line guideline: the indexed read, the
-chunk-by-chunk recovery (a chunk failing its CRC skipped, a damaged summary falling back to a
-linear scan of the data section) and the CRC fingerprint share one view of the file's records.
+The indexed read and the chunk-by-chunk recovery (a chunk failing its CRC skipped, a damaged
+summary falling back to a linear scan of the data section) over logloc.io.mcap_records' view
+of the file's records; channels decode through logloc.io.mcap_decode.
 """
 
 from __future__ import annotations
 
-import contextlib
 import heapq
 import io
-import json
 import logging
 import os
 import struct
@@ -19,218 +17,43 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 from mcap.data_stream import ReadDataStream
-from mcap.decoder import DecoderFactory
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, ChunkIndex, Message, Metadata, Schema
+from mcap.records import Channel, ChunkIndex, Message, Metadata, Schema
 from mcap.summary import Summary
 
 from logloc.errors import (
-    KIND_CORRUPT,
     KIND_NOT_A_LOG,
     KIND_NOT_FOUND,
     KIND_TRUNCATED,
-    KIND_UNSUPPORTED,
     LogReadError,
 )
-from logloc.io import _cdr
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
+from logloc.io.mcap_decode import ChannelDecoders, _type_name
+from logloc.io.mcap_records import (
+    _DAMAGE,
+    _OP_CHANNEL,
+    _OP_CHUNK,
+    _OP_DATA_END,
+    _OP_FOOTER,
+    _OP_MESSAGE,
+    _OP_MESSAGE_INDEX,
+    _OP_METADATA,
+    _OP_SCHEMA,
+    _SUMMARY_DAMAGE,
+    MAX_RECORD_BYTES,
+    MCAP_MAGIC,
+    _chunk_records,
+    _DamageError,
+    _describe,
+    _FileView,
+    _parse,
+    index_times,
+)
 
 log = logging.getLogger(__name__)
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-# Errors a damaged file raises from deep inside mcap and the compression libraries: a bad
-# offset makes seek fail (OSError), a bad length a huge read (MemoryError, OverflowError).
-_DAMAGE: tuple[type[BaseException], ...] = (
-    McapError, EndOfFile, struct.error, ValueError, KeyError, IndexError, EOFError, RuntimeError,
-    OSError, MemoryError, OverflowError,
-)
-try:
-    from zstandard import ZstdError
-
-    _DAMAGE = (*_DAMAGE, ZstdError)
-except ImportError:  # pragma: no cover - zstandard is optional for mcap
-    pass
-
-
-# ROS 2 types whose CDR logloc parses itself on the hot path (zero-copy image bytes).
-_FAST_CDR: dict[str, Callable[[bytes], Any]] = {
-    "sensor_msgs/msg/CompressedImage": _cdr.parse_compressed_image,
-}
-
-
-class _JsonDecoderFactory(DecoderFactory):
-    """Decodes channels with message encoding ``json`` into dicts (Foxglove JSON)."""
-
-    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
-        if message_encoding != "json":
-            return None
-        return lambda data: json.loads(bytes(data))
-
-
-def _decoder_factories() -> list[DecoderFactory]:
-    from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
-    from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-    from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-    return [Ros2Factory(), Ros1Factory(), ProtobufFactory(), _JsonDecoderFactory()]
-
-
-def _type_name(channel: Channel, schema: Schema | None) -> str:
-    if schema is not None and schema.name:
-        return schema.name
-    return channel.metadata.get("type", "") if channel.metadata else ""
-
-
-# -- chunk-level reading -------------------------------------------------------------------
-#
-# logloc reads chunks itself rather than through mcap's readers so that one damaged chunk
-# (fails its CRC, does not decompress, garbled records) costs only that chunk: it is
-# skipped with a warning naming its log-time range and the messages lost, and reading goes
-# on with the next. Every length read from the file is checked against the file's size and
-# MAX_RECORD_BYTES before anything is allocated.
-
-# Largest record or decompressed chunk logloc reads: a length beyond it is damage, not data.
-MAX_RECORD_BYTES = 1 << 30
-
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_MESSAGE_INDEX, _OP_DATA_END, _OP_FOOTER, _OP_METADATA = 0x07, 0x0F, 0x02, 0x0C
-
-
-class _FileView:
-    """Reads of one open file by offset (``pread``: no shared file position, so the read-ahead
-    thread and the caller never disturb each other; nothing is mapped, so memory stays that
-    of the records read)."""
-
-    def __init__(self, fd: int, size: int) -> None:
-        self._fd = fd
-        self._size = size
-
-    def __len__(self) -> int:
-        return self._size
-
-    def __getitem__(self, key: int | slice) -> Any:
-        if isinstance(key, int):
-            b = os.pread(self._fd, 1, key)
-            if not b:
-                raise IndexError(key)
-            return b[0]
-        start = key.start or 0
-        stop = self._size if key.stop is None else min(key.stop, self._size)
-        return os.pread(self._fd, max(0, stop - start), start) if stop > start else b""
-
-    def unpack(self, fmt: str, pos: int) -> tuple[Any, ...]:
-        return struct.unpack(fmt, self[pos : pos + struct.calcsize(fmt)])
-
-    def find(self, sub: bytes, start: int) -> int:
-        block = 1 << 20
-        pos = start
-        while pos < self._size:
-            data = self[pos : pos + block + len(sub) - 1]
-            i = data.find(sub)
-            if i >= 0:
-                return pos + i
-            pos += block
-        return -1
-
-    def close(self) -> None:
-        """Nothing to release: the file belongs to its McapLog."""
-
-
-class _DamageError(Exception):
-    """A piece of the file that cannot be used, with why."""
-
-
-_SUMMARY_DAMAGE: tuple[type[BaseException], ...] = (*_DAMAGE, _DamageError)
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if size > MAX_RECORD_BYTES:
-        raise _DamageError(f"claims {size} uncompressed bytes, more than the {MAX_RECORD_BYTES} logloc reads")
-    if compression == "":
-        out = data
-    elif compression in ("zstd", "lz4"):
-        try:
-            if compression == "zstd":
-                import zstandard
-
-                with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)) as r:
-                    out = r.read(size + 1)
-            else:
-                import lz4.frame
-
-                out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
-        except Exception as err:  # the decompressors raise their own types on bad data
-            raise _DamageError(f"does not decompress ({compression}: {err})") from err
-    else:
-        raise _DamageError(f"unknown compression '{compression[:20]}'")
-    if len(out) != size:
-        raise _DamageError(f"decompresses to {len(out)} bytes, not the {size} it declares")
-    return bytes(out)
-
-
-def _record_stream(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
-    """(opcode, body) of each record in a buffer; a record running past its end is damage."""
-    view = memoryview(buf)
-    pos, n = 0, len(view)
-    while pos < n:
-        if pos + 9 > n:
-            raise _DamageError(f"record header cut at byte {pos}")
-        opcode = view[pos]
-        (length,) = struct.unpack_from("<Q", view, pos + 1)
-        if pos + 9 + length > n:
-            raise _DamageError(f"record at byte {pos} claims {length} bytes, more than remain")
-        yield opcode, view[pos + 9 : pos + 9 + length]
-        pos += 9 + length
-
-
-def _parse(opcode: int, body: memoryview) -> Schema | Channel | Message | None:
-    stream = ReadDataStream(io.BytesIO(body))
-    if opcode == _OP_MESSAGE:
-        if len(body) < 22:
-            raise _DamageError("message record too short")
-        return Message.read(stream, len(body))
-    if opcode == _OP_CHANNEL:
-        return Channel.read(stream)
-    if opcode == _OP_SCHEMA:
-        return Schema.read(stream)
-    return None
-
-
-def _chunk_records(body: memoryview) -> tuple[Chunk, list[Schema | Channel | Message]]:
-    """The records inside one chunk record's body, after its CRC check."""
-    if len(body) < 8 + 8 + 8 + 4 + 4:
-        raise _DamageError("chunk header cut")
-    start, end, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
-    pos = 32
-    if pos + clen + 8 > len(body):
-        raise _DamageError("chunk header garbled")
-    compression = bytes(body[pos : pos + clen]).decode("utf-8", "replace")
-    pos += clen
-    (dlen,) = struct.unpack_from("<Q", body, pos)
-    pos += 8
-    if pos + dlen > len(body):
-        raise _DamageError(f"chunk data claims {dlen} bytes, more than the record holds")
-    data = bytes(body[pos : pos + dlen])
-    chunk = Chunk(compression=compression, data=b"", message_end_time=end, message_start_time=start,
-                  uncompressed_crc=crc, uncompressed_size=size)
-    raw = _decompress(compression, data, size)
-    if crc and zlib.crc32(raw) != crc:
-        raise _DamageError("fails its CRC")
-    records: list[Schema | Channel | Message] = []
-    for opcode, rec in _record_stream(raw):
-        try:
-            parsed = _parse(opcode, rec)
-        except (struct.error, ValueError, UnicodeDecodeError, McapError, EndOfFile) as err:
-            raise _DamageError(f"garbled record inside ({err})") from err
-        if parsed is not None:
-            records.append(parsed)
-    return chunk, records
-
 
 class McapLog:
     """One MCAP file. Reads chunk by chunk through the index when the summary is intact, and
@@ -249,9 +72,6 @@ class McapLog:
             raise LogReadError(f"{path}: cannot open: {err.strerror}", path=path, kind=KIND_NOT_FOUND) from err
         if head != MCAP_MAGIC:
             raise LogReadError(f"{path}: not an MCAP file (bad magic bytes)", path=path, kind=KIND_NOT_A_LOG)
-        self._factories = _decoder_factories()
-        self._decoders: dict[int, Callable[[bytes], Any]] = {}
-        self._decoder_errors: dict[int, LogReadError] = {}
         self._summary: Summary | None = None
         self._scan: dict[int, list[int]] | None = None  # channel id -> [count, start, end]
         self._channels: dict[int, Channel] = {}
@@ -277,6 +97,7 @@ class McapLog:
         if self._summary is not None:
             self._channels = dict(self._summary.channels)
             self._schemas = dict(self._summary.schemas)
+        self._decoders = ChannelDecoders(path, self._schemas, self._warn_once)
 
     def _summary_damage(self) -> str:
         """Why the summary cannot be trusted ('' when it can): its CRC (mcap's reader does not
@@ -334,7 +155,7 @@ class McapLog:
                 if not ci.message_index_offsets:
                     return None
                 for cid, offset in ci.message_index_offsets.items():
-                    times = self._index_times(f, offset)
+                    times = index_times(f, offset, self._size)
                     if times is None:
                         self._warn_once("index", "%s: message index at offset %d is damaged; counting "
                                         "messages from the chunks themselves", self.path, offset)
@@ -357,20 +178,6 @@ class McapLog:
                         entry[1] = min(entry[1], lo)
                         entry[2] = max(entry[2], hi)
         return stats
-
-    def _index_times(self, f: IO[bytes], offset: int) -> np.ndarray | None:
-        """Log times of one message index record; None when it is not one."""
-        if offset + 15 > self._size:
-            return None
-        f.seek(offset)
-        head = f.read(1 + 8 + 2 + 4)
-        if len(head) < 15 or head[0] != _OP_MESSAGE_INDEX:
-            return None
-        (nbytes,) = struct.unpack_from("<I", head, 11)
-        if nbytes % 16 or offset + 15 + nbytes > self._size:
-            return None
-        arr = np.frombuffer(f.read(nbytes), dtype="<u8")
-        return arr[0::2]
 
     def _scan_records(self) -> dict[int, list[int]]:
         """Counts and ranges per channel: from the index when there is one, else one pass
@@ -557,7 +364,7 @@ class McapLog:
             lost = 0
             with self.path.open("rb") as f:
                 for off in ci.message_index_offsets.values():
-                    times = self._index_times(f, off)
+                    times = index_times(f, off, self._size)
                     lost += 0 if times is None else int(times.size)
             self._chunk_damaged(pos, ci.message_start_time, ci.message_end_time,
                                 lost if ci.message_index_offsets else None, str(err))
@@ -642,60 +449,6 @@ class McapLog:
             raise LogReadError(f"{self.path}: cut off before any channel was written",
                                path=self.path, kind=KIND_TRUNCATED)
 
-    def _decoder(self, channel: Channel) -> Callable[[bytes], Any]:
-        dec = self._decoders.get(channel.id)
-        if dec is None:
-            failed = self._decoder_errors.get(channel.id)
-            if failed is not None:  # the schema was tried once; every message says the same
-                raise LogReadError(failed.message, path=failed.path, kind=failed.kind)
-            try:
-                dec = self._make_decoder(channel)
-            except LogReadError as err:
-                self._decoder_errors[channel.id] = err
-                raise
-            self._decoders[channel.id] = dec
-        return dec
-
-    def _make_decoder(self, channel: Channel) -> Callable[[bytes], Any]:
-        schema = self._schemas.get(channel.schema_id)
-        if (
-            channel.message_encoding == "cdr"
-            and schema is not None
-            and schema.name in _FAST_CDR
-        ):
-            return _FAST_CDR[schema.name]
-        dec: Callable[[bytes], Any] | None = None
-        for factory in self._factories:
-            # The decoder libraries print what they dislike in a schema ("Error with:
-            # ...") to stdout or stderr, where `logloc info --json` writes its JSON: keep
-            # it off the terminal and say it once, as a warning naming the topic.
-            said = io.StringIO()
-            try:
-                with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-                    dec = factory.decoder_for(channel.message_encoding, schema)
-            except Exception as err:  # a schema the decoder library cannot parse
-                raise LogReadError(
-                    f"{self.path}: topic {channel.topic}: cannot parse schema "
-                    f"{schema.name if schema else '?'}: {err}",
-                    path=self.path, kind=KIND_CORRUPT,
-                ) from err
-            finally:
-                text = " ".join(said.getvalue().split())
-                if text:
-                    self._warn_once(f"said{channel.id}", "%s: topic %s: the %s decoder said: %s",
-                                    self.path, channel.topic, type(factory).__module__.split(".")[0],
-                                    text[:300])
-            if dec is not None:
-                break
-        if dec is None:
-            enc = channel.message_encoding
-            sname = f"{schema.name} ({schema.encoding})" if schema else "no schema"
-            raise LogReadError(
-                f"{self.path}: topic {channel.topic}: no decoder for message encoding "
-                f"'{enc}' with {sname}", path=self.path, kind=KIND_UNSUPPORTED,
-            )
-        return dec
-
     def messages(
         self,
         topics: Iterable[str] | None = None,
@@ -717,7 +470,7 @@ class McapLog:
     def _make_decode(self, channel: Channel, data: bytes) -> Callable[[], Any]:
         def decode() -> Any:
             try:
-                return self._decoder(channel)(data)
+                return self._decoders.decoder(channel)(data)
             except LogReadError:
                 raise
             except Exception as err:
@@ -729,54 +482,3 @@ class McapLog:
 
     def close(self) -> None:
         self._stream.close()
-
-
-def _describe(err: BaseException) -> str:
-    """The reader's error as a phrase; a CRC failure (by its type, not its text) says so."""
-    from mcap.stream_reader import CRCValidationError
-
-    text = str(err) or type(err).__name__
-    if isinstance(err, CRCValidationError):
-        return f"a chunk fails its CRC ({text})"
-    return text
-
-
-def mcap_fingerprint(path: Path) -> bytes | None:
-    """CRC-based content digest of a complete, indexed MCAP file (see
-    logloc.io.log.content_fingerprint); None when the file does not carry the CRCs."""
-    try:
-        with path.open("rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            footer_len = 1 + 8 + 20
-            if size < 2 * len(MCAP_MAGIC) + footer_len:
-                return None
-            f.seek(size - len(MCAP_MAGIC) - footer_len)
-            footer = f.read(footer_len + len(MCAP_MAGIC))
-            if footer[0] != _OP_FOOTER or footer[-len(MCAP_MAGIC):] != MCAP_MAGIC:
-                return None
-            summary_start, _, summary_crc = struct.unpack_from("<QQI", footer, 9)
-            if not summary_start or not summary_crc or summary_start > size:
-                return None
-            f.seek(summary_start)
-            summary = f.read(size - summary_start)
-            f.seek(0)
-            summary_obj = SeekingReader(f).get_summary()
-            # The data end record sits just before the summary: opcode, length 4, crc.
-            f.seek(summary_start - 13)
-            data_end = f.read(13)
-            if len(data_end) == 13 and data_end[0] == _OP_DATA_END:
-                (data_crc,) = struct.unpack_from("<I", data_end, 9)
-                if data_crc:
-                    return b"data:" + data_crc.to_bytes(4, "little") + summary
-            if summary_obj is None or not summary_obj.chunk_indexes:
-                return None
-            crcs = []
-            for ci in summary_obj.chunk_indexes:
-                f.seek(ci.chunk_start_offset + 9 + 24)
-                (crc,) = struct.unpack("<I", f.read(4))
-                if not crc:
-                    return None  # a chunk without its CRC: only the bytes tell
-                crcs.append(crc.to_bytes(4, "little"))
-            return b"chunks:" + b"".join(crcs) + summary
-    except _SUMMARY_DAMAGE:
-        return None
