@@ -7,6 +7,7 @@ import io
 import logging
 import os
 import sys
+import threading
 import time
 from typing import Any, TextIO
 
@@ -33,6 +34,7 @@ class Progress:
         self._bar: Any = None
         self._jobs = ""
         self._closed = False
+        self._ticking = threading.Event()
         if self.enabled:
             from tqdm import tqdm
 
@@ -43,6 +45,18 @@ class Progress:
                              dynamic_ncols=sized, ncols=None if sized else 100, nrows=None if sized else 24,
                              leave=True, smoothing=0.1)
             self._bar.refresh()
+            if self.tty and loading:
+                threading.Thread(target=self._tick, name="logloc-progress", daemon=True).start()
+
+    def _tick(self) -> None:
+        """Redraw the bar once a second while nothing is counted yet, so the elapsed time
+        of a long load (a map, a model) moves."""
+        while not self._ticking.wait(1.0):
+            bar = self._bar
+            if bar is None or self.count or self._closed:
+                return
+            with bar.get_lock():
+                bar.refresh(nolock=True)
 
     def __call__(self, done: int, total: int | None = None) -> None:
         first = self.count == 0 and done > 0
@@ -74,6 +88,7 @@ class Progress:
         if self._closed:
             return
         self._closed = True
+        self._ticking.set()
         if self._bar is not None:
             if self.count and self._bar.desc != self.label:
                 self._bar.set_description_str(self.label, refresh=False)

@@ -100,3 +100,13 @@ def test_a_stopped_bar_leaves_no_final_line() -> None:
     with pytest.raises(KeyboardInterrupt):
         _stopped(stream)
     assert "2/5" not in stream.getvalue().split("\r")[-1]
+
+
+def test_a_fleet_run_counts_images_across_jobs(logs: list[Path], tmp_path: Path) -> None:
+    from logloc import fleet
+
+    stream = io.StringIO()
+    with Progress("describe", stream=stream, force=True, interval_s=0) as p:
+        fleet.describe(logs, tmp_path / "d.mcap", method="thumbnail", progress=p)
+    last = stream.getvalue().split("\r")[-1]
+    assert "80/80" in last and "2/2 jobs" in last and "images/s" in last, last
