@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Speed and size of 6-DoF refinement at 640x480 and the default --top-k: build-map images/s
 with and without local features (mono map: the depth stream removed, so the map is
-triangulated) and of the RGB-D map (depth tracks), localize query images/s with and without
-refinement (and refined against the RGB-D map), map bytes per image.
+triangulated) and of the RGB-D map (depth tracks), localize query images/s without refinement,
+refined from the top-k retrieved only (no verification), and refined with retrieval verified by
+local features (the default: RefineConfig.verify_k candidates), against the mono and the RGB-D
+map; map bytes per image.
 
 Runs the public API in process on a synthetic map and query traversal (rendering is not
 timed). Timings on a shared machine are noisy: keep --frames small and run it twice.
@@ -21,6 +23,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from logloc.pipeline import build_map, localize
+from logloc.refine.localizer import RefineConfig
 from logloc.synth import SynthConfig, generate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -72,10 +75,13 @@ def main() -> None:
         local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
         rows.append(("build-map, local features sift, RGB-D", a.frames / dt, out.stat().st_size / a.frames,
                      local / a.frames))
-        for name, refine, mp in (("", "none", "sift"), ("", "auto", "sift"), (", RGB-D map", "auto", "rgbd")):
+        no_verify = RefineConfig(verify_k=0)  # the top-k retrieved only, as before verification
+        for name, refine, mp, rc in (("", "none", "sift", None), (", no verification", "auto", "sift", no_verify),
+                                     ("", "auto", "sift", None), (", RGB-D, no verification", "auto", "rgbd", no_verify),
+                                     (", RGB-D map", "auto", "rgbd", None)):
             t = time.perf_counter()
             s = localize([paths[1]], maps[mp], work / f"loc_{refine}_{mp}.mcap", work / f"loc_{refine}_{mp}.txt",
-                         top_k=a.top_k, refine=refine)
+                         top_k=a.top_k, refine=refine, refine_config=rc)
             dt = time.perf_counter() - t
             n = sum(s.queries.values())
             rows.append((f"localize{name}, refine {refine} ({sum(s.refined.values())}/{n} refined)", n / dt, None,
