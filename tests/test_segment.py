@@ -93,3 +93,30 @@ def test_cli_train_seg(logs: list[Path], tmp_path: Path, capsys: pytest.CaptureF
     assert "2 steps on 5 labelled images" in capsys.readouterr().out
     assert main(["train-seg", str(logs[0]), "-o", str(out), "--size", "big"]) == 2
     assert "--size must be WxH" in capsys.readouterr().err
+
+
+def test_real_logs_default_to_the_camvid_segmenter_synthetic_ones_to_synth(
+        logs: list[Path], tmp_path: Path) -> None:
+    from logloc.models.segmentation import shipped_segmenter
+    from logloc.models.segmentation.camvid import CAMVID_CLASSES, CAMVID_PALETTE
+    from tests.logfactory import simple_spec, write_log
+
+    real = write_log(tmp_path, "ros2-mcap", simple_spec(3))
+    out = tmp_path / "real_sem.mcap"
+    segment([real], out, threads=1)
+    with open(out, "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["logloc.segment"]
+    cam = shipped_segmenter("camvid")
+    assert json.loads(meta["classes"]) == list(CAMVID_CLASSES)
+    assert json.loads(meta["palette"]) == [list(c) for c in CAMVID_PALETTE]
+    assert meta["checkpoint_id"] == cam.checkpoint_id
+    with open_log([real]) as lg:
+        frame = next(iter(lg.frames()))
+    colours = _read(out)["/cam0/logloc/semantic_colour"]
+    rgb = np.frombuffer(bytes(colours[0][1].data), np.uint8).reshape(48, 64, 3)
+    assert np.array_equal(rgb, cam.colorize(cam([frame.image])[0]))
+    synth_out = tmp_path / "synth_sem.mcap"
+    segment([logs[0]], synth_out, threads=1, colour=False)
+    with open(synth_out, "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["logloc.segment"]
+    assert json.loads(meta["classes"]) == list(CLASSES)

@@ -32,7 +32,9 @@ METADATA_NAME = "logloc.segment"
 
 @dataclass(frozen=True)
 class SegmentConfig:
-    """``checkpoint`` defaults to the shipped segmenter. ``threads`` sets torch's intra-op
+    """``checkpoint``: a checkpoint file or a shipped segmenter's name (``camvid``, ``synth``);
+    by default ``camvid`` (real street scenes, CamVid's 11 classes), or ``synth`` when every
+    input log was written by the synthetic generator. ``threads`` sets torch's intra-op
     threads for the run (default: torch's own choice); on a machine shared with other jobs,
     1 can be many times faster than 2."""
 
@@ -67,21 +69,34 @@ class SegmentSummary:
 
 @dataclass
 class SegmenterPayload:
-    """The checkpoint every worker loads once (its path pickles), and in this process the
-    segmenter already loaded."""
+    """The checkpoint every worker loads once (its path or shipped name pickles), and in
+    this process the segmenter already loaded. Without a checkpoint, ``synthetic`` picks
+    the shipped default: ``synth`` for logs a synthetic generator wrote, else ``camvid``."""
 
     checkpoint: str | None
     loaded: Any = None
+    synthetic: bool = False
 
     def get(self) -> Any:
         if self.loaded is None:
-            from logloc.models.segmentation import default_segmenter, load_segmenter
+            from logloc.models.segmentation import resolve_segmenter
 
-            self.loaded = load_segmenter(self.checkpoint) if self.checkpoint is not None else default_segmenter()
+            self.loaded = resolve_segmenter(self.checkpoint, synthetic=self.synthetic)
         return self.loaded
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"checkpoint": self.checkpoint, "loaded": None}
+        return {"checkpoint": self.checkpoint, "loaded": None, "synthetic": self.synthetic}
+
+
+def all_synthetic(inputs: Sequence[Path]) -> bool:
+    """Whether every input log was written by logloc's synthetic generator (its metadata)."""
+    if not inputs:
+        return False
+    for p in inputs:
+        with open_log([p]) as lg:
+            if "logloc.synth" not in lg.metadata():
+                return False
+    return True
 
 
 @contextlib.contextmanager
@@ -108,8 +123,12 @@ class SegmentStage(Stage[SegmentConfig]):
 
     def prepare(self, inputs: Sequence[Path], cache: Path | None = None, resume: bool = False) -> SegmenterPayload:
         ck = self.config.checkpoint
-        payload = SegmenterPayload(str(ck) if ck is not None else None)
-        payload.get()  # a bad checkpoint fails here, once
+        synthetic = ck is None and all_synthetic(inputs)
+        payload = SegmenterPayload(str(ck) if ck is not None else None, synthetic=synthetic)
+        seg = payload.get()  # a bad checkpoint fails here, once
+        if ck is None:
+            log.info("segmenting with the shipped %s segmenter (%s)", "synth" if synthetic else "camvid",
+                     seg.checkpoint_id)
         return payload
 
     def fleet_config(self, payload: Any) -> dict[str, Any]:

@@ -13,6 +13,9 @@ from logloc.models.segmentation.pspnet import (
 )
 from logloc.models.segmentation.segmenter import (
     DEFAULT_CHECKPOINT,
+    REAL_DEFAULT,
+    SHIPPED_SEGMENTERS,
+    SYNTH_DEFAULT,
     Segmenter,
     cluster_palette,
     default_checkpoint_path,
@@ -20,11 +23,17 @@ from logloc.models.segmentation.segmenter import (
     file_id,
     images_to_tensor,
     load_segmenter,
+    resolve_segmenter,
+    shipped_checkpoint_path,
+    shipped_segmenter,
 )
 
 __all__ = [
     "DEFAULT_CHECKPOINT",
     "PRESETS",
+    "REAL_DEFAULT",
+    "SHIPPED_SEGMENTERS",
+    "SYNTH_DEFAULT",
     "PSPNet",
     "PSPNetConfig",
     "PSPNetOutput",
@@ -42,4 +51,7 @@ __all__ = [
     "kmeans",
     "load_segmenter",
     "preset",
+    "resolve_segmenter",
+    "shipped_checkpoint_path",
+    "shipped_segmenter",
 ]

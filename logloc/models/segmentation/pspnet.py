@@ -61,7 +61,8 @@ class PSPNetConfig:
 
 
 def preset(name: str, num_classes: int) -> PSPNetConfig:
-    """Named shapes: ``cpu`` (about 0.4 M parameters) and ``paper`` (dilated ResNet-50 PSPNet).
+    """Named shapes: ``cpu`` (about 0.4 M parameters), ``street`` (1.4 M, the CamVid
+    segmenter) and ``paper`` (dilated ResNet-50 PSPNet).
 
     Raises:
         UsageError: for an unknown name, listing the choices.
@@ -86,7 +87,16 @@ def _paper(num_classes: int) -> PSPNetConfig:
     )
 
 
-PRESETS = {"cpu": _cpu, "paper": _paper}
+def _street(num_classes: int) -> PSPNetConfig:
+    # The real-image (CamVid) segmenter: about 1.4 M parameters, two blocks in the first
+    # three stages, sized so a 70-minute single-thread CPU training sees ~65 CamVid epochs.
+    return PSPNetConfig(
+        num_classes=num_classes, stem_channels=32, widths=(32, 64, 128, 160), depths=(2, 2, 2, 1),
+        ppm_channels=32, head_channels=96,
+    )
+
+
+PRESETS = {"cpu": _cpu, "paper": _paper, "street": _street}
 
 
 def _bn_relu(channels: int) -> list[nn.Module]:

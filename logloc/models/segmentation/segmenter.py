@@ -193,16 +193,66 @@ def load_segmenter(path: str | os.PathLike[str]) -> Segmenter:
     return seg
 
 
+# The shipped segmenters, by name. ``camvid``: real street scenes, CamVid's 11 classes
+# (scripts/train_default_seg_camvid.py), the default for real logs. ``synth``: the
+# synthetic world's Cityscapes-like classes (scripts/train_default_seg.sh), the default for
+# logs a synthetic generator wrote, and the class set of hybrid models that name no
+# segmenter of their own.
+SHIPPED_SEGMENTERS: dict[str, str] = {"camvid": "seg_camvid.pt", "synth": DEFAULT_CHECKPOINT}
+REAL_DEFAULT = "camvid"
+SYNTH_DEFAULT = "synth"
+
+
+def shipped_checkpoint_path(name: str) -> Path:
+    """Where the shipped segmenter ``name`` (see ``SHIPPED_SEGMENTERS``) lies in the package.
+
+    Raises:
+        UsageError: for an unknown name, listing the choices.
+    """
+    file = SHIPPED_SEGMENTERS.get(name)
+    if file is None:
+        raise UsageError(f"unknown shipped segmenter {name!r}; choose one of {', '.join(SHIPPED_SEGMENTERS)}")
+    return Path(str(importlib.resources.files("logloc").joinpath("data", file)))
+
+
+@functools.lru_cache(maxsize=len(SHIPPED_SEGMENTERS))
+def shipped_segmenter(name: str) -> Segmenter:
+    """The shipped segmenter ``name``, loaded once and cached.
+
+    Raises:
+        UsageError: unknown name, or its checkpoint missing from the installation.
+    """
+    return load_segmenter(shipped_checkpoint_path(name))
+
+
+def resolve_segmenter(spec: str | os.PathLike[str] | None, *, synthetic: bool = False) -> Segmenter:
+    """A segmenter from a checkpoint path, a shipped name, or None: the shipped default
+    for the kind of log (``synth`` for synthetic logs, ``camvid`` for real ones).
+
+    A path that exists wins over a shipped name of the same spelling.
+
+    Raises:
+        UsageError: the checkpoint does not exist or cannot be read.
+    """
+    if spec is None:
+        return shipped_segmenter(SYNTH_DEFAULT if synthetic else REAL_DEFAULT)
+    if not Path(spec).exists() and str(spec) in SHIPPED_SEGMENTERS:
+        return shipped_segmenter(str(spec))
+    return load_segmenter(spec)
+
+
 def default_checkpoint_path() -> Path:
-    """The small checkpoint shipped in the package (``logloc/data/seg_cpu.pt``)."""
-    return Path(str(importlib.resources.files("logloc").joinpath("data", DEFAULT_CHECKPOINT)))
+    """The synthetic-world checkpoint shipped in the package (``logloc/data/seg_cpu.pt``)."""
+    return shipped_checkpoint_path(SYNTH_DEFAULT)
 
 
-@functools.lru_cache(maxsize=1)
 def default_segmenter() -> Segmenter:
-    """The shipped segmenter, loaded once and cached: RGB images in, class ids out.
+    """The synthetic-world segmenter (``shipped_segmenter("synth")``), loaded once and cached.
+
+    It is the class set of hybrid models that name no segmenter and of the synthetic
+    pipelines; real logs get ``shipped_segmenter("camvid")`` (``resolve_segmenter``).
 
     Raises:
         UsageError: if the shipped checkpoint is missing from the installation.
     """
-    return load_segmenter(default_checkpoint_path())
+    return shipped_segmenter(SYNTH_DEFAULT)

@@ -85,3 +85,9 @@ def test_config_round_trip_and_validation() -> None:
         PSPNetConfig.from_dict({**cfg.to_dict(), "colour": 1})
     with pytest.raises(UsageError, match="block"):
         PSPNet(PSPNetConfig(num_classes=3, block="vit"))
+
+
+def test_street_preset_is_the_mid_sized_camvid_trunk() -> None:
+    net = PSPNet(preset("street", 11)).eval()
+    assert 1_000_000 < count_parameters(net) < 2_000_000 and net.trunk.out_channels == 160
+    assert net(torch.zeros(1, 3, 48, 64)).shape == (1, 11, 48, 64)

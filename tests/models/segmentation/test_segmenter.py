@@ -105,3 +105,27 @@ def test_shipped_checkpoint_is_small_cached_and_segments_the_synthetic_world() -
         assert pred.shape == labels.shape
         accs.append(np.mean(pred[labels > 0] == labels[labels > 0]))
     assert np.mean(accs) > 0.8
+
+
+def test_shipped_registry_has_the_camvid_segmenter_for_real_logs() -> None:
+    from logloc.models.segmentation import (
+        SHIPPED_SEGMENTERS,
+        resolve_segmenter,
+        shipped_checkpoint_path,
+        shipped_segmenter,
+    )
+    from logloc.models.segmentation.camvid import CAMVID_CLASSES, CAMVID_PALETTE
+
+    assert set(SHIPPED_SEGMENTERS) == {"camvid", "synth"}
+    path = shipped_checkpoint_path("camvid")
+    assert path.is_file() and path.stat().st_size < 20_000_000
+    cam = shipped_segmenter("camvid")
+    assert cam.classes == CAMVID_CLASSES and cam.palette == CAMVID_PALETTE
+    assert cam.classes[6] == "sign/symbol" and cam.palette[3] == (128, 64, 128)  # road, CamVid's colour
+    assert resolve_segmenter(None) is cam and resolve_segmenter("camvid") is cam
+    assert resolve_segmenter(None, synthetic=True) is default_segmenter() is shipped_segmenter("synth")
+    assert resolve_segmenter(str(default_checkpoint_path())).classes == CLASSES
+    with pytest.raises(UsageError, match="unknown shipped segmenter"):
+        shipped_checkpoint_path("cityscapes")
+    with pytest.raises(UsageError, match="does not exist"):
+        resolve_segmenter("cityscapes")
