@@ -45,8 +45,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from logloc.cli_common import check_inputs
+    from logloc.io.kinds import check_pose_file
     from logloc.report import write_report
 
+    for poses in args.poses:
+        check_pose_file(poses)
+    check_inputs(args.gt, "a query log with ground-truth poses (--gt)")
     summary = write_report(
         args.poses, args.gt, args.map, args.output, localized=args.localized or (),
         map_logs=args.map_log, labels=args.label, gt_topic=args.gt_topic,
@@ -70,7 +75,7 @@ def add_commands(sub: Any) -> None:
                    help="how the pose file names images (localize --name-by); default: detected")
     p.add_argument("--errors", default=None, metavar="FILE",
                    help="write one CSV row per query: name, stamp_ns, condition, log, localized, "
-                        "trans_err_m, rot_err_deg, refined (needs --localized)")
+                        "trans_err_m, rot_err_deg, refined (true/false from --localized)")
     p.add_argument("--json", action="store_true", help="print every table as JSON")
     p.set_defaults(func=_cmd_evaluate)
 

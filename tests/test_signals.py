@@ -81,3 +81,22 @@ def test_sigterm_leaves_a_fleet_run_folder_that_resume_completes(tmp_path: Path,
     assert resumed.returncode == 0, resumed.stderr
     skipped = int(resumed.stderr.split(" resumed")[0].rsplit(" ", 1)[1])
     assert skipped >= done >= 3 and out.exists()  # the jobs finished before the signal are not redone
+
+
+def test_a_fleet_run_keeps_the_callers_sigterm_handler(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                       logs: list[Path]) -> None:
+    """ray.init installs its own SIGTERM handler (sys.exit); the fleet puts the caller's back."""
+    from logloc import fleet
+    from logloc.distributed.local import LocalExecutor
+    from logloc.fleet import run as fleet_run
+
+    def like_ray_init(executor: object, address: object) -> tuple[LocalExecutor, bool]:
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(signum))
+        return LocalExecutor(), True
+
+    seen: list[object] = []
+    mine = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(fleet_run, "resolve_executor", like_ray_init)
+    fleet.describe(logs[:1], tmp_path / "d.mcap", method="thumbnail",
+                   progress=lambda done, total=None: seen.append(signal.getsignal(signal.SIGTERM)))
+    assert seen and all(h is mine for h in seen)

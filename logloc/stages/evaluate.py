@@ -110,7 +110,8 @@ def score_poses(
         )
         for g in truth
     ]
-    est.warn_unmatched(truth, poses_path)
+    if any(r.est_world_from_camera is not None for r in results):  # else Evaluation.require_matches says it
+        est.warn_unmatched(truth, poses_path)
     _warn_other_frame(gt_frames, localized, gt_logs)
     return Evaluation(Path(poses_path), results, [g.stamp_ns for g in truth],
                       {k: v.refined for k, v in records.items()}, len(est))
