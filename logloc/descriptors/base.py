@@ -147,6 +147,10 @@ class DescriptorMethod(abc.ABC):
       it describes; thumbnail and DenseVLAD are training-free, hybrid is trained.
     - ``option_specs()``: its constructor options with defaults and help, which the CLI
       lists in ``--help`` and sets with ``--method-opt name=value``.
+    - ``version``: the version of its computation, raised whenever the same options and
+      state give other descriptor values. Saved states carry it and ``load_method`` refuses
+      another version, so a map's descriptors are never compared with ones computed
+      differently; it enters ``method_id`` from version 2 on (version-1 ids are unchanged).
 
     Subclasses set ``name``, ``metric`` and those flags, implement ``dim``, ``options``
     and ``_describe_one`` and, when they need a fit, ``_fit``, ``get_state`` and
@@ -158,6 +162,7 @@ class DescriptorMethod(abc.ABC):
     needs_fit: ClassVar[bool] = False
     needs_labels: ClassVar[bool] = False
     trained: ClassVar[bool] = False
+    version: ClassVar[int] = 1
 
     @classmethod
     def option_specs(cls) -> tuple[MethodOption, ...]:
@@ -266,12 +271,15 @@ class DescriptorMethod(abc.ABC):
 
     @property
     def method_id(self) -> str:
-        """Name plus a short hash of options and state, e.g. ``densevlad@3fa2c1d09b``.
+        """Name plus a short hash of options, version (from 2 on) and state, e.g.
+        ``densevlad@3fa2c1d09b``.
 
         Hashing a PCA projection costs hundreds of MB of reads, so the id is cached while
         the options and the (read-only) state arrays are the same objects.
         """
         options = self.options()
+        if self.version != 1:
+            options = {**options, "__version__": self.version}
         state = self.get_state()
         names = tuple(sorted(state))
         arrays = tuple(state[name] for name in names)

@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from logloc.errors import DescriptorError
+from logloc.errors import KIND_MISMATCH, DescriptorError
 
 from .base import DescriptorMethod
 
@@ -88,7 +88,10 @@ def save_state(method: DescriptorMethod) -> bytes:
     state = method.get_state()
     if _HEADER_KEY in state:
         raise DescriptorError(f"descriptor state may not use the key {_HEADER_KEY!r}")
-    header = {"format": _FORMAT_VERSION, "name": method.name, "options": method.options()}
+    header: dict[str, Any] = {"format": _FORMAT_VERSION, "name": method.name, "options": method.options()}
+    if method.version != 1:
+        # Version-1 states stay byte for byte what they were (maps already written, golden files).
+        header["version"] = method.version
     header_bytes = np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8)
     buffer = io.BytesIO()
     np.savez(buffer, allow_pickle=False, **{_HEADER_KEY: header_bytes}, **state)
@@ -125,4 +128,23 @@ def load_method(data: bytes) -> DescriptorMethod:
         )
     if not isinstance(name, str) or not isinstance(options, dict):
         raise DescriptorError("descriptor state header has no method name and options")
+    check_version(name, header.get("version", 1))
     return method_from_state(name, options, arrays)
+
+
+def check_version(name: str, saved: object) -> None:
+    """Refuse a state saved by another version of method ``name``'s computation.
+
+    States saved before versions were recorded are version 1.
+
+    Raises:
+        DescriptorError: unknown method, or ``saved`` is not the registered class's version.
+    """
+    cls = method_class(name)
+    if saved != cls.version:
+        raise DescriptorError(
+            f"descriptor state is {name} version {saved}; this logloc computes {name} "
+            f"version {cls.version}, whose descriptors differ: rebuild the map with this "
+            "logloc (logloc build-map)",
+            kind=KIND_MISMATCH,
+        )

@@ -15,7 +15,8 @@ from logloc.descriptors import (
     pairwise_distances,
     save_state,
 )
-from logloc.descriptors.densevlad import SIFT_DIM, fit_pca_whitening, kmeans, root_sift, vlad
+from logloc.descriptors.dense_sift import SIFT_DIM
+from logloc.descriptors.vlad import fit_pca_whitening, kmeans, root_sift, vlad
 from logloc.errors import DescriptorError
 
 SMALL = {"long_side": 64, "sizes": [4, 8], "step": 4, "k": 8, "max_fit_descriptors": 4000}
