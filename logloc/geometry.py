@@ -95,3 +95,15 @@ def rotation_angle_deg(r_a: ArrayLike, r_b: ArrayLike) -> float:
     rel = np.asarray(r_a, dtype=np.float64) @ np.asarray(r_b, dtype=np.float64).T
     c = (np.trace(rel) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+# World coordinates beyond this many metres from zero lose centimetres in float32 (1e9 m: 64 m,
+# 1e12 m: 65 km). Maps there keep float64 points, lift depth relative to each camera centre and
+# solve about a local origin (logloc.refine); maps nearer zero are written exactly as before.
+FAR_M = 1e5
+
+
+def is_far(xyz: NDArray[np.floating]) -> bool:
+    """Whether coordinates (any shape, last axis x y z) reach beyond FAR_M."""
+    a = np.asarray(xyz, np.float64)
+    return bool(a.size) and bool(np.nanmax(np.abs(a)) > FAR_M)

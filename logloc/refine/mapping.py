@@ -11,11 +11,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import LoglocError
+from logloc.geometry import is_far
 from logloc.refine.camera import CameraModel, CameraModelError, camera_model, scaled
 from logloc.refine.features import SiftExtractor
 from logloc.refine.store import FeatureRecord, camera_record
 from logloc.refine.triangulate import lift_depth
-from logloc.types import ImageFrame
+from logloc.types import ImageFrame, Pose
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +146,10 @@ class MapFeatureExtractor:
         if stream is not None and len(feats):
             got = stream.at(frame.stamp_ns, frame.log_time_ns)
             if got is not None and self._registered(frame, got[1]):
-                depth_pts = lift_depth(model, frame.world_from_camera, feats.keypoints, got[0])
+                pose = frame.world_from_camera
+                if is_far(pose.t_xyz):  # float32 holds them only about the camera (store.FeatureRecord)
+                    pose = Pose(pose.q_wxyz, np.zeros(3))
+                depth_pts = lift_depth(model, pose, feats.keypoints, got[0])
         return FeatureRecord(frame.stamp_ns, frame.frame_id, frame.topic, self.extractor.name, feats,
                              np.zeros(0, np.int32), depth_pts)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from logloc.geometry import FAR_M
 from logloc.types import Pose
 
 log = logging.getLogger(__name__)
@@ -70,9 +71,14 @@ def estimate_absolute_pose(
         return None
     if backend not in BACKENDS:
         raise ValueError(f"unknown absolute pose backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    # Points far from zero (a UTM-like offset: 1e9 m and more) swamp the solver's arithmetic:
+    # solve about their median and put the pose back in the world.
+    origin = np.median(xyz, axis=0) if np.abs(xyz).max() > FAR_M else np.zeros(3)
     try:
-        est = (_pycolmap(xy, xyz, focal_px, threshold_px, seed, max_trials) if backend == BACKEND_PYCOLMAP
-               else _opencv(xy, xyz, focal_px, threshold_px, max_trials))
+        est = (_pycolmap(xy, xyz - origin, focal_px, threshold_px, seed, max_trials) if backend == BACKEND_PYCOLMAP
+               else _opencv(xy, xyz - origin, focal_px, threshold_px, max_trials))
+        if est is not None and origin.any():
+            est = Pose(est.q_wxyz, est.t_xyz - est.rotation @ origin)
     except ValueError as exc:  # a degenerate solve: NaN or infinite translation
         log.debug("absolute pose gave no finite pose: %s", exc)
         return None

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from logloc.geometry import is_far
 from logloc.io.cdr import CdrWriter, _Cursor, parse_pose_stamped
 from logloc.refine.camera import CameraModel
 from logloc.refine.features import DESCRIPTOR_DIM, LocalFeatures
@@ -28,6 +29,7 @@ MAP_POINTS_LEAF = "map_points"
 # 64 KB budget of local-feature data per map image.
 MAX_STORED_KEYPOINTS = 448
 _PF_FLOAT32 = 7
+_PF_FLOAT64 = 8
 _PF_UINT32 = 6
 
 
@@ -41,7 +43,7 @@ class FeatureRecord:
     extractor: str
     features: LocalFeatures
     point_ids: NDArray[np.int32]  # (N,) or (0,) before triangulation
-    depth_points: NDArray[np.float32]  # (N, 3) or (0, 3)
+    depth_points: NDArray[np.float32]  # (N, 3) or (0, 3): world; minus the camera centre where that is_far
 
 
 def encode_local_features(rec: FeatureRecord) -> bytes:
@@ -85,19 +87,31 @@ def parse_local_features(buf: bytes | memoryview) -> FeatureRecord:
     return FeatureRecord(stamp, frame, source, extractor, feats, ids, dp.reshape(-1, 3).astype(np.float32))
 
 
-def encode_point_cloud(stamp_ns: int, frame_id: str, points: NDArray[np.float32],
+def depth_in_world(rec: FeatureRecord, world_from_camera: Pose) -> NDArray[np.floating] | None:
+    """A record's depth points in the world (None: it has none); see FeatureRecord."""
+    if not rec.depth_points.size:
+        return None
+    if is_far(world_from_camera.t_xyz):
+        return rec.depth_points.astype(np.float64) + world_from_camera.t_xyz
+    return rec.depth_points
+
+
+def encode_point_cloud(stamp_ns: int, frame_id: str, points: NDArray[np.floating],
                        observations: NDArray[np.int64]) -> bytes:
-    """sensor_msgs/PointCloud2, one row: x y z float32 and the number of map images that
-    observe each point (uint32 ``observations``, for colouring in Foxglove)."""
+    """sensor_msgs/PointCloud2, one row: x y z float32 (float64 for a map far from zero,
+    is_far; Foxglove reads both) and the number of map images that observe each point
+    (uint32 ``observations``, for colouring in Foxglove)."""
     n = int(points.shape[0])
-    rec = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("observations", "<u4")])
+    f = "<f8" if is_far(points) else "<f4"
+    size, dt = (8, _PF_FLOAT64) if f == "<f8" else (4, _PF_FLOAT32)
+    rec = np.zeros(n, dtype=[("x", f), ("y", f), ("z", f), ("observations", "<u4")])
     rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
     rec["observations"] = observations
     w = CdrWriter()
     w.header(stamp_ns, frame_id)
     w.u32(1)
     w.u32(n)
-    fields = (("x", 0, _PF_FLOAT32), ("y", 4, _PF_FLOAT32), ("z", 8, _PF_FLOAT32), ("observations", 12, _PF_UINT32))
+    fields = (("x", 0, dt), ("y", size, dt), ("z", 2 * size, dt), ("observations", 3 * size, _PF_UINT32))
     w.u32(len(fields))
     for name, off, dt in fields:
         w.string(name)
@@ -105,38 +119,41 @@ def encode_point_cloud(stamp_ns: int, frame_id: str, points: NDArray[np.float32]
         w.u8(dt)
         w.u32(1)
     w.u8(0)  # is_bigendian
-    w.u32(16)
-    w.u32(16 * n)
+    w.u32(rec.dtype.itemsize)
+    w.u32(rec.dtype.itemsize * n)
     w.u8_seq(rec.tobytes())
     w.u8(1)  # is_dense
     return w.bytes()
 
 
-def parse_point_cloud_xyz(buf: bytes | memoryview) -> NDArray[np.float32]:
-    """The x y z float32 fields of a PointCloud2 as (N, 3)."""
+def parse_point_cloud_xyz(buf: bytes | memoryview) -> NDArray[np.floating]:
+    """The x y z fields of a PointCloud2 as (N, 3): float32 as most maps hold them, float64
+    where the map is far from zero (encode_point_cloud)."""
     c = _Cursor(buf)
     c.header()
     height = c.u32()
     width = c.u32()
-    offsets: dict[str, int] = {}
+    offsets: dict[str, tuple[int, str]] = {}
     for _ in range(c.u32()):
         name = c.string()
         off = c.u32()
         dt = c.buf[c.pos]
         c.pos += 1
         c.u32()
-        if dt == _PF_FLOAT32:
-            offsets[name] = off
+        if dt in (_PF_FLOAT32, _PF_FLOAT64):
+            offsets[name] = (off, "<f4" if dt == _PF_FLOAT32 else "<f8")
     c.pos += 1
     step = c.u32()
     c.u32()
     nbytes = c.u32()
     n = height * width
-    if not {"x", "y", "z"} <= set(offsets) or nbytes < n * step or c.pos + nbytes > len(c.buf):
-        raise ValueError("PointCloud2 without float32 x, y, z or with short data")
+    if not {"x", "y", "z"} <= set(offsets) or nbytes < n * step or c.pos + nbytes > len(c.buf) \
+            or any(o + int(t[-1]) > step for o, t in offsets.values()):
+        raise ValueError("PointCloud2 without float x, y, z or with short data")
     raw = np.frombuffer(c.buf, np.uint8, count=n * step, offset=c.pos).reshape(n, step)
-    cols = [raw[:, offsets[k]:offsets[k] + 4].copy().view("<f4").reshape(n) for k in ("x", "y", "z")]
-    return np.stack(cols, axis=1).astype(np.float32)
+    cols = [raw[:, o:o + int(t[-1])].copy().view(t).reshape(n) for o, t in (offsets[k] for k in ("x", "y", "z"))]
+    wide = any(t == "<f8" for _, t in offsets.values())
+    return np.stack(cols, axis=1).astype(np.float64 if wide else np.float32)
 
 
 @dataclass
@@ -192,8 +209,7 @@ class StructureBuilder:
             stamps = sorted(s for s in cf.records if s in cf.poses)
             if cam is None or not stamps:
                 continue
-            images = [MapImage(cam, cf.poses[s], cf.records[s].features,
-                               cf.records[s].depth_points if cf.records[s].depth_points.size else None)
+            images = [MapImage(cam, cf.poses[s], cf.records[s].features, depth_in_world(cf.records[s], cf.poses[s]))
                       for s in stamps]
             rec = reconstruct(images, self.config)
             kept_ids, points, obs = self._prune(rec.point_ids, rec.points, images)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from logloc.geometry import FAR_M
 from logloc.refine.camera import CameraModel
 from logloc.refine.features import LocalFeatures, match_mutual_ratio, root_sift
 from logloc.types import Pose
@@ -54,14 +55,14 @@ class MapImage:
     camera: CameraModel
     world_from_camera: Pose
     features: LocalFeatures
-    xyz_depth: NDArray[np.float32] | None = None  # (N, 3) world points from depth, NaN where none
+    xyz_depth: NDArray[np.floating] | None = None  # (N, 3) world points from depth, NaN where none
 
 
 @dataclass
 class Reconstruction:
     """The map's 3-D points (P, 3) and, per image, the point id of each keypoint (-1: none)."""
 
-    points: NDArray[np.float32]
+    points: NDArray[np.floating]  # float32; float64 for a map far from zero
     point_ids: list[NDArray[np.int32]]
     stats: dict[str, int] = field(default_factory=dict)
 
@@ -186,7 +187,21 @@ def reconstruct(images: Sequence[MapImage], config: TriangulationConfig = Triang
     tracks, whether the images have depth or not: a track with depth-lifted observations
     takes the lifted point that most of its views agree with, the others are triangulated.
     Keypoints of depth images left outside every track keep their lifted point alone when
-    ``config.single_view_depth``. Deterministic for the same input."""
+    ``config.single_view_depth``. Deterministic for the same input.
+
+    A map far from zero (more than FAR_M m) is reconstructed about its images' median centre
+    (DLT at 1e9 m is ill-conditioned) and its points are float64 world coordinates."""
+    centres = np.array([im.world_from_camera.t_xyz for im in images]) if images else np.zeros((0, 3))
+    if not (centres.size and np.abs(centres).max() > FAR_M):
+        return _reconstruct(images, config)
+    origin = np.median(centres, axis=0)
+    local = [MapImage(im.camera, Pose(im.world_from_camera.q_wxyz, im.world_from_camera.t_xyz - origin), im.features,
+                      None if im.xyz_depth is None else np.asarray(im.xyz_depth, np.float64) - origin) for im in images]
+    rec = _reconstruct(local, config)
+    return Reconstruction(rec.points.astype(np.float64) + origin, rec.point_ids, rec.stats)
+
+
+def _reconstruct(images: Sequence[MapImage], config: TriangulationConfig) -> Reconstruction:
     n_img = len(images)
     counts = np.array([len(im.features) for im in images], np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)])

@@ -293,17 +293,22 @@ def test_wrong_calibration_never_puts_a_pose_far_from_the_map(world: dict[str, P
     assert near.max() <= 15 * 100.0 / 30, near.max()
 
 
-_FLOAT32_POINTS = pytest.mark.xfail(strict=True, reason="map points are float32 world coordinates (refine/store.py, "
-                                    "refine/triangulate.py) and PnP/DLT run in the world frame: refinement is lost "
-                                    "past ~1e8 m (issue 31; docs/hostile-input.md)")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("off", [(1e6, 0.0, 0.0), pytest.param((1e9, -1e9, 0.0), marks=_FLOAT32_POINTS),
-                                 pytest.param((1e12, 1e12, 0.0), marks=_FLOAT32_POINTS)])
+@pytest.mark.parametrize("off", [(1e6, 0.0, 0.0), (1e9, -1e9, 0.0), (1e12, 1e12, 0.0), (0.0, 3e11, -2e10)])
 def test_far_coordinates_refine_as_well_as_near_zero(world: dict[str, Path], off: tuple[float, float, float]) -> None:
     base, _ = _localize_errors(world, world["query"], _world_map(world), "plain")
     q = _rewrite(world["query"], world["dir"] / f"q_shift_{off[0]:g}.mcap", shift=off)
     err, near = _localize_errors(world, q, _world_map(world, off), f"shift_{off[0]:g}")
     assert near.max() <= 15 * 100.0 / 30
     assert np.median(err) <= np.median(base) + 0.05, (np.median(err), np.median(base))
+
+
+def test_map_points_far_from_zero_keep_float64() -> None:
+    from logloc.refine.store import encode_point_cloud, parse_point_cloud_xyz
+
+    far = np.array([[1e12 + 0.125, -3e11 - 0.5, 12.25], [1e9 + 1.0, 2.0, 3.0]])
+    got = parse_point_cloud_xyz(encode_point_cloud(1, "world", far, np.array([2, 3])))
+    assert got.dtype == np.float64 and np.array_equal(got, far)
+    near = np.array([[1.5, -2.25, 3.0]], np.float32)
+    got = parse_point_cloud_xyz(encode_point_cloud(1, "world", near, np.array([1])))
+    assert got.dtype == np.float32 and np.array_equal(got, near)  # maps near zero: as before
