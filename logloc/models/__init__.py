@@ -1,7 +1,7 @@
 """Torch models (no I/O): trunks, NetVLAD pooling, fusion, the hybrid head and losses."""
 
 from .backbones import BACKBONES, Backbone, FineTrunk, LightTrunk, VGG16Trunk, create_backbone
-from .fusion import DEFAULT_FUSION, FUSION_CONCAT, FUSION_ENERGY, FUSION_SUM, FUSIONS, fuse
+from .fusion import FUSION_CONCAT, FUSION_ENERGY, FUSION_SUM, FUSIONS, LEGACY_FUSION, fuse
 from .head import HybridHead
 from .hybrid import RGB_MEAN, RGB_STD, HybridConfig, HybridNet, load_external_weights
 from .losses import LOSSES, margin_triplet_loss, ratio_triplet_loss, triplet_loss
@@ -9,11 +9,11 @@ from .pooling import NetVLAD
 
 __all__ = [
     "BACKBONES",
-    "DEFAULT_FUSION",
     "FUSIONS",
     "FUSION_CONCAT",
     "FUSION_ENERGY",
     "FUSION_SUM",
+    "LEGACY_FUSION",
     "LOSSES",
     "RGB_MEAN",
     "RGB_STD",

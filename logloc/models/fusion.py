@@ -30,8 +30,10 @@ SUM_FUSIONS = (FUSION_SUM, FUSION_ENERGY)
 # 143; scripts/branch_diag.py), the branch vectors of three 12-minute lambda1 = 0.8 "sum"
 # models scored 0.916 recall@1 (each seed) fused with semantic share 0.2, 0.85-0.91 with
 # their own 6%, 0.80-0.85 with half; the sum and the concatenation at equal shares were
-# level. Trained with these weights, the mixes did not overtake RGB-only (README).
-DEFAULT_FUSION = FUSION_SUM
+# level. Trained with these weights, the mixes did not overtake RGB-only (docs/hybrid.md).
+# "sum" lost that ablation to "energy" (the presets' and PAPER_MODEL's): it is no default to
+# choose, only the fusion of configs recorded before the field existed (the first models).
+LEGACY_FUSION = FUSION_SUM
 
 
 def check_fusion(mode: str, lambda1: float) -> None:
@@ -47,7 +49,7 @@ def fused_channels(mode: str) -> int:
     return 2 if mode == FUSION_CONCAT else 1
 
 
-def fuse(rgb: Tensor, semantic: Tensor, lambda1: float, mode: str = DEFAULT_FUSION) -> Tensor:
+def fuse(rgb: Tensor, semantic: Tensor, lambda1: float, mode: str) -> Tensor:
     """(B, D) + (B, D) -> (B, D) weighted sum, or (B, 2D) weighted concatenation.
 
     ``lambda1`` weighs the RGB vector, ``1 - lambda1`` the semantic one (``energy``: their

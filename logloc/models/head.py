@@ -40,8 +40,8 @@ class HybridHead(nn.Module):
         kind: ``pool`` or ``local``.
     """
 
-    def __init__(self, in_dim: int, channels: int = 1, out_dim: int = 1024, hidden: int = 1024,
-                 kind: str = HEAD_POOL) -> None:
+    def __init__(self, in_dim: int, channels: int = 1, out_dim: int = 1024, hidden: int = 1024, *,
+                 kind: str) -> None:
         super().__init__()
         side = math.isqrt(in_dim)
         if side * side != in_dim:

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .backbones import Backbone, create_backbone
-from .fusion import DEFAULT_FUSION, SUM_FUSIONS, check_fusion, fuse, fused_channels
+from .fusion import LEGACY_FUSION, SUM_FUSIONS, check_fusion, fuse, fused_channels
 from .head import HEAD_POOL, HEADS, HybridHead
 from .pooling import NetVLAD
 
@@ -53,7 +53,10 @@ class HybridConfig:
     width: int = 96
     height: int = 72
     num_classes: int = 12
-    fusion: str = DEFAULT_FUSION
+    # "sum" and "pool" below are the first shipped models' layout, kept so that configs recorded
+    # before these fields existed read back as they were; both lost their ablations, and the
+    # presets (training/config.py) and PAPER_MODEL choose "energy" and "local".
+    fusion: str = LEGACY_FUSION
     lambda1: float = 0.5
     out_dim: int = 1024
     trunk_width: int = 16  # first-layer channels of the light trunk (VGG16 ignores it)

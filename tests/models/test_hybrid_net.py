@@ -18,7 +18,7 @@ def test_fusion_sum_and_concat() -> None:
     assert torch.allclose(cat[:, :4], torch.full((2, 4), 0.25))
     assert torch.allclose(cat[:, 4:], torch.full((2, 4), 2.25))
     with pytest.raises(ValueError, match="lambda1"):
-        fuse(rgb, sem, 1.5)
+        fuse(rgb, sem, 1.5, "sum")
     with pytest.raises(ValueError, match="lambda1"):
         fuse(rgb, sem, -0.1, "energy")
     with pytest.raises(ValueError, match="unknown fusion"):
@@ -42,12 +42,12 @@ def test_energy_fusion_makes_lambda_the_share_of_squared_distances() -> None:
 
 
 def test_head_maps_16k_to_unit_1024() -> None:
-    head = HybridHead(16384, channels=2)
+    head = HybridHead(16384, channels=2, kind="pool")
     out = head(torch.randn(3, 2 * 16384))
     assert out.shape == (3, 1024)
     assert torch.allclose(out.norm(dim=1), torch.ones(3), atol=1e-5)
     with pytest.raises(ValueError, match="square"):
-        HybridHead(1000)
+        HybridHead(1000, kind="pool")
 
 
 def test_local_head_starts_as_its_conv_projection() -> None:
@@ -111,7 +111,7 @@ def test_forward_branches_gives_the_descriptor_and_the_fused_vectors() -> None:
         with torch.no_grad():
             desc, v_rgb, v_sem = net.forward_branches(rgb, labels)
             assert torch.equal(desc, net(rgb, labels))
-            assert torch.allclose(net.head(fuse(v_rgb, v_sem, lam)), desc)
+            assert torch.allclose(net.head(fuse(v_rgb, v_sem, lam, net.config.fusion)), desc)
             for vec, used in zip((v_rgb, v_sem), active, strict=True):
                 assert vec.shape == (2, net.branch_dim)
                 # a weighted branch is a unit NetVLAD vector, an unweighted one is not computed
