@@ -22,8 +22,17 @@ from logloc.io.msg import canonical_type
 log = logging.getLogger(__name__)
 
 
+# Row ids tried past the last one found, and past max(id), which a cut-off file can get wrong
+# (its last pages are gone): a cut leaves no readable row after it.
+_PROBE_PAST = 4096
+
+
 def _connect(db: Path) -> sqlite3.Connection:
-    return sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    # a file shorter than its header says (cut off) is refused whole without this; read-only
+    # and immutable, the connection writes nothing either way
+    con.execute("PRAGMA writable_schema=ON")
+    return con
 
 
 class _Topic:
@@ -60,7 +69,8 @@ class RecoveredDb3:
                 self.damaged_chunks[i] = (min(times, default=None), max(times, default=None), lost,
                                           f"{db.name}: {lost} message rows on damaged database pages")
         if not any(self._rows):
-            raise LogReadError(f"{path}: no message row of its database can be read", path=path, kind=KIND_CORRUPT)
+            raise LogReadError(f"{path}: no row of its database's 'messages' table can be read", path=path,
+                               kind=KIND_CORRUPT)
         log.warning("%s: database is damaged; read %d message rows one by one past the damage, %d rows lost",
                     path, sum(len(r) for r in self._rows), lost_total)
         from rosbags.typesys import Stores, get_typestore
@@ -88,19 +98,31 @@ class RecoveredDb3:
                 pass  # older bags have no definitions: the standard types decode without them
             try:
                 (last,) = con.execute("SELECT max(id) FROM messages").fetchone()
-            except sqlite3.Error as err:
-                raise LogReadError(f"{db}: table 'messages' is damaged where its last row is ({err})",
-                                   path=db, kind=KIND_CORRUPT) from err
+                last = int(last or 0)
+            except sqlite3.Error as err:  # its last page is gone: read on until rows stop
+                log.debug("%s: no last row id (%s); reading row ids until they stop", db, err)
+                last = 0
             rows: list[tuple[int, int, int]] = []
-            lost = 0
-            for rid in range(1, int(last or 0) + 1):
+            failed: list[int] = []
+            rid = found = misses = 0
+            while rid < last or misses < _PROBE_PAST:
+                rid += 1
                 try:
                     row = con.execute("SELECT timestamp, topic_id FROM messages WHERE id = ?", (rid,)).fetchone()
                 except sqlite3.Error:
-                    lost += 1
+                    failed.append(rid)
+                    misses += 1
                     continue
-                if row is not None and int(row[1]) in topics:
+                if row is None:
+                    misses += 1
+                    continue
+                found, misses = rid, 0
+                if int(row[1]) in topics:
                     rows.append((int(row[0]), rid, int(row[1])))
+            # ids that fail past both the last row found and max(id) may be no rows at all
+            lost = sum(1 for r in failed if r <= max(last, found))
+            if found and (found < last or (failed and failed[-1] > max(last, found))):
+                log.warning("%s: the database looks cut off after row %d", db, found)
             rows.sort()
             return topics, rows, lost
         finally:

@@ -31,7 +31,7 @@ def image_digest(raw: RawMessage, msg: Any) -> tuple[str, int, int] | None:
 
 
 class StampGuard:
-    """Per camera, the digests of the images recently given out by header stamp.
+    """Per log file and camera, the digests of the images recently given out by header stamp.
 
     Args:
         refuse_clash: two different images at one stamp raise (a map or a pose file keys images
@@ -41,7 +41,7 @@ class StampGuard:
 
     def __init__(self, refuse_clash: bool = True) -> None:
         self.refuse_clash = refuse_clash
-        self._seen: dict[str, OrderedDict[int, tuple[str, int, int] | None]] = {}
+        self._seen: dict[tuple[str, str], OrderedDict[int, tuple[str, int, int] | None]] = {}
         self.clashes: dict[str, int] = {}
 
     def is_copy(self, camera: str, raw: RawMessage, msg: Any, stamp_ns: int) -> bool:
@@ -50,7 +50,9 @@ class StampGuard:
         Raises:
             LogReadError: a different image at a stamp already given (with ``refuse_clash``).
         """
-        seen = self._seen.setdefault(camera, OrderedDict())
+        # per file: the same camera name in two logs given together is their naming clash
+        # (localize's --name-by log), not a clash inside one log
+        seen = self._seen.setdefault((raw.source, camera), OrderedDict())
         digest = image_digest(raw, msg)
         if stamp_ns not in seen:
             seen[stamp_ns] = digest

@@ -106,6 +106,25 @@ def test_damage_that_leaves_nothing_is_one_line(tmp_path: Path, bag: Path, capfd
     assert not (tmp_path / "map.mcap").exists()
 
 
+@pytest.mark.parametrize("frac", [0.55, 0.8, 0.97])
+def test_cut_off_db3_gives_the_rows_before_the_cut(tmp_path: Path, bag: Path, frac: float) -> None:
+    cut_bag = tmp_path / "cut"
+    shutil.copytree(bag, cut_bag)
+    db = next(cut_bag.glob("*.db3"))
+    data = db.read_bytes()
+    cut = int(len(data) * frac)
+    whole_pages = cut // PAGE
+    stamps = [f.stamp_ns for f in simple_spec(N).frames]
+    ends = [data.find(encode_jpeg(f.image)) + len(encode_jpeg(f.image)) for f in simple_spec(N).frames]
+    whole = {s for s, e in zip(stamps, ends, strict=True) if (e - 1) // PAGE + 1 <= whole_pages}  # pages kept whole
+    before = {s for s, e in zip(stamps, ends, strict=True) if e <= cut}  # bytes before the cut
+    assert whole
+    db.write_bytes(data[:cut])
+    with open_log(cut_bag) as lg:
+        got = [f.stamp_ns for f in lg.frames()]
+    assert got == sorted(got) and whole <= set(got) <= before
+
+
 def _chunks_after_index(tmp_path: Path, n_indexed: int, n: int = N) -> Path:
     """A ROS 1 bag of ``n`` frames whose index lists the chunks of the first ``n_indexed``: the
     bag rosbags' writer makes of those, then the raw chunk and index-data records of the rest
