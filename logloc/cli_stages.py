@@ -83,10 +83,10 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
         summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
         if args.pose_format == "kapture" and summary is not None:
-            from logloc.io.kapture_rig import finish_kapture
+            from logloc.io.kapture_rig import finish_kapture, log_prefixes
 
-            prefixes = {k: v + "/" for k, v in log_ids(args.queries).items()} if args.name_by == "log" else {}
-            finish_kapture(args.poses, args.output, args.queries, rig_file=args.rig, log_prefixes=prefixes)
+            finish_kapture(args.poses, args.output, args.queries, rig_file=args.rig,
+                           log_prefixes=log_prefixes(args.queries, args.name_by))
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.queries.items()))
     note = f" ({sum(summary.refined.values())} refined to 6-DoF)" if summary.refined else ""
     print(f"{summary.out}: localized {counts}{note}; poses in {', '.join(map(str, summary.poses))}"

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from logloc.io.kapture_rig import finish_kapture, log_prefixes
 from logloc.stages import (
     BuildMapConfig,
     BuildMapStage,
@@ -60,10 +61,11 @@ def build_map(logs: Sequence[str | Path], out: str | Path, *, progress: Progress
 
 def localize(queries: Sequence[str | Path], map_path: str | Path, out: str | Path, poses_path: str | Path, *,
              progress: ProgressFn = no_progress, retrieval_poses_path: str | Path | None = None,
-             **options: Any) -> LocalizeSummary:
+             rig_file: str | Path | None = None, **options: Any) -> LocalizeSummary:
     """Give every query image the pose of its map match; write pose channels, localization
     channels and the pose file (options: LocalizeConfig; ``retrieval_poses_path`` also
-    writes the retrieval-only poses).
+    writes the retrieval-only poses). A kapture pose file gets nanosecond stamps and a
+    rigs.txt (``rig_file``, else the query logs' /tf_static; logloc.io.kapture_rig).
 
     Raises:
         MapError: the map is unreadable, made with another method, or lacks a query camera.
@@ -72,7 +74,11 @@ def localize(queries: Sequence[str | Path], map_path: str | Path, out: str | Pat
     stage = LocalizeStage(config_of(LocalizeConfig, map_path=map_path, retrieval_poses=retrieval_poses_path is not None,
                                     **options))
     outputs = Files(Path(out), Path(poses_path), Path(retrieval_poses_path) if retrieval_poses_path else None)
-    return run_once(stage, queries, outputs, progress)
+    summary = run_once(stage, queries, outputs, progress)
+    if stage.config.pose_format == "kapture":
+        finish_kapture(poses_path, out, queries, rig_file=rig_file,
+                       log_prefixes=log_prefixes(queries, stage.config.name_by))
+    return summary
 
 
 def segment(logs: Sequence[str | Path], out: str | Path, *, progress: ProgressFn = no_progress,

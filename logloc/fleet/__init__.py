@@ -34,6 +34,7 @@ from logloc.errors import EXIT_PARTIAL
 from logloc.fleet.errors import FleetError
 from logloc.fleet.plan import Job
 from logloc.fleet.run import FleetSummary, JobReport, failure_lines, run_fleet
+from logloc.io.kapture_rig import finish_kapture, log_prefixes
 from logloc.stages import (
     BuildMapConfig,
     BuildMapStage,
@@ -78,7 +79,8 @@ def build_map(logs: Sequence[str | Path], out: str | Path, *, executor: str | Ex
 def localize(queries: Sequence[str | Path], map_path: str | Path, out: str | Path, poses_path: str | Path, *,
              executor: str | Executor = DEFAULT_EXECUTOR, address: str | None = None, resume: bool = False,
              run_dir: str | Path | None = None, progress: ProgressFn = no_progress, segment_s: float | None = None,
-             retrieval_poses_path: str | Path | None = None, **options: Any) -> FleetSummary:
+             retrieval_poses_path: str | Path | None = None, rig_file: str | Path | None = None,
+             **options: Any) -> FleetSummary:
     """logloc.pipeline.localize as a fleet run (options: LocalizeConfig). Sequence matching
     restarts at each segment. Each worker loads the map once, by path, for all its jobs; on
     a cluster it must lie on shared storage."""
@@ -87,7 +89,10 @@ def localize(queries: Sequence[str | Path], map_path: str | Path, out: str | Pat
         log.warning("--segment with --sequence: sequence matching restarts at each segment, so "
                     "the first frames of every segment are matched with a shorter sequence")
     outputs = Files(Path(out), Path(poses_path), Path(retrieval_poses_path) if retrieval_poses_path else None)
-    return _fleet(LocalizeStage(config), queries, outputs, executor, address, resume, run_dir, progress, segment_s)
+    summary = _fleet(LocalizeStage(config), queries, outputs, executor, address, resume, run_dir, progress, segment_s)
+    if config.pose_format == "kapture":  # nanosecond stamps and rigs.txt, as pipeline.localize
+        finish_kapture(poses_path, out, queries, rig_file=rig_file, log_prefixes=log_prefixes(queries, config.name_by))
+    return summary
 
 
 def segment(logs: Sequence[str | Path], out: str | Path, *, executor: str | Executor = DEFAULT_EXECUTOR,

@@ -120,6 +120,13 @@ def header_stamps(localized: str | os.PathLike[str]) -> dict[str, int]:
     return out
 
 
+def log_prefixes(queries: Sequence[str | os.PathLike[str]], name_by: str) -> dict[str, str]:
+    """'<log id>/' per query log with ``--name-by log`` (the kapture devices' prefix), else {}."""
+    from logloc.io.posefile import log_ids
+
+    return {k: v + "/" for k, v in log_ids(queries).items()} if name_by == "log" else {}
+
+
 def finish_kapture(folder: str | os.PathLike[str], localized: str | os.PathLike[str],
                    query_logs: Sequence[str | os.PathLike[str]], *, rig_file: str | os.PathLike[str] | None = None,
                    log_prefixes: Mapping[str, str] | None = None) -> Rig:

@@ -97,3 +97,15 @@ def test_one_spelling_of_conditions_across_formats(synth: dict[str, Path]) -> No
     for p in (synth["mcap"], synth["bag"]):
         with open_log([p]) as lg:
             assert log_condition(lg) == "night", p
+
+
+def test_the_python_api_writes_the_same_kapture_folder(synth: dict[str, Path]) -> None:
+    from logloc.pipeline import localize
+
+    tmp = synth["tmp"]
+    localize([synth["mcap"]], synth["map"], tmp / "api.mcap", tmp / "api_k", pose_format="kapture")
+    if not (tmp / "k").exists():
+        assert main(["-q", "localize", str(synth["mcap"]), "--map", str(synth["map"]), "-o", str(tmp / "loc.mcap"),
+                     "--poses", str(tmp / "k"), "--pose-format", "kapture"]) == 0
+    for name in ("rigs.txt", "records_camera.txt", "trajectories.txt", "sensors.txt"):
+        assert (tmp / "api_k" / "sensors" / name).read_text() == (tmp / "k" / "sensors" / name).read_text(), name
