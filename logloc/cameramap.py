@@ -15,6 +15,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 
 from logloc.errors import MapError, UsageError
+from logloc.io.log import open_log
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +65,6 @@ def check_logs(logs: Sequence[object], camera_map: Mapping[str, str]) -> None:
         return
     from pathlib import Path
 
-    from logloc.io.log import open_log
 
     cams: list[tuple[str, str, str]] = []
     for p in logs:

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from logloc.errors import LogReadError
 from logloc.io.base import RawMessage
+from logloc.io.images import decode_image
 
 T = TypeVar("T")
 
@@ -79,7 +80,6 @@ def decoding_ahead(stream: Iterator[RawMessage], image_topics: set[str], start_n
                    end_ns: int | None) -> Iterator[tuple[RawMessage, Decoded]]:
     """Each message with its decoded image (or the error decoding gave; None for messages
     of other topics or outside [start_ns, end_ns)): the same calls ``accept`` makes."""
-    from logloc.io.images import decode_image
 
     for raw in stream:
         now = raw.log_time_ns

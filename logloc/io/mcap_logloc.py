@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from logloc.errors import LogReadError
 from logloc.io import _msg
 from logloc.io._msg import get
+from logloc.io.log import open_log
 from logloc.io.topics import LOGLOC_SEGMENT, camera_name
 from logloc.types import QueryKey
 
@@ -119,7 +120,6 @@ def read_logloc_messages(
     if is_mcap:
         yield from read_logloc_channels(path, leaf)
         return
-    from logloc.io.log import open_log
 
     with open_log([path]) as lg:
         topics = [t.topic for t in lg.topics() if _namespace(t.topic, leaf)]

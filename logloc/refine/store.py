@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from logloc.geometry import is_far
 from logloc.io.cdr import CdrWriter, _Cursor, parse_pose_stamped
+from logloc.io.topics import logloc_topic
 from logloc.refine.camera import CameraModel
 from logloc.refine.features import DESCRIPTOR_DIM, LocalFeatures
 from logloc.refine.triangulate import MapImage, TriangulationConfig, reconstruct
@@ -200,7 +201,6 @@ class StructureBuilder:
     def write(self, write_raw: Any) -> dict[str, dict[str, int]]:
         """Reconstruct each camera and write through ``write_raw(topic, datatype, data,
         log_time_ns)``. Returns per namespace the counts (images, points, kept keypoints)."""
-        from logloc.io.topics import logloc_topic
 
         out: dict[str, dict[str, int]] = {}
         for ns in sorted(self._by_ns):

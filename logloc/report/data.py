@@ -17,6 +17,7 @@ from logloc.evaluation import QueryResult, evaluate, query_errors
 from logloc.evaluation.ground_truth import Estimates, GroundTruth
 from logloc.evaluation.metrics import ALL
 from logloc.io import msg as _msg
+from logloc.io.images import decode_image
 from logloc.io.log import open_log
 from logloc.io.mcap_logloc import Localization, read_localizations
 from logloc.io.posefile import read_poses
@@ -361,7 +362,6 @@ def read_images(
     """
     import cv2
 
-    from logloc.io.images import decode_image
 
     todo = set(wanted)
     out: dict[ImageKey, NDArray[np.uint8]] = {}

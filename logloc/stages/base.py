@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
 
+from logloc.errors import UsageError
 from logloc.io.atomic import check_output, is_stream
 from logloc.io.log import PosePasses
-from logloc.stages.common import ProgressFn, no_progress
+from logloc.stages.common import ProgressFn, check_outputs, no_progress
 
 C = TypeVar("C")
 log = logging.getLogger(__name__)
@@ -52,7 +53,6 @@ class Window:
 
     def __post_init__(self) -> None:
         if self.start_ns is not None and self.end_ns is not None and self.end_ns <= self.start_ns:
-            from logloc.errors import UsageError
 
             raise UsageError(f"empty time window: end {self.end_ns} ns is not after start {self.start_ns} ns")
 
@@ -112,7 +112,6 @@ class Stage(ABC, Generic[C]):
 
     def check(self, inputs: Sequence[Path], outputs: Files) -> None:
         """Refuse bad arguments and unwritable outputs before any work (default: outputs)."""
-        from logloc.stages.common import check_outputs
 
         check_outputs(inputs, *outputs.all())
 

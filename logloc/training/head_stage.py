@@ -27,14 +27,17 @@ from numpy.typing import NDArray
 from torch import Tensor
 
 from logloc.errors import UsageError
+from logloc.models.checkpoint import named_segmenter
 from logloc.models.fusion import fuse
 from logloc.models.head import HybridHead
 from logloc.models.hybrid import HybridNet
+from logloc.models.preprocess import label_tensor, rgb_tensor
 
-from .checkpoint import Checkpoint, make_checkpoint
+from .checkpoint import Checkpoint, load_checkpoint, make_checkpoint, save_checkpoint
 from .config import TrainConfig
+from .data import default_segmenter
 from .embed import EMBED_BATCH, validation_recall
-from .loop import tuple_loss
+from .loop import check_class_range, read_routes, tuple_loss
 from .mining import FramePool, TupleMiner
 
 logger = logging.getLogger(__name__)
@@ -82,7 +85,6 @@ def image_vectors(model: HybridNet, images: Sequence[NDArray[np.uint8]] | NDArra
     """(N, 16K) RGB and semantic vectors of images (eval mode), preprocessed as
     ``HybridDescriptor.describe`` does (resized to the model's input); a branch with weight
     0, or the semantic one without ``labels``, is zeros."""
-    from logloc.models.preprocess import label_tensor, rgb_tensor
 
     model.eval()
     cfg = model.config
@@ -220,11 +222,7 @@ def train_composed(routes: Sequence[Sequence[str | Path]], out: str | Path, rgb_
         DescriptorError: a model file is missing or not a logloc checkpoint.
         LogReadError: a log cannot be read or has no posed image.
     """
-    from logloc.models.checkpoint import named_segmenter
 
-    from .checkpoint import load_checkpoint, save_checkpoint
-    from .data import default_segmenter
-    from .loop import check_class_range, read_routes
 
     t_start = time.perf_counter()
     if not 0.0 < lambda1 < 1.0:

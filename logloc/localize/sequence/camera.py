@@ -12,6 +12,7 @@ from typing import Generic
 import numpy as np
 from numpy.typing import NDArray
 
+from logloc.descriptors import pairwise_distances
 from logloc.localize.sequence.config import MapRoute, SequenceConfig, SequenceMatch, Token
 from logloc.localize.sequence.search import RouteSearch
 
@@ -38,7 +39,6 @@ class CameraSequencer(Generic[Token]):
     def __init__(self, config: SequenceConfig, descriptors: NDArray[np.float32], metric: str,
                  positions: NDArray[np.float64], stamps_ns: NDArray[np.int64],
                  traversal: NDArray[np.int64] | None = None) -> None:
-        from logloc.descriptors import pairwise_distances
 
         self._pairwise = pairwise_distances
         self.metric = metric
