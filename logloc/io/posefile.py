@@ -284,7 +284,10 @@ def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as err:
         raise PoseFileError(f"{path}: pose file not found", path=path, kind=KIND_NOT_FOUND) from err
-    except (OSError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError as err:
+        raise PoseFileError(f"{path}: not a pose file (binary content, not vl or TUM text lines)", path=path,
+                            kind=KIND_CORRUPT) from err
+    except OSError as err:
         raise PoseFileError(f"{path}: cannot read pose file: {err}", path=path) from err
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
