@@ -70,6 +70,10 @@ def test_a_log_given_as_pose_file_and_the_reverse(run: dict[str, Path], capsys: 
     assert "a map (build-map's output), not a pose file" in _one_error_line(capsys, str(run["map"]))
     assert main(["evaluate", str(run["query"]), "--gt", str(run["query"])]) == 2
     assert "ROS 1 bag, not a pose file" in _one_error_line(capsys, str(run["query"]))
+    binary = run["tmp"] / "photo.jpg"
+    binary.write_bytes(b"\xff\xd8\xff\xe0 not text \xff\xfe")
+    assert main(["evaluate", str(binary), "--gt", str(run["query"])]) == 2
+    assert "not a pose file (binary content" in _one_error_line(capsys, str(binary))
     assert main(["evaluate", str(run["poses"]), "--gt", str(run["poses"])]) == 2
     assert "a pose file (vl), not a log" in _one_error_line(capsys, str(run["poses"]))
     out = run["tmp"] / "never.mcap"
