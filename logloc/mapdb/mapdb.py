@@ -30,7 +30,13 @@ from logloc.geometry import quat_to_matrix
 from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
 from logloc.mapdb.index import CameraIndex, MapIndex, map_index_meta, open_index
-from logloc.mapdb.validate import parse_record, read_map_meta, usable_images
+from logloc.mapdb.validate import (
+    RecordSkips,
+    one_length,
+    parse_record,
+    read_map_meta,
+    usable_images,
+)
 from logloc.refine.camera import CameraModel
 from logloc.refine.store import (
     LOCAL_FEATURES_LEAF,
@@ -198,23 +204,27 @@ def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
             poses: dict[str, dict[int, tuple[tuple[float, ...], tuple[float, ...], str]]] = {}
             local_by_ns: dict[str, dict[int, Any]] = {}
             points_by_ns: dict[str, NDArray[np.float32]] = {}
+            skips = RecordSkips(path)  # one damaged image record costs that image
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 ns = _namespace_of(channel.topic, "descriptor")
                 if ns in indexed:
                     continue
                 if ns is not None:
-                    rec = parse_record(path, parse_global_descriptor, channel.topic, message)
-                    desc.setdefault(ns, {})[rec.stamp_ns] = rec.vector
+                    rec = skips.parse(parse_global_descriptor, channel.topic, message)
+                    if rec is not None:
+                        desc.setdefault(ns, {})[rec.stamp_ns] = rec.vector
                     continue
                 ns = _namespace_of(channel.topic, "map_pose")
                 if ns is not None:
-                    p = parse_record(path, parse_pose_stamped, channel.topic, message)
-                    poses.setdefault(ns, {})[p.stamp_ns] = (p.t_xyz, p.q_xyzw, p.frame_id)
+                    p = skips.parse(parse_pose_stamped, channel.topic, message)
+                    if p is not None:
+                        poses.setdefault(ns, {})[p.stamp_ns] = (p.t_xyz, p.q_xyzw, p.frame_id)
                     continue
                 ns = _namespace_of(channel.topic, LOCAL_FEATURES_LEAF)
                 if ns is not None:
-                    feats = parse_record(path, parse_local_features, channel.topic, message)
-                    local_by_ns.setdefault(ns, {})[feats.stamp_ns] = feats
+                    feats = skips.parse(parse_local_features, channel.topic, message)
+                    if feats is not None:
+                        local_by_ns.setdefault(ns, {})[feats.stamp_ns] = feats
                     continue
                 ns = _namespace_of(channel.topic, MAP_POINTS_LEAF)
                 if ns is not None:
@@ -244,7 +254,7 @@ def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
     for ns in sorted(set(desc) | indexed):
         pose_by_stamp = poses.get(ns, {})
         cam_index = stored.cameras[ns] if stored is not None and ns in indexed else None
-        by_stamp = desc.get(ns, {})
+        by_stamp = one_length(path, ns, desc.get(ns, {}))  # a descriptor of another length: skipped
         stamps = ([int(s) for s in cam_index.stamps_ns] if cam_index is not None else
                   sorted(s for s in by_stamp if s in pose_by_stamp))
         if cam_index is None and len(stamps) != len(by_stamp):
@@ -279,10 +289,11 @@ def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
             index=cam_index,
         )
     if not cameras:
-        why = "; ".join(f"camera {ns}: all {n} map images have a pose or descriptor that is not finite"
-                        for ns, n in sorted(skipped.items()))
+        why = "; ".join([*(f"camera {ns}: all {n} map images have a pose or descriptor that is not finite"
+                           for ns, n in sorted(skipped.items())), *skips.lines()])
         raise MapError(f"{path}: map holds no posed images{' (' + why + ')' if why else ''}", path=path,
                        kind=KIND_CORRUPT if why else KIND_EMPTY)
+    skips.report()
     for ns in sorted(set(skipped) - {c.namespace for c in cameras.values()}):
         log.warning("%s: camera %s: all %d map images skipped (pose or descriptor not finite)", path, ns, skipped[ns])
     dims = {c.descriptors.shape[1] for c in cameras.values()}

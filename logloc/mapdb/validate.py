@@ -8,6 +8,7 @@ import json
 import logging
 import math
 import struct
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,6 +149,21 @@ def _runs(path: Path, ns: Any, runs: Any) -> list[list[int]]:
     return sorted(runs)
 
 
+def one_length(path: Path, ns: str, by_stamp: dict[int, NDArray[np.float32]]) -> dict[int, NDArray[np.float32]]:
+    """One camera's descriptors by stamp, without those of another length than most (a
+    damaged record that still parses); the ones left out are counted in a warning."""
+    if not by_stamp:
+        return by_stamp
+    lengths = Counter(int(v.shape[0]) for v in by_stamp.values())
+    if len(lengths) == 1:
+        return by_stamp
+    common = lengths.most_common(1)[0][0]
+    kept = {s: v for s, v in by_stamp.items() if v.shape[0] == common}
+    log.warning("%s: camera %s: %d of %d map descriptors skipped (not %d values long)", path, ns,
+                len(by_stamp) - len(kept), len(by_stamp), common)
+    return kept
+
+
 def usable_images(path: Path, ns: str, t_xyz: NDArray[np.float64], q_xyzw: NDArray[np.float64],
                   vectors: NDArray[np.float32] | None) -> NDArray[np.bool_]:
     """Which map images of one camera can be used: a finite position, a finite rotation
@@ -180,3 +196,31 @@ def parse_record(path: Path, parse: Callable[[bytes], T], topic: str, message: A
     except (ValueError, IndexError, struct.error, UnicodeDecodeError) as err:
         raise MapError(f"{path}: topic {topic}: record at log time {message.log_time} ns is damaged ({err})",
                        path=path, kind=KIND_CORRUPT) from err
+
+
+class RecordSkips:
+    """Per-image records (descriptor, pose, local features) that do not parse: skipped and
+    counted per topic, said in one warning each (the image then lacks that record)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.skipped: Counter[str] = Counter()
+        self._first: dict[str, str] = {}
+
+    def parse(self, parse: Callable[[bytes], T], topic: str, message: Any) -> T | None:
+        try:
+            return parse_record(self.path, parse, topic, message)
+        except MapError as err:
+            self.skipped[topic] += 1
+            self._first.setdefault(topic, err.message)
+            return None
+
+    def lines(self) -> list[str]:
+        """One phrase per topic with damaged records."""
+        return [f"{n} damaged records skipped (the first: {self._first[t].removeprefix(f'{self.path}: ')})"
+                for t, n in sorted(self.skipped.items())]
+
+    def report(self) -> None:
+        for line in self.lines():
+            log.warning("%s: %s", self.path, line)
+

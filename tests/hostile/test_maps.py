@@ -136,12 +136,25 @@ def test_method_attachment_garbage(tmp_path: Path, made: dict[str, Path], capfd:
 
 
 @pytest.mark.parametrize("topic", [POSE_TOPIC, DESC_TOPIC])
-def test_damaged_record_names_its_topic(tmp_path: Path, made: dict[str, Path], capfd: pytest.CaptureFixture[str],
-                                        topic: str) -> None:
+def test_damaged_record_costs_its_image(tmp_path: Path, made: dict[str, Path], capfd: pytest.CaptureFixture[str],
+                                       topic: str) -> None:
     bad = rewrite_map(made["map"], tmp_path / "bad.mcap",
                       message=lambda t, i, d: d[:10] if t == topic and i == 3 else d)
+    assert len(load_map(bad).cameras["cam0"]) == N - 1
     r = _localize(capfd, made, bad, tmp_path)
-    assert_bad_input(r, str(bad), topic)  # type: ignore[arg-type]
+    assert r.code == 0, r.err  # type: ignore[attr-defined]
+    assert f"1 damaged records skipped (the first: topic {topic}" in r.err  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("topic", [POSE_TOPIC, DESC_TOPIC])
+def test_every_record_damaged_is_one_line(tmp_path: Path, made: dict[str, Path], capfd: pytest.CaptureFixture[str],
+                                          topic: str) -> None:
+    bad = rewrite_map(made["map"], tmp_path / "bad.mcap", message=lambda t, i, d: d[:10] if t == topic else d)
+    r = _localize(capfd, made, bad, tmp_path)
+    assert r.code == 2, r.err  # type: ignore[attr-defined]
+    last = r.err_lines[-1]  # type: ignore[attr-defined]
+    assert last.startswith(f"logloc: error: {bad}: map holds no posed images") and f"{N} damaged records" in last
+    assert topic in last
 
 
 @pytest.mark.parametrize("edit", [_pose_edit({4}, _nan_x), _pose_edit({0}, _inf_z), _pose_edit({11}, _zero_quat),
@@ -172,3 +185,23 @@ def test_intact_rewrite_still_loads(tmp_path: Path, made: dict[str, Path]) -> No
     a, b = load_map(made["map"]), load_map(same)
     assert len(a.cameras["cam0"]) == len(b.cameras["cam0"]) == N
     assert json.dumps(a.meta, sort_keys=True) == json.dumps(b.meta, sort_keys=True)
+
+
+def _short_descriptor(topic: str, i: int, data: bytes) -> bytes:
+    """Descriptor 6 with its vector five values short (a record that still parses)."""
+    from logloc.io.cdr import parse_global_descriptor
+
+    if topic != DESC_TOPIC or i != 6:
+        return data
+    n = parse_global_descriptor(data).vector.shape[0]
+    at = len(data) - 4 * n - 4
+    assert struct.unpack_from("<I", data, at)[0] == n
+    return data[:at] + struct.pack("<I", n - 5) + data[at + 4 : len(data) - 20]
+
+
+def test_one_descriptor_of_another_length_is_skipped(tmp_path: Path, made: dict[str, Path],
+                                                     capfd: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite_map(made["map"], tmp_path / "bad.mcap", message=_short_descriptor)
+    assert len(load_map(bad).cameras["cam0"]) == N - 1
+    r = _localize(capfd, made, bad, tmp_path)
+    assert r.code == 0 and "1 damaged records skipped" in r.err, r.err  # type: ignore[attr-defined]
