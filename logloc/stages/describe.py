@@ -71,6 +71,12 @@ class DescribeStage(Stage[DescribeConfig]):
                 raise MapError(f"{c.map_path}: map was built with descriptor method '{mp.method.name}', "
                                f"not '{given}' as --method asks; leave --method out to use the map's",
                                path=c.map_path, kind=KIND_MISMATCH)
+            have = mp.method.options()
+            for key, value in sorted(dict(c.method_options).items()):
+                if key not in have or have[key] != value:  # the map's fitted state is for its options
+                    raise MapError(f"{c.map_path}: map's '{mp.method.name}' has {key}={have.get(key, '(none)')!r}, "
+                                   f"not {value!r} as --method-opt or --weights asks; leave it out to use the "
+                                   "map's", path=c.map_path, kind=KIND_MISMATCH)
             return MethodPayload(save_state(mp.method), mp.method)
         return prepare_method(c.method if c.method is not None else DEFAULT_METHOD, c.method_options, inputs,
                               c.cameras, c.fit_images, NO_POSES, cache, resume)

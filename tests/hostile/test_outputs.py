@@ -154,3 +154,15 @@ def test_camera_name_with_whitespace_names_the_log(tmp_path: Path, capfd: pytest
                 "--pose-format", fmt)
     assert_bad_input(r, str(q), repr(f"{namespace}/image_raw/compressed"), "whitespace")
     assert leftovers(tmp_path, {"in"}) == []
+
+
+@pytest.mark.parametrize("extra", [("--method", "thumbnail", "--method-opt", "patch=4"),
+                                   ("--method", "thumbnail", "--method-opt", "width=16"),
+                                   ("--method", "thumbnail", "--weights", "other.pt")])
+def test_describe_options_must_be_the_maps(tmp_path: Path, logs: dict[str, Path], capfd: pytest.CaptureFixture[str],
+                                           extra: tuple[str, ...]) -> None:
+    out = tmp_path / "d.mcap"
+    r = run_cli(capfd, "describe", logs["query"], "-o", out, "--map", logs["map"], *extra)
+    key = extra[-1].split("=")[0] if "=" in extra[-1] else "weights"
+    assert_bad_input(r, str(logs["map"]), f"{key}=")
+    assert not out.exists()
