@@ -6,7 +6,8 @@ CLI turns into one line and exit 2); anything else is a *traceback*. *Frames los
 damaged piece* counts images that a correct reader must still give and did not: for a cut,
 the images of every chunk that lies wholly before the cut; for a flipped byte, every image
 outside the chunk the byte fell in (none may be lost when it fell in an index, the summary or
-the footer).
+the footer); for a rosbag2 .db3, every image on a page left whole, unless the damage hit a
+page that every row is found through (the schema, the topics, the messages table's root).
 """
 
 from __future__ import annotations
@@ -176,12 +177,86 @@ def bad_frames(folder: Path) -> Iterator[Outcome]:
                 yield out
 
 
+def _db3_original(folder: Path) -> tuple[Path, dict[int, str], dict[int, int]]:
+    """A rosbag2 .db3 bag; each page's b-tree ('messages leaf', 'timestamp_idx', ...) and the
+    page each image's bytes lie on (sqlite's dbstat)."""
+    import sqlite3
+
+    bag = write_log(folder, "rosbag2-db3", simple_spec(N_FRAMES), name="original")
+    db = next(bag.glob("*.db3"))
+    with sqlite3.connect(f"{db.as_uri()}?mode=ro", uri=True) as con:
+        kinds = {int(p): f"{n} {t}" for n, p, t in con.execute("SELECT name, pageno, pagetype FROM dbstat")}
+    data = db.read_bytes()
+    page_of = {}
+    for f in simple_spec(N_FRAMES).frames:
+        jpeg = logfactory.encode_jpeg(f.image)
+        at = data.find(jpeg)
+        first, last = at // DB3_PAGE + 1, (at + len(jpeg) - 1) // DB3_PAGE + 1
+        assert first == last, "an image on two pages: make the test images smaller"
+        page_of[f.stamp_ns] = first
+    return bag, kinds, page_of
+
+
+DB3_PAGE = 4096
+# Pages whose loss leaves no message to name or find: everything behind them may be lost.
+_DB3_VITAL = ("sqlite_schema", "topics", "messages internal", "schema", "metadata")
+
+
+def _db3_allowed(pages: set[int], kinds: dict[int, str], page_of: dict[int, int]) -> set[int]:
+    if any(kinds.get(p, "").startswith(_DB3_VITAL) or p == 1 for p in pages):
+        return set(page_of)
+    return {s for s, p in page_of.items() if p in pages}
+
+
+def db3_pages(folder: Path, n: int) -> Iterator[Outcome]:
+    """rosbag2 .db3: garbage over one page (and over two): only the rows on those pages are
+    lost, unless a page the rows are found through is."""
+    import shutil
+
+    src, kinds, page_of = _db3_original(folder / "src")
+    db = next(src.glob("*.db3"))
+    data = db.read_bytes()
+    npages = len(data) // DB3_PAGE
+    picks = [{p} for p in range(1, npages + 1)] + [{p, p + 3} for p in range(2, npages - 2, 3)]
+    for pages in picks[: max(n, 1) * 2]:
+        bad = folder / "bad"
+        shutil.rmtree(bad, ignore_errors=True)
+        shutil.copytree(src, bad)
+        b = bytearray(data)
+        for p in pages:
+            b[(p - 1) * DB3_PAGE : p * DB3_PAGE] = b"\xde\xad\xbe\xef" * (DB3_PAGE // 4)
+        (bad / db.name).write_bytes(bytes(b))
+        out = read_stamps(bad, f"db3 pages {sorted(pages)} ({', '.join(kinds.get(p, '?') for p in sorted(pages))})")
+        out.lost_beyond = len(set(page_of) - _db3_allowed(pages, kinds, page_of) - set(out.got))
+        yield out
+
+
+def db3_truncations(folder: Path, n: int) -> Iterator[Outcome]:
+    """rosbag2 .db3 cut off: every row on a page wholly before the cut is read."""
+    import shutil
+
+    src, kinds, page_of = _db3_original(folder / "src")
+    db = next(src.glob("*.db3"))
+    data = db.read_bytes()
+    for at in _offsets(len(data), n, 100):
+        cut = folder / "cut"
+        shutil.rmtree(cut, ignore_errors=True)
+        shutil.copytree(src, cut)
+        (cut / db.name).write_bytes(data[:at])
+        out = read_stamps(cut, f"db3 cut at {at}")
+        lost_pages = set(range(at // DB3_PAGE + 1, len(data) // DB3_PAGE + 1))
+        out.lost_beyond = len(set(page_of) - _db3_allowed(lost_pages, kinds, page_of) - set(out.got))
+        yield out
+
+
 SWEEPS = {
     "bad image (5 formats x 4 kinds x 3 places)": lambda d, n: bad_frames(d),
     "MCAP truncation": mcap_truncations,
     "MCAP byte flip": mcap_flips,
     "ROS 1 bag truncation": bag_truncations,
     "ROS 1 bag byte flip": bag_flips,
+    "rosbag2 db3 page garbage": db3_pages,
+    "rosbag2 db3 truncation": db3_truncations,
 }
 
 

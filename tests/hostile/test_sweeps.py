@@ -17,7 +17,7 @@ def _check(rows: list) -> None:  # type: ignore[type-arg]
 def test_fast_sweep() -> None:
     logging.disable(logging.WARNING)
     try:
-        _check(run(6, ["MCAP truncation", "MCAP byte flip", "ROS 1 bag truncation"]))
+        _check(run(6, ["MCAP truncation", "MCAP byte flip", "ROS 1 bag truncation", "rosbag2 db3"]))
     finally:
         logging.disable(logging.NOTSET)
 
