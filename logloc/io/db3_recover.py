@@ -86,7 +86,8 @@ class RecoveredDb3:
             raise LogReadError(f"{db}: cannot open the database: {err}", path=db, kind=KIND_CORRUPT) from err
         try:
             try:
-                topics = {int(i): _Topic(str(n), str(t)) for i, n, t in con.execute("SELECT id, name, type FROM topics")}
+                topics = {int(i): _Topic(str(n), str(t)) for i, n, t in con.execute("SELECT id, name, type FROM topics")
+                          if isinstance(i, int) and isinstance(n, str) and isinstance(t, str)}
             except sqlite3.Error as err:
                 raise LogReadError(f"{db}: table 'topics' is damaged ({err}); no message can be named",
                                    path=db, kind=KIND_CORRUPT) from err
@@ -115,6 +116,9 @@ class RecoveredDb3:
                     continue
                 if row is None:
                     misses += 1
+                    continue
+                if not isinstance(row[0], int) or not isinstance(row[1], int):  # a garbled cell
+                    failed.append(rid)
                     continue
                 found, misses = rid, 0
                 if int(row[1]) in topics:
@@ -170,7 +174,7 @@ class RecoveredDb3:
                 except sqlite3.Error as err:  # its data runs onto a damaged overflow page
                     log.debug("%s: row %d: data unreadable (%s)", db, rid, err)
                     row = None
-                if row is None:
+                if row is None or not isinstance(row[0], bytes):
                     self._lost_data(i, t)
                     continue
                 yield RawMessage(topic.name, topic.msgtype, t, self._make_decode(db, topic, bytes(row[0])), str(db))
