@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import LogReadError
+from logloc.io import images
 from logloc.io.base import RawMessage
-from logloc.io.images import decode_image
 
 T = TypeVar("T")
 
@@ -88,6 +88,6 @@ def decoding_ahead(stream: Iterator[RawMessage], image_topics: set[str], start_n
             yield raw, None
             continue
         try:
-            yield raw, decode_image(raw.canonical_type, raw.decoded)
+            yield raw, images.decode_image(raw.canonical_type, raw.decoded)  # by module: patchable in tests
         except LogReadError as err:
             yield raw, err
