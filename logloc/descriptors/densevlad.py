@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from logloc.errors import DescriptorError
 
 from .base import METRIC_L2, DescriptorMethod, check_image
+from .blas import blas_threads
 from .dense_sift import SIFT_DIM, DenseGrid, dense_sift, make_grid
 from .registry import register
 from .vlad import (
@@ -227,7 +228,8 @@ class DenseVLAD(DescriptorMethod):
 
     def local_descriptors(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """Dense RootSIFT descriptors of one (H, W, 3) uint8 image, shape (N, 128)."""
-        return self._grey_descriptors([self._prepare(check_image(image))])[0]
+        with blas_threads(1):
+            return self._grey_descriptors([self._prepare(check_image(image))])[0]
 
     # -- fit and describe --------------------------------------------------------------
 
@@ -243,16 +245,18 @@ class DenseVLAD(DescriptorMethod):
             grey = self._prepare(check_image(image, index))
             pending.append(grey)
             if len(pending) == _FIT_BATCH:
-                for local in self._grey_descriptors(pending):
-                    descriptor_pool.add(local)
+                with blas_threads(1):
+                    for local in self._grey_descriptors(pending):
+                        descriptor_pool.add(local)
                 pending = []
             if self.pca_dim:
                 image_pool.append((float(rng.random()), grey))
                 if len(image_pool) > 2 * self.pca_max_images:
                     image_pool = sorted(image_pool, key=lambda pair: pair[0])[: self.pca_max_images]
             n_images += 1
-        for local in self._grey_descriptors(pending):
-            descriptor_pool.add(local)
+        with blas_threads(1):
+            for local in self._grey_descriptors(pending):
+                descriptor_pool.add(local)
         samples = descriptor_pool.sample()
         if samples.shape[0] < self.k:
             raise DescriptorError(
@@ -276,10 +280,11 @@ class DenseVLAD(DescriptorMethod):
                 raise DescriptorError(
                     f"densevlad PCA needs at least 2 fit images, got {len(pca_images)}"
                 )
-            vlads = np.concatenate([
-                vlad_batch(self._grey_descriptors(pca_images[i : i + _FIT_BATCH]), centroids, self.power)
-                for i in range(0, len(pca_images), _FIT_BATCH)
-            ])
+            with blas_threads(1):
+                vlads = np.concatenate([
+                    vlad_batch(self._grey_descriptors(pca_images[i : i + _FIT_BATCH]), centroids, self.power)
+                    for i in range(0, len(pca_images), _FIT_BATCH)
+                ])
             mean, projection = fit_pca_whitening(vlads, self.pca_dim)
             logger.info(
                 "densevlad: PCA whitening to %d dims from %d images",
@@ -335,7 +340,8 @@ class DenseVLAD(DescriptorMethod):
         if self._centroids is None or not self.fitted:
             raise DescriptorError("densevlad needs fit() (or a saved state) before describe()")
         greys = [self._prepare(check_image(image, index)) for index, image in enumerate(images)]
-        vectors = vlad_batch(self._grey_descriptors(greys), self._centroids, self.power)
+        with blas_threads(1):
+            vectors = vlad_batch(self._grey_descriptors(greys), self._centroids, self.power)
         if self._pca_mean is None or self._pca_projection is None:
             return vectors
         # Row by row: a (1, D) product does not depend on the rest of the batch.

@@ -38,7 +38,9 @@ def nearest_centroid(
     x: NDArray[np.float32], centroids: NDArray[np.float32], centroid_sq: NDArray[np.float32]
 ) -> NDArray[np.intp]:
     """Index of the nearest centroid per row, via ||c||^2 - 2 x.c (||x||^2 is constant)."""
-    scores = centroid_sq[None, :] - 2.0 * (x @ centroids.T)
+    scores = x @ centroids.T
+    scores *= np.float32(-2.0)  # in place: the same values as c^2 - 2 x.c, one array fewer
+    scores += centroid_sq
     return np.argmin(scores, axis=1)
 
 

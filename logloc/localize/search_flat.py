@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from logloc.descriptors import METRIC_L1, METRIC_L2
+from logloc.descriptors.blas import blas_threads
 from logloc.errors import UsageError
 
 Result = tuple[NDArray[np.float32], NDArray[np.int64]]
+_SMALL_PRODUCT = 1 << 28  # multiply-adds (~3 ms on one core) below which one BLAS thread is used
 
 
 def topk_from_distances(d: NDArray[np.float32], k: int) -> Result:
@@ -55,7 +58,11 @@ def exact_block(q: NDArray[np.float32], db: NDArray[np.float32], metric: str,
     """Exact float32 (Q, n) distances between queries and one block of map rows."""
     if metric == METRIC_L2:
         sq = db_sq if db_sq is not None else np.einsum("ij,ij->i", db, db)
-        d2 = np.einsum("ij,ij->i", q, q)[:, None] - 2.0 * (q @ db.T) + sq[None, :]
+        # A small product gains nothing from BLAS threads, and their spinning cost 60x its
+        # time on a loaded machine (descriptors/blas.py); big ones keep every thread.
+        small = q.shape[0] * db.shape[0] * db.shape[1] < _SMALL_PRODUCT
+        with blas_threads(1) if small else contextlib.nullcontext():
+            d2 = np.einsum("ij,ij->i", q, q)[:, None] - 2.0 * (q @ db.T) + sq[None, :]
         return np.sqrt(np.maximum(d2, 0.0)).astype(np.float32, copy=False)
     import torch  # deferred on purpose: numpy-only callers never pay torch's import
 
