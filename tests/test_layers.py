@@ -22,6 +22,7 @@ in ``models/segmentation``).
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -281,3 +282,13 @@ def test_module_is_short_and_says_what_it_owns(module: str) -> None:
         assert lines <= MAX_LINES, f"{name}: {lines} lines (split it: <= {MAX_LINES})"
     doc = ast.get_docstring(ast.parse(text))
     assert doc and doc.strip(), f"{path.relative_to(ROOT.parent)}: no module docstring"
+
+
+def test_readme_is_a_short_guide_whose_links_exist() -> None:
+    readme = ROOT.parent / "README.md"
+    text = readme.read_text(encoding="utf-8")
+    assert text.count("\n") <= 300, "README.md is a user's guide of <= 300 lines (docs/ for the rest)"
+    links = re.findall(r"\]\(((?:docs|experiments)/[^)#]+)", text)
+    assert links, "README.md links its docs/ pages"
+    missing = sorted({link for link in links if not (ROOT.parent / link).is_file()})
+    assert not missing, f"README.md links pages that do not exist: {missing}"
