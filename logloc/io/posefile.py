@@ -23,6 +23,7 @@ import numpy as np
 
 from logloc.errors import KIND_CORRUPT, KIND_NOT_FOUND, LoglocError, UsageError
 from logloc.io.atomic import atomic_path
+from logloc.io.posefile_kapture import KaptureError, is_kapture, read_kapture, write_kapture
 from logloc.types import CameraInfo, Pose, QueryKey
 
 log = logging.getLogger(__name__)
@@ -184,7 +185,6 @@ def write_poses(
     for camera in {e.camera for e in items}:
         _check_camera(camera)
     if fmt == "kapture":
-        from logloc.io.posefile_kapture import write_kapture
 
         records = [(e.name, e.stamp_ns, e.world_from_camera) for e in items]
         return [write_kapture(path, records, cameras or {})]
@@ -304,7 +304,6 @@ def _camera_from_file_name(path: Path) -> str:
 
 
 def _read_kapture(path: Path) -> list[PoseFileEntry]:
-    from logloc.io.posefile_kapture import KaptureError, is_kapture, read_kapture
 
     if not is_kapture(path):
         raise PoseFileError(f"{path}: a folder, but not a kapture export (no sensors/trajectories.txt)")
