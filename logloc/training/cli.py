@@ -1,10 +1,19 @@
-"""The `logloc train` subcommand (argument parsing and terminal output only)."""
+"""The `logloc train` subcommand (argument parsing and terminal output only).
+
+Every `logloc` call builds this parser, so the training modules (torch) are imported inside
+the functions that run a training, on purpose; errors and progress are light and imported
+here.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from typing import Any
+
+from logloc.errors import UsageError
+from logloc.progress import Progress
 
 PRESET_NAMES = ("paper", "cpu", "cpu-legacy")
 SEMANTIC_CHOICES = ("auto", "labels", "segmenter", "none")
@@ -78,7 +87,6 @@ def add_train_command(sub: Any) -> None:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    from logloc.errors import UsageError
 
     over: dict[str, Any] = {}
     for attr, key in (("epochs", "epochs"), ("tuples_per_epoch", "tuples_per_epoch"), ("lr", "lr"),
@@ -118,7 +126,6 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run_train(args: argparse.Namespace) -> int:
     import torch
 
-    from logloc.progress import Progress
     from logloc.training.config import preset
     from logloc.training.loop import EpochStats, train
 
@@ -153,7 +160,6 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
-    from logloc.errors import UsageError
     from logloc.training.config import preset
     from logloc.training.head_stage import train_composed
 
@@ -182,9 +188,7 @@ def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: d
 
 
 def _run_finetune(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
-    from dataclasses import replace
 
-    from logloc.errors import UsageError
     from logloc.training.finetune import FinetuneConfig, finetune
 
     allowed = {"lr", "seed", "val_fraction"}
