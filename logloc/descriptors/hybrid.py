@@ -1,4 +1,8 @@
-"""The hybrid descriptor: a trained RGB + semantic NetVLAD network mapped to 1024-D (L1)."""
+"""The hybrid descriptor: a trained RGB + semantic NetVLAD network mapped to 1024-D (L1).
+
+torch and the model modules (logloc.models) are imported inside the methods, on purpose:
+the registry imports this module, and listing or creating other methods must not load torch.
+"""
 
 from __future__ import annotations
 
