@@ -27,7 +27,7 @@ SUM_FUSIONS = (FUSION_SUM, FUSION_ENERGY)
 # lambda2 = 1. Under "sum" the shares are lambda1^2 : lambda2^2, and the lambda table's
 # grid says little about the mixes: lambda1 = 0.8 gives the semantic branch 6% of the
 # distance, 0.9 1.2%, 0.5 half. On Nordland validation places (the training part's last
-# 143; scripts/branch_diag.py), the branch vectors of three 12-minute lambda1 = 0.8 "sum"
+# 143; experiments/branch_diag.py), the branch vectors of three 12-minute lambda1 = 0.8 "sum"
 # models scored 0.916 recall@1 (each seed) fused with semantic share 0.2, 0.85-0.91 with
 # their own 6%, 0.80-0.85 with half; the sum and the concatenation at equal shares were
 # level. Trained with these weights, the mixes did not overtake RGB-only (docs/hybrid.md).

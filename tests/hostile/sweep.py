@@ -1,5 +1,5 @@
 """The truncation and byte-flip sweeps: damage real logs at many offsets, read each back, and
-account for every frame (used by tests/hostile/test_sweeps.py and scripts/hostile_sweep.py).
+account for every frame (used by tests/hostile/test_sweeps.py and experiments/hostile_sweep.py).
 
 A case is *clean* when reading ends normally or with one of logloc's own errors (which the
 CLI turns into one line and exit 2); anything else is a *traceback*. *Frames lost beyond the
