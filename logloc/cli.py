@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_global_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
 
-    from logloc import cli_data, cli_eval, cli_stages
+    from logloc import cli_data, cli_eval, cli_map, cli_stages
     from logloc.training.cli import add_train_command
 
     p = sub.add_parser("help", help="list the commands, or show one command's help")
@@ -69,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_data.add_commands(sub)
     cli_stages.add_commands(sub)
     cli_eval.add_commands(sub)
+    cli_map.add_commands(sub)
     add_train_command(sub)
     for name, p in sub.choices.items():
         _add_global_options(p, top=False)

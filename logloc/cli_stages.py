@@ -204,8 +204,9 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--pose-from", default="top1", choices=list(POSE_METHODS),
                    help="pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)")
     p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
-    p.add_argument("--index", default="exact", choices=list(BACKENDS),
-                   help="search backend: exact (default), faiss, quantized (uint8 + float32 rerank), ivf (approximate)")
+    p.add_argument("--index", default="auto", choices=list(BACKENDS),
+                   help="search backend: auto (default: the map's stored index, else exact for small maps, "
+                   "quantized, ivf by size), exact, faiss, quantized (uint8 + float32 rerank), ivf (approximate), stored")
     p.add_argument("--retrieval-poses", default=None, metavar="FILE",
                    help="also write the retrieval-only poses (as --refine none) to FILE, e.g. for report")
     p.add_argument("--refine", default="auto", choices=["auto", "pnp", "none"],

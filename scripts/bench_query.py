@@ -1,14 +1,29 @@
 #!/usr/bin/env python3
-"""Query-time benchmark of the search backends (logloc.localize.search) at map scale.
+"""Query-time benchmark of map search (logloc.localize.search, logloc.mapdb.index) at map scale.
 
 For maps of 10k, 20k, 100k and 1M descriptors of 1,024-D (L1, as the paper's descriptor):
-ms per query single (one query per call) and replayed (a log's queries in one call), for
-each backend, the top-1 agreement with exact float64 L1, beside the memory-pass floor and
-the paper's figures. The last line is the summary the issue asks for.
+the backend logloc picks for that size (``auto``: the quantized flat search with the kernel
+the CPU supports below logloc.mapdb.index.INDEX_MIN_ROWS rows, else the IVF-PQ index that
+build-map stores beside the map), measured in a SEPARATE process that opens the stored map
+part (the index file, or for small maps the descriptors, as localize loads them) and answers
+the queries: ms per query single (one query per call) and replayed (a log's queries in one
+call), top-1 agreement with exact float64 L1, and that process's peak RSS. With
+``--backends`` the in-process table also times the other backends. One JSON line per size:
+``{"size", "backend", "single_ms", "replay_ms", "top1", "rss_mb", ...}``.
 
-Data: map descriptors along a route (neighbouring rows alike, like a driven log), queries
-near random map rows with noise large enough that neighbouring rows compete for the top-1.
-Not a test; timings on a shared machine are noisy: run it a few times.
+Data, and why it is honest about structure: a model of a fleet's map whose neighbour
+statistics were measured against real descriptors. The paper's hybrid descriptor (logloc's
+shipped model, 1,024-D L1) of nordland-train (1,200 summer map images, winter queries) gives:
+nearest / median distance 0.574, second / first nearest 1.073, consecutive-image step /
+median 0.84, 11 / 157 principal components for 50% / 90% of the variance. The model: places
+along a route (a piecewise-linear path through a space whose per-dimension scale decays as
+j^-0.6, as a descriptor's PCA spectrum does), each place seen by 8 traversals, each traversal
+with its own condition offset and per-image noise; queries are a place under a new condition.
+Its own statistics (one traversal; printed by ``--stats``): nearest / median 0.63, second /
+first 1.43, step / median 0.91, 7 / 166 components; against all 8 traversals the second
+nearest is within 1.5% of the first (other traversals of the same place): a harder top-1
+than the real set. Not isotropic noise. Timings on a shared machine are noisy: run it a few
+times; the CPU's capability is printed with them.
 
     python scripts/bench_query.py [--sizes 10k,20k,100k,1m] [--queries 256] [--single 20]
 """
@@ -16,23 +31,35 @@ Not a test; timings on a shared machine are noisy: run it a few times.
 from __future__ import annotations
 
 import argparse
-import gc
+import json
 import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from logloc.localize.search import NNIndex, faiss_available
-from logloc.localize.sequence import SEARCH_FLEX, SEARCHES, SequenceConfig
-from logloc.localize.sequence.camera import CameraSequencer
+from logloc.localize.search import NNIndex, cpu_capability, default_kernel, faiss_available
+from logloc.mapdb.index import (
+    INDEX_MIN_ROWS,
+    CameraRows,
+    IndexParams,
+    add_rows,
+    open_index,
+    train_ivfpq,
+    training_sample,
+    write_index_file,
+)
 
 DIM = 1024
 PAPER_MS = {10_000: "31.42 (10,338 imgs)", 20_000: "52.17 (20,862 imgs)"}
+ALPHA, STEP, TRAVERSALS, ROW_NOISE, CONDITION, QUERY_NOISE = 0.6, 2, 8, 0.6, 0.5, 0.7
 
 
 def parse_size(s: str) -> int:
@@ -41,40 +68,73 @@ def parse_size(s: str) -> int:
     return int(float(s.rstrip("km")) * mult)
 
 
-def route_map(n: int, dim: int, route_noise: float, seed: int = 0) -> np.ndarray:
-    """(n, dim) float32: a piecewise-linear route through descriptor space, plus noise."""
+def _spectrum(dim: int) -> np.ndarray:
+    spec = np.arange(1, dim + 1, dtype=np.float32) ** -ALPHA
+    return (spec / np.sqrt((spec**2).mean())).astype(np.float32)
+
+
+def fleet_map(n: int, dim: int = DIM, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n, dim) float32 map rows (TRAVERSALS traversals of n / TRAVERSALS places), the place
+    embeddings and the condition offsets (one more than traversals: the queries')."""
     rng = np.random.default_rng(seed)
-    step = 40
-    anchors = rng.standard_normal((n // step + 2, dim), dtype=np.float32)
+    spec = _spectrum(dim)
+    places = max(1, n // TRAVERSALS)
+    anchors = rng.standard_normal((places // STEP + 2, dim), dtype=np.float32) * spec
+    t = np.arange(places)
+    f = ((t % STEP) / STEP).astype(np.float32)[:, None]
+    place = anchors[t // STEP] * (1 - f) + anchors[t // STEP + 1] * f
+    offsets = CONDITION * rng.standard_normal((TRAVERSALS + 1, dim), dtype=np.float32) * spec
     out = np.empty((n, dim), dtype=np.float32)
+    rot = _rotation(dim)
     for a in range(0, n, 65536):
-        t = np.arange(a, min(n, a + 65536))
-        f = ((t % step) / step).astype(np.float32)[:, None]
-        blk = anchors[t // step] * (1 - f)
-        blk += anchors[t // step + 1] * f
-        blk += route_noise * rng.standard_normal(blk.shape, dtype=np.float32)
-        out[t[0] : t[-1] + 1] = blk
-    return out
+        rows = np.arange(a, min(n, a + 65536))
+        blk = place[rows % places] + offsets[np.minimum(rows // places, TRAVERSALS - 1)]
+        blk += ROW_NOISE * rng.standard_normal(blk.shape, dtype=np.float32) * spec
+        out[a : a + rows.size] = _finish(blk, rot)
+    return out, place, offsets
 
 
-def queries_near(db: np.ndarray, q: int, noise: float, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def _rotation(dim: int) -> np.ndarray:
+    """A fixed random rotation: a descriptor's variance lies along mixed directions, not along
+    its coordinates (which matters for L1, not rotation-invariant)."""
+    q, _ = np.linalg.qr(np.random.default_rng(7).standard_normal((dim, dim)))
+    return q.astype(np.float32)
+
+
+def _finish(x: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Rotated and L2-normalised, as the hybrid descriptor is."""
+    y = x @ rot
+    return (y / np.linalg.norm(y, axis=1, keepdims=True)).astype(np.float32)
+
+
+def queries_for(place: np.ndarray, offsets: np.ndarray, q: int, seed: int = 1) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    truth = rng.integers(0, db.shape[0], q)
-    return (db[truth] + noise * rng.standard_normal((q, db.shape[1]), dtype=np.float32)).astype(np.float32), truth
+    truth = rng.integers(0, place.shape[0], q)
+    noise = QUERY_NOISE * rng.standard_normal((q, place.shape[1]), dtype=np.float32) * _spectrum(place.shape[1])
+    return _finish(place[truth] + offsets[-1] + noise, _rotation(place.shape[1]))
 
 
-def reference_top1(db: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, str]:
-    """Exact float64 L1 top-1. Full float64 up to 20k; beyond, float64 over the float32 top-32."""
-    qt = torch.from_numpy(q.astype(np.float64))
-    if db.shape[0] <= 20_000:
-        d = torch.cdist(qt, torch.from_numpy(db.astype(np.float64)), p=1.0)
-        return d.argmin(1).numpy(), "float64 full"
+def neighbour_stats(db: np.ndarray, q: np.ndarray) -> str:
+    """The statistics the docstring compares with the real descriptors (L1, float64)."""
+    d = torch.cdist(torch.from_numpy(q.astype(np.float64)), torch.from_numpy(db.astype(np.float64)), p=1.0).numpy()
+    srt = np.sort(d, axis=1)
+    med = np.median(d, axis=1)
+    step = np.median(np.abs(np.diff(db.astype(np.float64), axis=0)).sum(1)) / np.median(med)
+    x = db[:: max(1, db.shape[0] // 3000)].astype(np.float64)
+    ev = np.linalg.svd(x - x.mean(0), compute_uv=False) ** 2
+    c = np.cumsum(ev / ev.sum())
+    return (f"nearest/median {np.median(srt[:, 0] / med):.3f}, second/first {np.median(srt[:, 1] / srt[:, 0]):.4f}, "
+            f"step/median {step:.3f}, components 50%/90% {np.searchsorted(c, .5) + 1}/{np.searchsorted(c, .9) + 1}")
+
+
+def reference_top1(db: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Exact float64 L1 top-1: float64 over the float32 exact top-32 (faiss or torch)."""
     out = np.empty(q.shape[0], dtype=np.int64)
     idx = NNIndex(db, "l1", backend="faiss" if faiss_available() else "exact").search(q, 32)[1]
     for r in range(q.shape[0]):
         d = np.abs(db[idx[r]].astype(np.float64) - q[r].astype(np.float64)).sum(1)
         out[r] = idx[r][np.argmin(d)]
-    return out, "float64 over float32 top-32"
+    return out
 
 
 def timed(fn: Callable[[], Any], repeat: int) -> float:
@@ -86,118 +146,108 @@ def timed(fn: Callable[[], Any], repeat: int) -> float:
     return statistics.median(ts)
 
 
-def memory_floor_ms(db: np.ndarray) -> tuple[float, float]:
-    """ms for one pass over the float32 map's bytes: warm (repeated) and after evicting caches."""
-    words = db.reshape(-1).view(np.uint64)
-    warm = timed(lambda: np.bitwise_or.reduce(words), 5) * 1e3
-    evict = np.ones(64 << 20, dtype=np.uint8)  # 64 MB, larger than the caches it must flush
-    cold = []
-    for _ in range(3):
-        evict += 1
-        t = time.perf_counter()
-        np.bitwise_or.reduce(words)
-        cold.append(time.perf_counter() - t)
-    return warm, statistics.median(cold) * 1e3
+def store(db: np.ndarray, work: Path) -> tuple[Path, str, float]:
+    """The map's search part on disk as build-map leaves it: an index file (big maps), or
+    the descriptors (small maps: localize builds its in-memory index from them)."""
+    t = time.perf_counter()
+    if db.shape[0] < INDEX_MIN_ROWS:
+        path = work / "descriptors.npy"
+        np.save(path, db)
+        return path, "auto", time.perf_counter() - t
+    params = IndexParams.for_size(db.shape[0], db.shape[1])
+    index = train_ivfpq(training_sample(db, params), params)
+    add_rows(index, db, 0)
+    path = work / "map.mcap.bench.index"
+    stamps = np.arange(db.shape[0], dtype=np.int64)
+    write_index_file(path, "bench", "l1", [CameraRows("/cam0", stamps, iter([db]), index, params, db.shape[1])])
+    return path, "stored", time.perf_counter() - t
 
 
-def sequence_replay_ms(index: NNIndex, db: np.ndarray, q: np.ndarray, length: int,
-                       search: str = SEARCH_FLEX, two_sided: bool = False) -> tuple[float, float]:
-    """ms per query of replay in localize's batches of 16: single frame (top-5 search) and
-    with ``--sequence length`` (causal: the backend's rows for a batch, then the sequence
-    matcher per query, as localize runs it, with the ``search`` named). Medians of 3 runs."""
-    n = db.shape[0]
-    positions = np.c_[np.arange(n, dtype=np.float64), np.zeros((n, 2))]  # the route: 1 m apart
-    stamps = np.arange(n, dtype=np.int64) * 100_000_000
-
-    def run() -> None:
-        cfg = SequenceConfig(length=length, search=search, two_sided=two_sided)
-        sq: CameraSequencer[int] = CameraSequencer(cfg, db, "l1", positions, stamps)
-        for a in range(0, q.shape[0], 16):  # localize's batches
-            _, _, rows = index.search_rows(q[a : a + 16], 5)
-            for j in range(rows.shape[0]):
-                sq.push(a + j, q[a + j], rows[j], (a + j) * 100_000_000, 5)
-        sq.finish(5)
-
-    def single() -> None:
-        for a in range(0, q.shape[0], 16):
-            index.search(q[a : a + 16], 5)
-
-    run()  # warm-up
-    single()
-    return timed(single, 3) / q.shape[0] * 1e3, timed(run, 3) / q.shape[0] * 1e3
+def serve(path: Path, queries: Path, ref: Path, n_single: int) -> dict[str, Any]:
+    """The query process: open the stored map part, answer the queries, report."""
+    q = np.load(queries)
+    ref_top1 = np.load(ref)
+    if path.suffix == ".index":
+        cam = open_index(path).cameras["/cam0"]
+        index = NNIndex(cam.descriptors, "l1", backend="auto", stored=cam.index)
+    else:
+        index = NNIndex(np.load(path), "l1", backend="auto")
+    index.search(q[:2], 5)  # warm-up (threads, caches)
+    replay = timed(lambda: index.search(q, 5), 3) / q.shape[0] * 1e3
+    singles = [timed(lambda r=r: index.search(q[r : r + 1], 5), 1) for r in range(min(n_single, q.shape[0]))]
+    top1 = index.search(q, 1)[1][:, 0]
+    return {"backend": index.backend if index.kernel is None else f"{index.backend}/{index.kernel}",
+            "single_ms": round(statistics.median(singles) * 1e3, 3), "replay_ms": round(replay, 3),
+            "top1": round(float(np.mean(top1 == ref_top1)), 4),
+            "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
 
 
-def rss_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+def in_process_rows(db: np.ndarray, q: np.ndarray, ref: np.ndarray, backends: list[str], n_single: int) -> None:
+    for backend in backends:
+        slow = backend in ("exact", "faiss") and db.shape[0] >= 100_000
+        kernels = ["bf16", "float32"] if backend == "quantized" else [None]
+        for kernel in kernels:
+            t = time.perf_counter()
+            index = NNIndex(db, "l1", backend=backend, **({"kernel": kernel} if kernel else {}))
+            build = time.perf_counter() - t
+            n_rep = 8 if slow else q.shape[0]
+            index.search(q[:2], 5)
+            replay = timed(lambda index=index, n_rep=n_rep: index.search(q[:n_rep], 5), 1 if slow else 3) / n_rep * 1e3
+            singles = [timed(lambda index=index, r=r: index.search(q[r : r + 1], 5), 1)
+                       for r in range(3 if slow else n_single)]
+            agree = float(np.mean(index.search(q[:n_rep], 1)[1][:, 0] == ref[:n_rep]))
+            label = backend + (f"/{kernel}" if kernel else "")
+            print(f"{db.shape[0]:>8} {label:>18} {build:>8.2f} {index.nbytes / 1e6:>7.0f} "
+                  f"{statistics.median(singles) * 1e3:>10.2f} {replay:>12.3f} {agree:>10.1%}{'*' if slow else ' '} "
+                  f"{PAPER_MS.get(db.shape[0], '-'):>20}", flush=True)
+            del index
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="10k,20k,100k,1m")
-    ap.add_argument("--queries", type=int, default=256, help="queries replayed per map (fewer for slow backends at 1M)")
+    ap.add_argument("--queries", type=int, default=256, help="queries replayed per map")
     ap.add_argument("--single", type=int, default=20, help="single queries timed (median)")
-    ap.add_argument("--noise", type=float, default=1.0, help="query noise per dimension")
-    ap.add_argument("--route-noise", type=float, default=0.05, help="map row noise per dimension")
-    ap.add_argument("--backends", default="exact,faiss,quantized,ivf")
-    ap.add_argument("--sequence", type=int, default=10, help="window of the sequence row (quantized; 1: no row)")
+    ap.add_argument("--backends", default="", help="also time these backends in-process, e.g. exact,faiss,quantized,ivf")
+    ap.add_argument("--stats", action="store_true", help="print the model's neighbour statistics (first 6,000 rows)")
+    ap.add_argument("--serve", nargs=4, metavar=("STORED", "QUERIES", "REF", "SINGLE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.serve:
+        print(json.dumps(serve(Path(args.serve[0]), Path(args.serve[1]), Path(args.serve[2]), int(args.serve[3]))))
+        return 0
     sizes = [parse_size(s) for s in args.sizes.split(",") if s]
     backends = [b for b in args.backends.split(",") if b and (b != "faiss" or faiss_available())]
-    print(f"# {DIM}-D L1, torch threads {torch.get_num_threads()}, faiss {'yes' if faiss_available() else 'no'}; "
-          "medians; shared machine, timings noisy")
-    header = f"{'map':>6} {'backend':>10} {'build s':>8} {'MB':>7} {'single ms':>10} {'replay ms/q':>12} {'top1 agree':>11} {'floor ms warm/cold':>19} {'paper ms':>20}"
-    print(header)
-    summary: dict[str, float] = {}
+    print(f"# {DIM}-D L1; CPU capability {cpu_capability()} (quantized kernel {default_kernel()}); torch threads "
+          f"{torch.get_num_threads()}; faiss {'yes' if faiss_available() else 'no'}; medians; shared machine")
+    if backends:
+        print(f"{'map':>8} {'backend':>18} {'build s':>8} {'MB':>7} {'single ms':>10} {'replay ms/q':>12} "
+              f"{'top1 agree':>11} {'paper ms':>20}")
     for n in sizes:
         t = time.perf_counter()
-        db = route_map(n, DIM, args.route_noise)
+        db, place, offsets = fleet_map(n)
+        q = queries_for(place, offsets, args.queries)
+        del place
         gen_s = time.perf_counter() - t
-        nq = args.queries if n <= 100_000 else min(args.queries, 64)  # the float32 reference is slow at 1M
-        q, truth = queries_near(db, nq, args.noise)
-        ref, ref_kind = reference_top1(db, q)
-        warm, cold = memory_floor_ms(db)
-        print(f"# {n}: generated in {gen_s:.1f} s; exact top-1 is the query's own row for "
-              f"{np.mean(ref == truth):.0%} (the rest: a neighbouring row); reference {ref_kind}")
-        for backend in backends:
-            slow = backend in ("exact", "faiss") and n >= 100_000
-            t = time.perf_counter()
-            index = NNIndex(db, "l1", backend=backend)
-            build = time.perf_counter() - t
-            n_rep = 8 if slow else nq
-            n_single = 3 if slow else args.single
-            index.search(q[:2], 5)  # warm-up (threads, caches)
-            replay = timed(lambda index=index, n_rep=n_rep, q=q: index.search(q[:n_rep], 5), 1 if slow else 3) / n_rep * 1e3
-            singles = [timed(lambda index=index, r=r, q=q: index.search(q[r : r + 1], 5), 1) for r in range(n_single)]
-            single = statistics.median(singles) * 1e3
-            top1 = index.search(q[:n_rep], 1)[1][:, 0]
-            agree = float(np.mean(top1 == ref[:n_rep]))
-            print(f"{n:>6} {backend:>10} {build:>8.2f} {index.nbytes / 1e6:>7.0f} {single:>10.2f} {replay:>12.3f} "
-                  f"{agree:>10.1%}{'*' if slow else ' '} {warm:>9.2f}/{cold:<9.2f} {PAPER_MS.get(n, '-'):>20}")
-            if n == 20_000 and backend == "quantized":
-                summary = {"replay": replay, "single": single, "floor": warm, "agree": agree}
-            if backend == "quantized" and n <= 100_000 and args.sequence > 1:
-                for search, two in [(s, t) for t in (False, True) for s in SEARCHES]:
-                    base, seq = sequence_replay_ms(index, db, q[:n_rep], args.sequence, search, two)
-                    label = f"+seq{args.sequence} {search}{' 2s' if two else ''}"
-                    print(f"{n:>6} {label:>10} {'':>8} {'':>7} {'':>10} {seq:>12.3f} "
-                          f"{'':>11} {'':>19} {f'(single {base:.3f} in 16s)':>20}")
-                    if n == 20_000 and not two:
-                        summary[f"seq_replay_{search}"], summary["batch_replay"] = seq, base
-            sys.stdout.flush()
-            del index
-            gc.collect()
-        del db
-        gc.collect()
-    print(f"# peak RSS {rss_gb():.1f} GB; * = on {8} queries only (slow exact backends at >= 100k)")
-    if summary:
-        print(f"ms_per_query_20k_replay={summary['replay']:.3f} ms_per_query_20k_single={summary['single']:.2f} "
-              f"floor_ms_20k={summary['floor']:.2f} top1_agreement={summary['agree']:.4f}")
-        for search in SEARCHES:
-            if f"seq_replay_{search}" in summary:
-                seq = summary[f"seq_replay_{search}"]
-                print(f"ms_per_query_20k_sequence_replay_{search}={seq:.3f} "
-                      f"ms_per_query_20k_single_in_16s={summary['batch_replay']:.3f} "
-                      f"sequence_{search}_adds_ms={seq - summary['batch_replay']:.3f}")
+        if args.stats:
+            print(f"# model statistics, one traversal: {neighbour_stats(db[: min(n, 6000) // TRAVERSALS], q)}")
+            print(f"# model statistics, all traversals: {neighbour_stats(db[: min(n, 6000)], q)}")
+        t = time.perf_counter()
+        ref = reference_top1(db, q)
+        ref_s = time.perf_counter() - t
+        in_process_rows(db, q, ref, backends, args.single)
+        with tempfile.TemporaryDirectory(prefix="bench_query.") as tmp:
+            work = Path(tmp)
+            stored, _, store_s = store(db, work)
+            del db  # the query process reads only what is stored
+            np.save(work / "q.npy", q)
+            np.save(work / "ref.npy", ref)
+            out = subprocess.run([sys.executable, __file__, "--serve", str(stored), str(work / "q.npy"),
+                                  str(work / "ref.npy"), str(args.single)], check=True, capture_output=True, text=True)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            size_mb = stored.stat().st_size / 1e6
+        print(f"# {n}: generated {gen_s:.0f} s, exact reference {ref_s:.0f} s, stored in {store_s:.0f} s ({size_mb:.0f} MB)")
+        print(json.dumps({"size": n, **row, "cpu": cpu_capability(), "queries": int(q.shape[0])}), flush=True)
+    print(f"# peak RSS of this (generating) process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6:.1f} GB")
     return 0
 
 

@@ -14,8 +14,8 @@
 - ``stored``: the map's own index, trained at build time and memory-mapped from beside the
   map (logloc.mapdb.index): its candidates re-ranked exactly (L1 or L2) from the memory-mapped
   descriptors, so a query reads only its short list of map rows.
-- ``auto``: ``stored`` where the map has one, else ``quantized`` up to :data:`AUTO_IVF_ROWS`
-  rows and ``ivf`` beyond.
+- ``auto`` (localize's default): ``stored`` where the map has one, else ``exact`` below
+  :data:`AUTO_QUANTIZED_ROWS` rows, ``quantized`` up to :data:`AUTO_IVF_ROWS` and ``ivf`` beyond.
 
 ``storage="float16"`` halves the memory of the ``exact`` backend (distances still in float32).
 """
@@ -56,6 +56,9 @@ BACKEND_IVF = "ivf"
 BACKEND_STORED = "stored"
 BACKENDS = (BACKEND_AUTO, BACKEND_EXACT, BACKEND_FAISS, BACKEND_QUANTIZED, BACKEND_IVF, BACKEND_STORED)
 STORAGES = ("float32", "float16")
+# Below this many rows ``auto`` searches exactly: a small map's exact scan takes well under a
+# millisecond, and results stay those of exact search.
+AUTO_QUANTIZED_ROWS = 5_000
 # Beyond this many rows (a map without a stored index) ``auto`` builds the in-memory ivf:
 # the quantized backend keeps float32 rows + codes (5 bytes a dimension) in memory.
 AUTO_IVF_ROWS = 300_000
@@ -91,6 +94,8 @@ class StoredIndex(Protocol):
 
     def candidates(self, q: NDArray[np.float32], c: int) -> NDArray[np.int64]: ...
 
+    def rows(self, ids: NDArray[np.int64]) -> NDArray[np.float32]: ...
+
 
 class _Backend(Protocol):
     nbytes: int
@@ -101,6 +106,17 @@ class _Backend(Protocol):
     def distances(self, q: NDArray[np.float32]) -> NDArray[np.float32]: ...
 
     def search(self, q: NDArray[np.float32], k: int) -> Result: ...
+
+
+class _RowReader:
+    """``reader[ids]``: the stored index's rows ``ids`` (sorted, unique) read by
+    :meth:`StoredIndex.rows`, so re-ranking never maps the descriptor file into the process."""
+
+    def __init__(self, stored: StoredIndex) -> None:
+        self.stored = stored
+
+    def __getitem__(self, ids: NDArray[np.int64]) -> NDArray[np.float32]:
+        return self.stored.rows(ids)
 
 
 class _StoredBackend:
@@ -120,13 +136,17 @@ class _StoredBackend:
         return ExactBackend(self.stored.descriptors, self.metric, "float32", 64 << 20).distances(q)
 
     def _ranked(self, q: NDArray[np.float32], c: int) -> Result:
+        # 16 queries at a time bound the (Q, c, D) rows gathered for the rerank
+        if q.shape[0] > 16:
+            parts = [self._ranked(q[i : i + 16], c) for i in range(0, q.shape[0], 16)]
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         cand = self.stored.candidates(q, c)
         # faiss pads a short list with -1: repeat the best candidate (its distance is kept)
         bad = cand < 0
         if bad.any():
             cand = np.where(bad, cand[:, :1], cand)
             cand[cand < 0] = 0
-        return rerank(self.stored.descriptors, q, cand, c, self.metric)
+        return rerank(_RowReader(self.stored), q, cand, c, self.metric)  # type: ignore[arg-type]
 
     def search(self, q: NDArray[np.float32], k: int) -> Result:
         n = self.stored.descriptors.shape[0]
@@ -201,8 +221,9 @@ class NNIndex:
         if backend == BACKEND_STORED and stored is None:
             raise UsageError("search index 'stored' needs a map with a stored index (logloc map info shows it)")
         if backend == BACKEND_AUTO:
-            backend = (BACKEND_STORED if stored is not None else
-                       BACKEND_QUANTIZED if db.shape[0] <= AUTO_IVF_ROWS else BACKEND_IVF)
+            n = db.shape[0]
+            backend = (BACKEND_STORED if stored is not None else BACKEND_EXACT if n < AUTO_QUANTIZED_ROWS else
+                       BACKEND_QUANTIZED if n <= AUTO_IVF_ROWS else BACKEND_IVF)
         self.metric = metric
         self.backend = backend
         self.dim = int(db.shape[1])

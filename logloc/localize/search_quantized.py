@@ -176,7 +176,7 @@ class QuantizedBackend:
         if k <= 0:
             return np.empty((q.shape[0], 0), np.float32), np.empty((q.shape[0], 0), np.int64)
         # Rerank a few more than k: a rounding tie on the codes must not drop the true k-th.
-        keep = min(n, max(2 * k, 8))
+        keep = min(n, max(2 * k, 32))
         qc = self.quant.encode(q)
         if q.shape[0] < self.batch_threshold:
             _, idx = cv2.batchDistance(qc, self.codes, cv2.CV_32S, normType=self._cv_norm, K=keep)
@@ -193,7 +193,7 @@ class QuantizedBackend:
 
         n = self.db.shape[0]
         k = min(k, n)
-        keep = min(n, max(2 * k, 8, self.shortlist))
+        keep = min(n, max(2 * k, 32, self.shortlist))
         rows_out = np.empty((q.shape[0], n), np.float32)
         cand = np.empty((q.shape[0], keep), np.int64)
         for i in range(0, q.shape[0], 256):

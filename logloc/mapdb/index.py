@@ -87,8 +87,10 @@ def train_ivfpq(sample: NDArray[np.float32], params: IndexParams, seed: int = 0)
     dim = sample.shape[1]
     quantizer = faiss.IndexFlatL2(dim)
     index = faiss.IndexIVFPQ(quantizer, dim, params.nlist, params.m, params.nbits)
-    index.cp.seed = seed
-    index.pq.cp.seed = seed
+    # 10 k-means rounds (faiss: 25) train as well on a descriptor sample, 2.5x sooner
+    for cp in (index.cp, index.pq.cp):
+        cp.seed = seed
+        cp.niter = 10
     index.train(np.ascontiguousarray(sample, np.float32))
     index.nprobe = params.nprobe
     return index
@@ -138,6 +140,8 @@ class CameraIndex:
         self.params = params
         self.shortlist = params.shortlist
         index.nprobe = params.nprobe
+        self._fd = -1
+        self._offset = int(getattr(descriptors, "offset", 0))
 
     @property
     def descriptors(self) -> NDArray[Any]:
@@ -152,6 +156,28 @@ class CameraIndex:
         dim = self._descriptors.shape[1]
         code = -(-self.params.m * self.params.nbits // 8)
         return int(len(self) * (code + 8) + self.params.nlist * dim * 4 + (1 << self.params.nbits) * dim * 4)
+
+    def rows(self, ids: NDArray[np.int64]) -> NDArray[np.float32]:
+        """Descriptor rows ``ids`` (sorted, unique) read from the file, not through the memory
+        map: the page cache holds them, not this process (a query's RSS stays its own)."""
+        mm: Any = self._descriptors
+        if not isinstance(mm, np.memmap) or mm.filename is None:
+            return np.asarray(self._descriptors[ids], np.float32)
+        dim = mm.shape[1]
+        out = np.empty((ids.size, dim), np.float32)
+        if self._fd < 0:
+            self._fd = os.open(mm.filename, os.O_RDONLY)
+        row = 4 * dim
+        view = memoryview(out).cast("B")  # type: ignore[arg-type]
+        for j, i in enumerate(ids.tolist()):
+            got = os.preadv(self._fd, [view[j * row : (j + 1) * row]], self._offset + i * row)
+            if got != row:
+                raise MapError(f"{mm.filename}: index file cut off at row {i}", kind=KIND_CORRUPT)
+        return out
+
+    def __del__(self) -> None:
+        if getattr(self, "_fd", -1) >= 0:
+            os.close(self._fd)
 
     def candidates(self, q: NDArray[np.float32], c: int) -> NDArray[np.int64]:
         """(Q, c) map rows nearest in approximate L2, best first; -1 where a list ran short."""

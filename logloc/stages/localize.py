@@ -37,7 +37,7 @@ from logloc.io.refinement import REFINEMENT, REFINEMENT_LEAF, Refinement, encode
 from logloc.io.topics import logloc_topic
 from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, SingleFrameMatcher
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
-from logloc.localize.search import BACKEND_EXACT, DEFAULT_TOP_K, NNIndex
+from logloc.localize.search import BACKEND_AUTO, DEFAULT_TOP_K, NNIndex
 from logloc.localize.sequence import SEARCH_FLEX, SequenceConfig
 from logloc.localize.sequence.camera import CameraSequencer
 from logloc.mapdb import MapDB, load_map
@@ -102,7 +102,7 @@ class LocalizeConfig:
     odometry_topic: str | None = None
     pose_from: str = POSE_TOP1
     pose_k: int = 3
-    index: str = BACKEND_EXACT
+    index: str = BACKEND_AUTO
     index_storage: str = "float32"
     strict: bool = False
     refine: str = REFINE_AUTO
@@ -275,7 +275,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
                 target = pairing[camera]
                 if target not in indexes:
                     indexes[target] = NNIndex(mp.cameras[target].descriptors, mp.metric, backend=c.index,
-                                              storage=c.index_storage)
+                                              storage=c.index_storage, stored=mp.cameras[target].index)
                 return indexes[target]
 
             def sequencer_for(camera: str) -> CameraSequencer[_QueryRecord]:

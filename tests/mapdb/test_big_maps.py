@@ -97,3 +97,31 @@ def test_append_refuses_a_log_already_in_the_map(tmp_path: Path) -> None:
     with pytest.raises(MapError, match="already in the map"):
         build_map([a], tmp_path / "map2.mcap", append_to=tmp_path / "map.mcap", local_features="none")
     assert not (tmp_path / "map2.mcap").exists()
+
+
+def test_cli_map_add_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from logloc.cli import main
+
+    a = _log(tmp_path, "a", 1_700_000_000, 0, 10)
+    b = _log(tmp_path, "b", 1_800_000_000, 10, 6)
+    mp = tmp_path / "map.mcap"
+    assert main(["-q", "build-map", str(a), "-o", str(mp), "--method", "thumbnail", "--local-features", "none"]) == 0
+    before = mp.read_bytes()
+    assert main(["-q", "map", "add", str(mp), str(b), "-o", str(tmp_path / "grown.mcap"), "--index-kind", "ivfpq"]) == 0
+    assert mp.read_bytes() == before  # -o: the map itself is kept
+    assert main(["-q", "map", "add", str(mp), str(b)]) == 0  # in place
+    assert len(load_map(mp).cameras["cam0"]) == 16
+    capsys.readouterr()
+    assert main(["map", "info", str(tmp_path / "grown.mcap"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames"] == 16 and [c["frames"] for c in info["cameras"]] == [16]
+    assert [lg["path"] for lg in info["logs"]] == [str(a.resolve()), str(b.resolve())]
+    assert info["index"]["kind"] == "ivfpq" and info["index"]["matches_map"]
+    assert info["bytes_on_disk"] > (tmp_path / "grown.mcap").stat().st_size  # map + index file
+    assert main(["map", "info", str(mp)]) == 0
+    out = capsys.readouterr().out
+    assert "16 images" in out and "search index: none" in out
+    assert main(["map", "add", str(mp), str(b)]) == 2  # already in the map: one line, exit 2
+    assert "already in the map" in capsys.readouterr().err

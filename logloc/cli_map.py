@@ -1,0 +1,164 @@
+"""The `logloc map` subcommands: what a map holds (info) and growing it (add)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from logloc.cli_common import (
+    add_fleet_options,
+    add_strict,
+    cameras,
+    check_inputs,
+    damaged_note,
+    distance,
+    drive,
+    fleet_exit,
+    positive_int,
+    progress_for,
+)
+from logloc.errors import EXIT_OK, LoglocError, MapError
+
+
+def map_info(path: str | Path) -> dict[str, Any]:
+    """What a map holds, from its records (no descriptor is read): method, logs with their
+    conditions (from the logs where they still exist), cameras with their images, frames,
+    the stored index and the size on disk (map and index file).
+
+    Raises:
+        MapError: not a logloc map."""
+    from logloc.io.log import open_log
+    from logloc.mapdb.append import BaseMap
+    from logloc.mapdb.index import map_index_meta, read_footer
+
+    path = Path(path)
+    base = BaseMap.open(path)
+    meta = base.meta
+    cams = json.loads(meta.get("cameras", "[]"))
+    logs = []
+    for src in base.sources:
+        cond = None
+        if Path(src["path"]).is_file():
+            try:
+                from logloc.evaluation.ground_truth import log_condition
+
+                with open_log([Path(src["path"])]) as lg:
+                    cond = log_condition(lg)
+            except (LoglocError, OSError):  # a log that broke since: its condition is unknown
+                cond = None
+        logs.append({"path": src["path"], "condition": cond, "sha256": src.get("sha256", "")[:12]})
+    index = map_index_meta(meta)
+    index_out: dict[str, Any] = {"kind": "none"}
+    size = path.stat().st_size
+    if index is not None:
+        file = path.parent / str(index["file"])
+        index_out = {"kind": index.get("kind", "?"), "file": str(file), "cameras": index.get("cameras", {})}
+        if file.is_file():
+            footer = read_footer(file)
+            index_out["bytes"] = file.stat().st_size
+            index_out["matches_map"] = footer.get("build_id") == index.get("build_id")
+            index_out["params"] = {ns: {k: c[k] for k in ("nlist", "m", "nprobe", "shortlist") if k in c}
+                                   for ns, c in footer.get("cameras", {}).items()}
+            size += file.stat().st_size
+        else:
+            index_out["missing"] = True
+    conditions = sorted({c for c in (lg["condition"] for lg in logs) if c})
+    return {
+        "map": str(path), "method": meta.get("method", ""), "method_id": meta.get("method_id", ""),
+        "metric": meta.get("metric", ""), "dim": int(meta.get("dim", "0") or 0),
+        "frames": int(meta.get("frames", "0") or 0), "local_features": meta.get("local_features", "none"),
+        "logs": logs, "conditions": conditions,
+        "cameras": [{"name": c.get("name"), "namespace": c.get("namespace"), "frames": c.get("frames", 0)}
+                    for c in cams],
+        "index": index_out, "bytes_on_disk": size,
+    }
+
+
+def format_map_info(info: dict[str, Any]) -> str:
+    idx = info["index"]
+    if idx["kind"] == "none":
+        index = "none (searched in memory)"
+    elif idx.get("missing"):
+        index = f"{idx['kind']}, file {idx['file']} MISSING (the map loads without it, slower)"
+    else:
+        state = "" if idx.get("matches_map", True) else ", of another build (not used)"
+        index = f"{idx['kind']} in {Path(idx['file']).name} ({idx.get('bytes', 0) / 1e6:.1f} MB{state})"
+    lines = [
+        f"{info['map']}: {info['frames']} images, {info['method_id']} ({info['metric']}, {info['dim']}-D), "
+        f"local features: {info['local_features']}",
+        f"  size on disk: {info['bytes_on_disk'] / 1e6:.1f} MB; search index: {index}",
+        "  cameras: " + ", ".join(f"{c['name']} ({c['frames']} images)" for c in info["cameras"]),
+        f"  conditions: {', '.join(info['conditions']) or 'unknown'}",
+        f"  logs ({len(info['logs'])}):",
+    ]
+    lines += [f"    {lg['path']}" + (f"  [{lg['condition']}]" if lg["condition"] else "") for lg in info["logs"]]
+    return "\n".join(lines)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    info = map_info(args.map)
+    print(json.dumps(info, indent=2) if args.json else format_map_info(info))
+    return EXIT_OK
+
+
+def _cmd_add(args: argparse.Namespace) -> int:
+    from logloc.mapdb.append import BaseMap
+    from logloc.stages import BuildMapConfig, BuildMapStage, Files
+
+    with progress_for(args, "map add") as progress:
+        check_inputs(args.logs, "a log")
+        base = BaseMap.open(args.map)
+        if not base.meta.get("method"):
+            raise MapError(f"{args.map}: the map names no descriptor method", path=Path(args.map))
+        config = BuildMapConfig(method=base.meta["method"], pose_topic=args.pose_topic, world_frame=args.world_frame,
+                                cameras=cameras(args), every_n=args.every_n, min_distance_m=args.min_distance,
+                                strict=args.strict, local_features=base.meta.get("local_features", "none"),
+                                index_kind=args.index_kind, append_to=args.map)
+        out = Path(args.output or args.map)
+        summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(out), progress)
+    frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
+    extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
+    print(f"{summary.path}: map of {frames} images ({summary.method_id}){extra}{damaged_note(summary.damaged)}")
+    return fleet_exit(args, fleet)
+
+
+def _global_options(p: argparse.ArgumentParser) -> None:
+    """-v/-q/--progress after `map info` / `map add` too (logloc.cli adds them one level up)."""
+    p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more log output")
+    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress")
+    p.add_argument("--progress", action="store_true", default=argparse.SUPPRESS, help="progress lines always")
+
+
+def add_commands(sub: Any) -> None:
+    """Add `logloc map ...` to the `logloc` subparsers ``sub``."""
+    from logloc.mapdb.index import INDEX_AUTO, INDEX_KINDS, INDEX_MIN_ROWS
+
+    p = sub.add_parser("map", help="what a map holds (info); add traversals to it (add)")
+    p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="as JSON (map info)")
+    msub = p.add_subparsers(dest="map_command", metavar="{info,add}", required=True, parser_class=type(p))
+    q = msub.add_parser("info", help="logs, cameras, conditions, frames, search index and size of a map")
+    _global_options(q)
+    q.add_argument("map", help="map file (MCAP) written by build-map")
+    q.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="as JSON")
+    q.set_defaults(func=_cmd_info)
+    q = msub.add_parser("add", help="add traversals to a map: the new logs are described with the map's "
+                        "method (its fitted state kept), the old images are not described again")
+    _global_options(q)
+    q.set_defaults(_no_json="map add")
+    q.add_argument("map", help="map file (MCAP) to grow; replaced atomically unless -o is given")
+    q.add_argument("logs", nargs="+", help="new traversals (logs whose images have poses)")
+    q.add_argument("-o", "--output", default=None, help="write the grown map here instead (the map is kept)")
+    src = q.add_mutually_exclusive_group()
+    src.add_argument("--pose-topic", default=None, help="topic giving camera poses")
+    src.add_argument("--world-frame", default=None, help="chain /tf from this frame to each image frame")
+    q.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
+    q.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
+    q.add_argument("--min-distance", type=distance, default=0.0, help="skip frames closer than this (m)")
+    q.add_argument("--index-kind", default=INDEX_AUTO, choices=list(INDEX_KINDS),
+                   help=f"stored search index: auto (cameras of >= {INDEX_MIN_ROWS} images, or the map has one), "
+                   "ivfpq, none")
+    add_strict(q)
+    q.set_defaults(func=_cmd_add)
+    add_fleet_options(q)
