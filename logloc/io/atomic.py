@@ -82,7 +82,7 @@ def _open_stream(target: Path) -> int:
     try:
         fd = os.open(target, os.O_WRONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as err:
-        if err.errno == errno.ENXIO:
+        if err.errno == errno.ENXIO and stat.S_ISFIFO(os.stat(target).st_mode):
             raise UsageError(f"{target}: {special_kind(target)} that no process is reading; start its "
                              "reader first, or give a file name", path=target, kind="no-reader") from err
         if err.filename is None:

@@ -166,3 +166,25 @@ def test_describe_options_must_be_the_maps(tmp_path: Path, logs: dict[str, Path]
     key = extra[-1].split("=")[0] if "=" in extra[-1] else "weights"
     assert_bad_input(r, str(logs["map"]), f"{key}=")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/full", "/dev/tty"])
+def test_other_character_devices(tmp_path: Path, logs: dict[str, Path], capfd: pytest.CaptureFixture[str],
+                                 device: str) -> None:
+    """A device that takes the bytes (/dev/zero), one that is full (/dev/full), one that cannot be
+    opened here (/dev/tty without a terminal): streamed, or one line; never replaced."""
+    if not os.path.exists(device):
+        pytest.skip(f"no {device} here")
+    try:
+        os.close(os.open(device, os.O_WRONLY | os.O_NONBLOCK))
+        opens = True
+    except OSError:
+        opens = False
+    out = tmp_path / "loc.mcap"
+    r = run_cli(capfd, "localize", logs["query"], "--map", logs["map"], "-o", out, "--poses", device)
+    _char_device_still(device)
+    if device == "/dev/zero" or (device == "/dev/tty" and opens):
+        assert r.code == 0, r.err
+    else:
+        assert_bad_input(r, device)
+        assert not out.exists()  # the MCAP waits for its pose file
