@@ -64,7 +64,7 @@ def main() -> None:
             sizes = topic_bytes(out)
             local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
             rows.append((f"build-map, local features {lf}", a.frames / dt, out.stat().st_size / a.frames,
-                         local / a.frames))
+                         local / a.frames, None))
         # the map log as recorded, with its depth stream: depth tracks instead of triangulation
         out = work / "map_rgbd.mcap"
         t = time.perf_counter()
@@ -74,22 +74,25 @@ def main() -> None:
         sizes = topic_bytes(out)
         local = sum(v for k, v in sizes.items() if k.endswith(("/local_features", "/map_points")))
         rows.append(("build-map, local features sift, RGB-D", a.frames / dt, out.stat().st_size / a.frames,
-                     local / a.frames))
+                     local / a.frames, None))
         no_verify = RefineConfig(verify_k=0)  # the top-k retrieved only, as before verification
         for name, refine, mp, rc in (("", "none", "sift", None), (", no verification", "auto", "sift", no_verify),
                                      ("", "auto", "sift", None), (", RGB-D, no verification", "auto", "rgbd", no_verify),
                                      (", RGB-D map", "auto", "rgbd", None)):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             s = localize([paths[1]], maps[mp], work / f"loc_{refine}_{mp}.mcap", work / f"loc_{refine}_{mp}.txt",
                          top_k=a.top_k, refine=refine, refine_config=rc)
-            dt = time.perf_counter() - t
+            dt, dc = time.perf_counter() - t, time.process_time() - c
             n = sum(s.queries.values())
             rows.append((f"localize{name}, refine {refine} ({sum(s.refined.values())}/{n} refined)", n / dt, None,
-                         None))
+                         None, n / dc))
     print(f"640x480, {a.frames} frames, method {a.method}, --top-k {a.top_k}")
-    print(f"{'run':46} {'images/s':>9} {'map B/img':>10} {'local B/img':>12}")
-    for name, ips, b, lb in rows:
-        print(f"{name:46} {ips:9.2f} {'' if b is None else f'{b:10.0f}':>10} {'' if lb is None else f'{lb:12.0f}':>12}")
+    # images per CPU-second of this process: what one otherwise idle core would do (wall-clock
+    # images/s on a shared machine measure the other work as much as this)
+    print(f"{'run':58} {'images/s':>9} {'img/CPU-s':>10} {'map B/img':>10} {'local B/img':>12}")
+    for name, ips, b, lb, cps in rows:
+        print(f"{name:58} {ips:9.2f} {'' if cps is None else f'{cps:10.2f}':>10} "
+              f"{'' if b is None else f'{b:10.0f}':>10} {'' if lb is None else f'{lb:12.0f}':>12}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from logloc import fleet
 from logloc.cli import main
 from logloc.io.mcap_logloc import read_localizations
 from logloc.io.posefile import read_poses
+from logloc.io.refinement import read_refinements
 from logloc.mapdb import load_map
 from logloc.pipeline import build_map, evaluate, localize
 from logloc.refine.localizer import QueryRefiner, RefineConfig
@@ -92,6 +93,15 @@ def test_refinement_beats_retrieval_on_fine_thresholds(synth: dict[str, Path], m
     assert sum(bool(v.refined) for v in locs.values()) == s.refined["cam0"]
     assert all(v.inliers >= 12 for v in locs.values() if v.refined)
     assert all(v.refined is False for v in read_localizations([tmp_path / "n.mcap"]).values())
+    # the refinement channel: one message per query whose refinement estimated a pose, which
+    # says whether it was believed; every written refined pose has one saying so
+    refs = read_refinements([tmp_path / "r.mcap"])
+    assert set(refs) <= set(locs)
+    assert {k for k, v in locs.items() if v.refined} == {k for k, v in refs.items() if v.refined}
+    assert all(v.reason and v.inliers > 0 for v in refs.values() if not v.refined)
+    assert sum(not v.refined for v in refs.values()) == sum(s.rejected.values())
+    assert all(v.verified >= 1 and v.best_verified_stamp_ns > 0 for v in refs.values() if v.refined)
+    assert not read_refinements([tmp_path / "n.mcap"])
 
 
 @pytest.fixture(scope="module")
