@@ -30,6 +30,7 @@ from logloc.geometry import quat_to_matrix
 from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.topics import LOGLOC_SEGMENT
 from logloc.mapdb.index import CameraIndex, MapIndex, map_index_meta, open_index
+from logloc.mapdb.validate import MAP_FORMAT_VERSION as MAP_FORMAT_VERSION  # what build-map writes
 from logloc.mapdb.validate import (
     RecordSkips,
     one_length,
@@ -50,10 +51,6 @@ log = logging.getLogger(__name__)
 
 MAP_METADATA = "logloc.map"
 METHOD_ATTACHMENT = "logloc/method.npz"
-# 2: local features, map points and camera intrinsics (logloc.refine), and the metadata's
-# "traversals": each map image's traversal (source log); version 1 maps (no local features,
-# one traversal per camera) still load, as retrieval-only maps.
-MAP_FORMAT_VERSION = "2"
 _CONVERTED = (f"a map is the MCAP file build-map wrote, and converting it (rosbags-convert) drops "
               f"the '{MAP_METADATA}' metadata and the '{METHOD_ATTACHMENT}' attachment it needs: "
               "give the original map")

@@ -23,6 +23,10 @@ from logloc.errors import KIND_CORRUPT, MapError
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
+# 2: local features, map points and camera intrinsics (logloc.refine), and the metadata's
+# "traversals": each map image's traversal (source log); version 1 maps (no local features,
+# one traversal per camera) still load, as retrieval-only maps. A newer version is refused.
+MAP_FORMAT_VERSION = "2"
 # Keys whose value is JSON, and the type each must hold.
 JSON_KEYS: dict[str, type] = {"cameras": list, "sources": list, "traversals": dict, "index": dict}
 # Keys whose value is a whole number written as text.
@@ -87,6 +91,10 @@ def read_map_meta(path: Path, record: dict[str, str]) -> MapMeta:
     for key in ("method", "method_id", "format_version", "local_features"):
         if key in record and not record[key].strip():
             raise _bad(path, f"key '{key}' is empty")
+    version = record.get("format_version", "1")
+    if not version.isdigit() or not 1 <= int(version) <= int(MAP_FORMAT_VERSION):
+        raise _bad(path, f"key 'format_version' is {version[:20]!r}: this logloc reads map formats 1 to "
+                   f"{MAP_FORMAT_VERSION} (a newer logloc wrote it?)")
     meta = MapMeta(out)
     for i, cam in enumerate(out.get("cameras", [])):
         meta.cameras[_camera_namespace(path, i, cam)] = cam

@@ -115,7 +115,7 @@ BAD_KEYS = [
     ("sources", "nope"), ("sources", '"a.mcap"'), ("sources", "[3]"),
     ("index", "[1]"), ("index", '{"file": 5}'),
     ("dim", "many"), ("dim", "-4"), ("frames", "twelve"), ("without_pose", "1.5"),
-    ("metric", "cosine"), ("method_id", ""),
+    ("metric", "cosine"), ("method_id", ""), ("format_version", "9"), ("format_version", "two"),
 ]
 
 
