@@ -116,13 +116,11 @@ def _past_bag_header(f: Any) -> None:
     f.seek(FIRST_RECORD_AT)
 
 
-OP_CHUNK_INFO = 0x06
-
-
 def unindexed_chunks(path: Path) -> int:
-    """Chunk records of a ROS 1 bag that its index does not list (a recorder that stopped
-    while re-indexing leaves chunks after the index). Reads only record headers, seeking over
-    the data; 0 where the file cannot be walked (damage is the other readers' business)."""
+    """Chunk records of a ROS 1 bag that come after its index (a recorder that stopped while
+    re-indexing leaves them there), which the index therefore does not list. Walks only the
+    records from the header's index position on, reading their headers and seeking over their
+    data; 0 where the file cannot be walked (damage is the other readers' business)."""
     chunks: set[int] = set()
     indexed: set[int] = set()
     try:
@@ -130,23 +128,34 @@ def unindexed_chunks(path: Path) -> int:
             if f.read(len(MAGIC)) != MAGIC:
                 return 0
             size = os.fstat(f.fileno()).st_size
-            pos = len(MAGIC)
+            (hlen,) = struct.unpack("<I", f.read(4))
+            header = _fields(f.read(min(hlen, 4096)))
+            if header.get("op", b"")[:1] != bytes([OP_BAG_HEADER]) or len(header.get("index_pos", b"")) != 8:
+                return 0
+            (pos,) = struct.unpack("<Q", header["index_pos"])
+            if not len(MAGIC) < pos < size:
+                return 0
+            # the index section is small (a few records per chunk): read in 1 MB blocks, seeking
+            # only over the data of a chunk found after it
+            buf, base = b"", pos
             while pos + 8 <= size:
-                f.seek(pos)
-                (hlen,) = struct.unpack("<I", f.read(4))
-                if hlen > MAX_RECORD_BYTES or pos + 8 + hlen > size:
-                    break
-                header = _fields(f.read(hlen))
-                (dlen,) = struct.unpack("<I", f.read(4))
-                op = header.get("op", b"\x00")[:1]
-                if op == bytes([OP_CHUNK]):
+                off = pos - base
+                if off + 8 > len(buf) or off + 8 + struct.unpack_from("<I", buf, off)[0] > len(buf):
+                    f.seek(pos)
+                    buf, base, off = f.read(1 << 20), pos, 0
+                (hlen,) = struct.unpack_from("<I", buf, off)
+                if hlen > MAX_RECORD_BYTES or pos + 8 + hlen > size or off + 8 + hlen > len(buf):
+                    break  # garbage, or a header longer than a block: no index section walked
+                head = buf[off + 4 : off + 4 + hlen]
+                (dlen,) = struct.unpack_from("<I", buf, off + 4 + hlen)
+                if b"op=\x05" in head:
                     chunks.add(pos)
-                elif op == bytes([OP_CHUNK_INFO]) and len(header.get("chunk_pos", b"")) == 8:
-                    indexed.add(struct.unpack("<Q", header["chunk_pos"])[0])
+                elif b"op=\x06" in head and (i := head.find(b"chunk_pos=")) >= 0 and i + 18 <= len(head):
+                    indexed.add(struct.unpack_from("<Q", head, i + 10)[0])
                 pos += 8 + hlen + dlen
     except (OSError, ValueError, struct.error):
         return 0
-    return len(chunks - indexed) if indexed else 0
+    return len(chunks - indexed)
 
 
 @dataclass
