@@ -238,7 +238,7 @@ class Log:
         decode: bool = True,
         strict: bool = False,
         pose_passes: PosePasses | None = None,
-        distinct_stamps: bool = True,
+        distinct_stamps: bool = False,
     ) -> FrameStream:
         """Decoded frames of the chosen cameras in log-time order, as a ``FrameStream``
         whose ``stats`` count what the pass kept, skipped and could not use.
@@ -252,7 +252,9 @@ class Log:
         (for pose-only passes). ``pose_passes`` keeps the pose pass for a later call on the
         same log (``PosePasses``). An exact copy of an image already given at its camera and
         stamp (a doubled recorder) is dropped and counted; two different images at one stamp
-        raise LogReadError naming the log, unless ``distinct_stamps`` is False (logloc.io.duplicates).
+        are both given and counted in a warning, or raise LogReadError naming the log with
+        ``distinct_stamps`` (build-map, localize: a map and a pose file key images by stamp;
+        logloc.io.duplicates).
         """
         cams = self.select_cameras(cameras)
         stats = FrameStats()

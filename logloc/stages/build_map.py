@@ -191,7 +191,7 @@ class BuildMapStage(Stage[BuildMapConfig]):
             done = 0
             with McapOut(part.mcap) as mo:
                 frames = lg.frames(c.cameras, select, poses=c.poses, with_labels=m.needs_labels, strict=c.strict,
-                                   pose_passes=ctx.pose_passes)
+                                   pose_passes=ctx.pose_passes, distinct_stamps=True)  # a map keys images by stamp
                 stats = frames.stats
                 for frame, vec in described(frames, m, c.batch_size):
                     assert frame.world_from_camera is not None

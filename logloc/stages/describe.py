@@ -23,6 +23,14 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import MethodPayload, prepare_method
+from logloc.stages.options import (
+    STRICT_HELP,
+    cameras_option,
+    internal,
+    method_options_option,
+    option,
+    positive_int,
+)
 from logloc.stages.parts import merged_messages, move_into_place, write_raw
 
 
@@ -33,14 +41,14 @@ class DescribeConfig:
     map's; without a map, ``method`` (None: the default method) is fitted on the logs where
     it needs a fit."""
 
-    method: str | DescriptorMethod | None = None
-    method_options: Mapping[str, Any] = field(default_factory=dict)
-    map_path: str | Path | None = None
-    cameras: tuple[str, ...] | None = None
-    every_n: int = 1
-    fit_images: int = DEFAULT_FIT_IMAGES
-    batch_size: int = DEFAULT_BATCH
-    strict: bool = False
+    method: str | DescriptorMethod | None = option(None, "--method", "descriptor method ({methods}); default " f"{DEFAULT_METHOD}, or the map's with --map (another one is refused)")
+    method_options: Mapping[str, Any] = method_options_option()
+    map_path: str | Path | None = option(None, "--map", "take the method and its fitted state from this map")
+    cameras: tuple[str, ...] | None = cameras_option()
+    every_n: int = option(1, "--every-n", "use every N-th frame", type=positive_int)
+    fit_images: int = internal(DEFAULT_FIT_IMAGES, "images the method is fitted on: a knob of the Python API")
+    batch_size: int = internal(DEFAULT_BATCH, "images per describe call: a memory/speed knob of the Python API")
+    strict: bool = option(False, "--strict", STRICT_HELP)
 
     def validate(self) -> None:
         if self.every_n < 1:

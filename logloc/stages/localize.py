@@ -292,7 +292,8 @@ class LocalizeStage(Stage[LocalizeConfig]):
                 writer = _QueryWriter(c, mp, pairing, mo, refiner, index_of)
                 odometry = PoseSpec(topic=c.odometry_topic) if c.odometry_topic and c.use_sequence else NO_POSES
                 frames = lg.frames(c.cameras, FrameFilter(window.start_ns, window.end_ns), poses=odometry,
-                                   with_labels=m.needs_labels, strict=c.strict, pose_passes=ctx.pose_passes)
+                                   with_labels=m.needs_labels, strict=c.strict, pose_passes=ctx.pose_passes,
+                                   distinct_stamps=True)  # a pose file names images by camera and stamp
                 for batch in batches(frames, c.batch_size):
                     vecs = describe_frames(m, batch)
                     recs = [record(f) for f in batch]

@@ -89,5 +89,9 @@ def test_two_images_at_one_stamp_name_the_log(tmp_path: Path, the_map: Path, cap
     r = run_cli(capfd, "describe", q, "-o", tmp_path / "d.mcap", "--method", "thumbnail")
     assert r.code == 0 and f"{N + 1} descriptors" in r.out, (r.out, r.err)
     with open_log(q) as lg, pytest.raises(LogReadError, match="two different images") as info:
-        list(lg.frames())
+        list(lg.frames(distinct_stamps=True))
     assert info.value.path is not None
+    with open_log(q) as lg:  # other readers (info, evaluate, training) get both, and a warning
+        assert len(list(lg.frames())) == N + 1
+    r = run_cli(capfd, "info", q)
+    assert r.code == 0, r.err
