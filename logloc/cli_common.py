@@ -4,13 +4,16 @@ options, camera maps), the stage driver (one process or logloc.fleet) and summar
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL
 from logloc.progress import Progress
+
+# argparse types, declared with the stage configs (logloc.stages.options)
+from logloc.stages.options import distance as distance
+from logloc.stages.options import positive_int as positive_int
 
 
 class Parser(argparse.ArgumentParser):
@@ -109,26 +112,6 @@ def camera_map(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, str]:
 
 def add_camera_map(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--camera-map", action="append", metavar="CAMERA=MAP_CAMERA", help=what + " (repeatable)")
-
-
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def distance(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite distance >= 0 (m), got {text}")
-    return value
 
 
 def add_strict(p: argparse.ArgumentParser) -> None:

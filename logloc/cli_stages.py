@@ -23,7 +23,9 @@ from logloc.cli_common import (
     positive_int,
     progress_for,
 )
+from logloc.cli_options import add_config_options, config_from_args
 from logloc.errors import EXIT_OK, UsageError
+from logloc.stages import DescribeConfig, SegmentConfig
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -35,10 +37,9 @@ def _loading(logs: list[str], map_path: str | None = None) -> str:
 def _cmd_describe(args: argparse.Namespace) -> int:
     with progress_for(args, "describe", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import DescribeConfig, DescribeStage, Files
+        from logloc.stages import DescribeStage, Files
 
-        config = DescribeConfig(method=args.method, method_options=method_options(args) or {}, map_path=args.map,
-                                cameras=cameras(args), every_n=args.every_n, strict=args.strict)
+        config = config_from_args(DescribeConfig, args, args.logs)
         summary, fleet = drive(args, DescribeStage(config), args.logs, Files(Path(args.output)), progress)
     print(f"{summary.path}: {summary.frames} descriptors ({summary.method_id}){damaged_note(summary.damaged)}")
     return fleet_exit(args, fleet)
@@ -97,10 +98,9 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_segment(args: argparse.Namespace) -> int:
     with progress_for(args, "segment", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import Files, SegmentConfig, SegmentStage
+        from logloc.stages import Files, SegmentStage
 
-        config = SegmentConfig(checkpoint=args.checkpoint, cameras=cameras(args), every_n=args.every_n,
-                               colour=not args.no_colour, threads=args.threads, strict=args.strict)
+        config = config_from_args(SegmentConfig, args, args.logs)
         summary, fleet = drive(args, SegmentStage(config), args.logs, Files(Path(args.output)), progress)
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     print(f"{summary.path}: segmented {counts} ({summary.checkpoint_id}, {summary.images_per_s:.1f} images/s)"
@@ -146,14 +146,7 @@ def add_commands(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
-    p.add_argument("--method", default=None, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}, "
-                   "or the map's with --map (another one is refused)")
-    p.add_argument("--map", default=None, help="take the method and its fitted state from this map")
-    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
-    add_method_options(p)
-    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
-    add_strict(p)
+    add_config_options(p, DescribeConfig, fill={"methods": methods})
     p.set_defaults(func=_cmd_describe)
     add_fleet_options(p)
 
@@ -225,14 +218,7 @@ def add_commands(sub: Any) -> None:
     p = sub.add_parser("segment", help="write semantic class-id and colour channels into a new MCAP")
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
-    p.add_argument("--checkpoint", default=None,
-                   help="segmentation checkpoint, or a shipped one: camvid, synth (default: camvid; synth "
-                        "when every log is synthetic)")
-    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
-    p.add_argument("--no-colour", action="store_true", help="write only the class-id channel")
-    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: torch's choice)")
-    add_strict(p)
+    add_config_options(p, SegmentConfig)
     p.set_defaults(func=_cmd_segment)
     add_fleet_options(p)
 

@@ -1,0 +1,73 @@
+"""The stage commands' options are their configs' fields (logloc.stages.options): every field
+has a flag or says why not, and the CLI with no flag given builds the config's defaults."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Any
+
+import pytest
+
+from logloc.cli import build_parser
+from logloc.cli_options import config_from_args, declared, field_default, flags_of
+from logloc.stages import DescribeConfig, SegmentConfig
+from logloc.stages.options import CLI
+
+# command -> (its config, the arguments it needs besides the config's flags, the config's required fields)
+COMMANDS: dict[str, tuple[type[Any], list[str], dict[str, Any]]] = {
+    "describe": (DescribeConfig, ["a.mcap", "-o", "out.mcap"], {}),
+    "segment": (SegmentConfig, ["a.mcap", "-o", "out.mcap"], {}),
+}
+
+
+def _subparser(command: str) -> argparse.ArgumentParser:
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    p = sub.choices[command]
+    assert isinstance(p, argparse.ArgumentParser)
+    return p
+
+
+@pytest.mark.parametrize("cls", [DescribeConfig, SegmentConfig])
+def test_every_config_field_declares_its_flag_or_why_not(cls: type[Any]) -> None:
+    for f in dataclasses.fields(cls):
+        assert CLI in f.metadata, f"{cls.__name__}.{f.name}: declare it with option() or internal()"
+        if f.metadata[CLI] is None:
+            assert f.metadata.get("why"), f"{cls.__name__}.{f.name}: internal() needs a reason"
+        else:
+            assert str(f.metadata[CLI]["flag"]).startswith("-") and f.metadata[CLI].get("help")
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_the_cli_exposes_every_flag_and_the_configs_defaults(command: str) -> None:
+    cls, argv, required = COMMANDS[command]
+    p = _subparser(command)
+    strings = {s for a in p._actions for s in a.option_strings}
+    for name, flags in flags_of(cls).items():
+        for flag in flags:
+            assert flag in strings, f"{command}: {cls.__name__}.{name} declares {flag}, the parser lacks it"
+    for a in p._actions:  # each generated flag's parser default is the field's (none for built values)
+        for f, spec in declared(cls):
+            if spec is not None and a.dest == spec.get("dest", f.name) and "built" not in spec \
+                    and spec.get("action") != "append" and field_default(f) is not dataclasses.MISSING:
+                assert a.default == field_default(f), f"{command} {a.option_strings}: {a.default!r} != {f.name}"
+    args = p.parse_args([*argv, *[x for k, v in required.items() for x in (flags_of(cls)[k][0], str(v))]])
+    got = config_from_args(cls, args, args.__dict__.get("logs") or args.__dict__.get("queries") or [])
+    assert got == cls(**required), f"{command} with no flag given builds another config than the Python API's"
+
+
+def test_a_field_without_a_declaration_is_refused() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Loose:
+        knob: int = 3
+
+    with pytest.raises(TypeError, match=r"Loose\.knob"):
+        declared(Loose)
+
+
+def test_flags_given_reach_the_config() -> None:
+    p = _subparser("segment")
+    args = p.parse_args(["a.mcap", "-o", "o.mcap", "--camera", "front", "--camera", "rear", "--every-n", "3",
+                         "--no-colour", "--threads", "2", "--strict", "--checkpoint", "synth"])
+    assert config_from_args(SegmentConfig, args, args.logs) == SegmentConfig(
+        checkpoint="synth", cameras=("front", "rear"), every_n=3, colour=False, threads=2, strict=True)
