@@ -9,23 +9,20 @@ from typing import Any
 from logloc.cli_common import (
     add_camera_map,
     add_fleet_options,
-    add_method_options,
     add_strict,
     camera_map,
     cameras,
     check_inputs,
     damaged_note,
-    distance,
     drive,
     fleet_exit,
-    method_options,
     methods_help,
     positive_int,
     progress_for,
 )
 from logloc.cli_options import add_config_options, config_from_args
 from logloc.errors import EXIT_OK, UsageError
-from logloc.stages import DescribeConfig, SegmentConfig
+from logloc.stages import BuildMapConfig, DescribeConfig, SegmentConfig
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -48,12 +45,9 @@ def _cmd_describe(args: argparse.Namespace) -> int:
 def _cmd_build_map(args: argparse.Namespace) -> int:
     with progress_for(args, "build-map", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import BuildMapConfig, BuildMapStage, Files
+        from logloc.stages import BuildMapStage, Files
 
-        config = BuildMapConfig(method=args.method, method_options=method_options(args) or {},
-                                pose_topic=args.pose_topic, world_frame=args.world_frame, cameras=cameras(args),
-                                every_n=args.every_n, min_distance_m=args.min_distance, strict=args.strict,
-                                local_features=args.local_features, camera_map=camera_map(args, args.logs))
+        config = config_from_args(BuildMapConfig, args, args.logs)
         summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(Path(args.output)), progress)
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""
@@ -135,7 +129,7 @@ def _cmd_train_seg(args: argparse.Namespace) -> int:
 
 def add_commands(sub: Any) -> None:
     """Add these subcommands to the `logloc` subparsers ``sub``."""
-    from logloc.descriptors import DEFAULT_METHOD, available_methods
+    from logloc.descriptors import available_methods
 
     methods = ", ".join(available_methods())
     from logloc.localize.pose_from_neighbours import POSE_METHODS
@@ -154,19 +148,7 @@ def add_commands(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
     p.add_argument("logs", nargs="+", help="one or several traversals")
     p.add_argument("-o", "--output", required=True, help="map file (MCAP)")
-    p.add_argument("--method", default=DEFAULT_METHOD, help=f"descriptor method ({methods}); default {DEFAULT_METHOD}")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--pose-topic", default=None, help="topic giving camera poses")
-    src.add_argument("--world-frame", default=None, help="chain /tf from this frame to each image frame")
-    p.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
-    p.add_argument("--min-distance", type=distance, default=0.0, help="skip frames closer than this (m)")
-    p.add_argument("--local-features", default="sift", choices=["sift", "none"],
-                   help="local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map")
-    p.add_argument("--weights", default=None, help="model file for a trained method (hybrid); default: the shipped one")
-    add_method_options(p)
-    add_strict(p)
-    add_camera_map(p, "write this log camera's images into the map camera of another name, e.g. front=cam0")
+    add_config_options(p, BuildMapConfig, fill={"methods": methods})
     p.set_defaults(func=_cmd_build_map)
     add_fleet_options(p)
 

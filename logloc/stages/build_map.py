@@ -67,6 +67,15 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import MethodPayload, hash_json, prepare_method
+from logloc.stages.options import (
+    STRICT_HELP,
+    cameras_option,
+    distance,
+    internal,
+    method_options_option,
+    option,
+    positive_int,
+)
 from logloc.stages.parts import Msg, merged_messages, part_messages, part_metadata, write_raw
 
 log = logging.getLogger(__name__)
@@ -92,21 +101,21 @@ class BuildMapConfig:
     image pairs (one to one) with the colour image nearest it by stamp within this.
     """
 
-    method: str | DescriptorMethod = DEFAULT_METHOD
-    method_options: Mapping[str, Any] = field(default_factory=dict)
-    pose_topic: str | None = None
-    world_frame: str | None = None
-    cameras: tuple[str, ...] | None = None
-    every_n: int = 1
-    min_distance_m: float = 0.0
-    fit_images: int = DEFAULT_FIT_IMAGES
-    batch_size: int = DEFAULT_BATCH
-    strict: bool = False
-    local_features: str = LOCAL_FEATURES_SIFT
-    camera_map: Mapping[str, str] = field(default_factory=dict)
-    index_kind: str = INDEX_AUTO
-    append_to: str | Path | None = None
-    depth_tolerance_ms: float = DEFAULT_DEPTH_TOLERANCE_NS / 1e6
+    method: str | DescriptorMethod = option(DEFAULT_METHOD, "--method", f"descriptor method ({{methods}}); default {DEFAULT_METHOD}")
+    method_options: Mapping[str, Any] = method_options_option()
+    pose_topic: str | None = option(None, "--pose-topic", "topic giving camera poses", exclusive="pose source")
+    world_frame: str | None = option(None, "--world-frame", "chain /tf from this frame to each image frame", exclusive="pose source")
+    cameras: tuple[str, ...] | None = cameras_option()
+    every_n: int = option(1, "--every-n", "use every N-th frame", type=positive_int)
+    min_distance_m: float = option(0.0, "--min-distance", "skip frames closer than this (m)", type=distance)
+    fit_images: int = internal(DEFAULT_FIT_IMAGES, "images the method is fitted on: a knob of the Python API")
+    batch_size: int = internal(DEFAULT_BATCH, "images per describe call: a memory/speed knob of the Python API")
+    strict: bool = option(False, "--strict", STRICT_HELP)
+    local_features: str = option(LOCAL_FEATURES_SIFT, "--local-features", "local features + 3-D points for 6-DoF refinement (default sift); none: retrieval-only map", choices=LOCAL_FEATURE_CHOICES)
+    camera_map: Mapping[str, str] = option(factory=dict, flag="--camera-map", help="write this log camera's images into the map camera of another name, e.g. front=cam0 (repeatable)", action="append", metavar="CAMERA=MAP_CAMERA", built="camera_map")
+    index_kind: str = option(INDEX_AUTO, "--index-kind", f"stored search index: auto (cameras of >= {INDEX_MIN_ROWS} images, or the map has one), ivfpq, none", choices=INDEX_KINDS)
+    append_to: str | Path | None = internal(None, "the map `logloc map add` grows (its MAP argument)")
+    depth_tolerance_ms: float = option(DEFAULT_DEPTH_TOLERANCE_NS / 1e6, "--depth-tolerance", "a depth image pairs with the colour image nearest it by stamp within this (ms; default %(default)s)", metavar="MS")
 
     @property
     def poses(self) -> PoseSpec:
