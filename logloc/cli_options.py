@@ -58,7 +58,7 @@ def _kwargs(f: dataclasses.Field[Any], spec: Mapping[str, Any], fill: Mapping[st
         help_text = help_text.replace("{" + key + "}", text)
     kw: dict[str, Any] = {"dest": spec.get("dest", f.name), "help": help_text}
     action = spec.get("action")
-    if action is None and isinstance(default, bool):
+    if action is None and isinstance(default, bool) and "built" not in spec:
         action = "store_false" if default else "store_true"
     if action is not None:
         kw["action"] = action

@@ -7,11 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from logloc.cli_common import (
-    add_camera_map,
     add_fleet_options,
-    add_strict,
-    camera_map,
-    cameras,
     check_inputs,
     damaged_note,
     drive,
@@ -22,7 +18,7 @@ from logloc.cli_common import (
 )
 from logloc.cli_options import add_config_options, config_from_args
 from logloc.errors import EXIT_OK, UsageError
-from logloc.stages import BuildMapConfig, DescribeConfig, SegmentConfig
+from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -57,24 +53,13 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    with progress_for(args, "localize", loading=_loading(args.queries, args.map)) as progress:
+    with progress_for(args, "localize", loading=_loading(args.queries, args.map_path)) as progress:
         check_inputs(args.queries, "a query log", query=True)
         if args.rig and args.pose_format != "kapture":
             raise UsageError("--rig describes the cameras of a kapture export: give --pose-format kapture")
-        from logloc.io.posefile import log_ids
-        from logloc.stages import Files, LocalizeConfig, LocalizeStage
+        from logloc.stages import Files, LocalizeStage
 
-        config = LocalizeConfig(
-            map_path=args.map, pose_format=args.pose_format, top_k=args.top_k, method=args.method,
-            cameras=cameras(args), sequence=args.sequence, two_sided=args.two_sided,
-            sequence_search=args.sequence_search,
-            odometry_topic=args.odometry_topic, pose_from=args.pose_from, pose_k=args.pose_k, index=args.index,
-            index_storage=args.index_storage, strict=args.strict, refine=args.refine,
-            camera_map=camera_map(args, args.queries), name_by=args.name_by,
-            # the ids of all query logs (a fleet job sees one)
-            log_names=log_ids(args.queries) if args.name_by == "log" else {},
-            retrieval_poses=args.retrieval_poses is not None,
-        )
+        config = config_from_args(LocalizeConfig, args, args.queries)
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
         summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
         if args.pose_format == "kapture" and summary is not None:
@@ -132,9 +117,6 @@ def add_commands(sub: Any) -> None:
     from logloc.descriptors import available_methods
 
     methods = ", ".join(available_methods())
-    from logloc.localize.pose_from_neighbours import POSE_METHODS
-    from logloc.localize.search import BACKENDS, DEFAULT_TOP_K, STORAGES
-    from logloc.localize.sequence import SEARCH_FLEX, SEARCHES
 
     p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
@@ -154,46 +136,12 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("localize", help="localize query logs against a map")
     p.add_argument("queries", nargs="+", help="query logs")
-    p.add_argument("--map", required=True)
     p.add_argument("-o", "--output", required=True, help="output MCAP with pose and localization channels")
     p.add_argument("--poses", required=True, help="pose file to write")
-    p.add_argument("--pose-format", default="vl", choices=["vl", "tum", "kapture"],
-                   help="vl (benchmark lines, default), tum (evo), kapture (--poses names a folder)")
+    add_config_options(p, LocalizeConfig)
     p.add_argument("--rig", default=None, metavar="FILE",
                    help="kapture: rigs.txt for the cameras (rig_id, sensor_id, qw..tz as sensor_from_rig, "
                         "sensor ids the camera names); default: from the query logs' /tf_static")
-    p.add_argument("--top-k", type=int, default=DEFAULT_TOP_K,
-                   help=f"map matches kept per query (default {DEFAULT_TOP_K}, as in the Python API)")
-    p.add_argument("--method", default=None, help="check the map was built with this method")
-    p.add_argument("--camera", action="append", help="query camera (repeatable)")
-    p.add_argument("--sequence", type=int, default=1, metavar="N",
-                   help="match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)")
-    p.add_argument("--two-sided", action="store_true",
-                   help="offline: centre the --sequence window on each frame instead of ending it there")
-    p.add_argument("--sequence-search", default=SEARCH_FLEX, choices=list(SEARCHES),
-                   help="--sequence paths: flex (default) may change speed, stop and restart at any "
-                        "frame; lines are SeqSLAM's straight paths")
-    p.add_argument("--odometry-topic", default=None, metavar="T",
-                   help="query pose topic of wheel/visual odometry: its travelled distance constrains "
-                        "--sequence paths (never guessed; drift of a few percent is tolerated)")
-    p.add_argument("--pose-from", default="top1", choices=list(POSE_METHODS),
-                   help="pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)")
-    p.add_argument("--pose-k", type=int, default=3, help="matches averaged by --pose-from (default 3)")
-    p.add_argument("--index", default="auto", choices=list(BACKENDS),
-                   help="search backend: auto (default: the map's stored index, else exact for small maps, "
-                   "quantized, ivf by size), exact, faiss, quantized (uint8 + float32 rerank), ivf (approximate), stored")
-    p.add_argument("--retrieval-poses", default=None, metavar="FILE",
-                   help="also write the retrieval-only poses (as --refine none) to FILE, e.g. for report")
-    p.add_argument("--refine", default="auto", choices=["auto", "pnp", "none"],
-                   help="6-DoF refinement by local features + PnP: auto (default) when the map has local "
-                        "features, pnp (say so when it has none), none: retrieval poses")
-    p.add_argument("--index-storage", default="float32", choices=list(STORAGES),
-                   help="map descriptor storage of the exact backend")
-    add_strict(p)
-    add_camera_map(p, "match this query camera against the map camera of another name, e.g. front=cam0")
-    p.add_argument("--name-by", default="camera", choices=["camera", "log"],
-                   help="pose-file names <camera>/<stamp_us>.jpg (default; two logs giving one name is refused) "
-                        "or <log>/<camera>/<stamp_us>.jpg, which cannot collide")
     p.set_defaults(func=_cmd_localize)
     add_fleet_options(p)
 

@@ -11,13 +11,14 @@ import pytest
 
 from logloc.cli import build_parser
 from logloc.cli_options import config_from_args, declared, field_default, flags_of
-from logloc.stages import BuildMapConfig, DescribeConfig, SegmentConfig
+from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
 from logloc.stages.options import CLI
 
 # command -> (its config, the arguments it needs besides the config's flags, the config's required fields)
 COMMANDS: dict[str, tuple[type[Any], list[str], dict[str, Any]]] = {
     "build-map": (BuildMapConfig, ["a.mcap", "-o", "out.mcap"], {}),
     "describe": (DescribeConfig, ["a.mcap", "-o", "out.mcap"], {}),
+    "localize": (LocalizeConfig, ["q.mcap", "-o", "out.mcap", "--poses", "p.txt"], {"map_path": "m.mcap"}),
     "segment": (SegmentConfig, ["a.mcap", "-o", "out.mcap"], {}),
 }
 
@@ -29,7 +30,7 @@ def _subparser(command: str) -> argparse.ArgumentParser:
     return p
 
 
-@pytest.mark.parametrize("cls", [BuildMapConfig, DescribeConfig, SegmentConfig])
+@pytest.mark.parametrize("cls", [BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig])
 def test_every_config_field_declares_its_flag_or_why_not(cls: type[Any]) -> None:
     for f in dataclasses.fields(cls):
         assert CLI in f.metadata, f"{cls.__name__}.{f.name}: declare it with option() or internal()"

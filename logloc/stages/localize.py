@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+import logloc.stages.options as opt
 from logloc.cameramap import map_camera_for_queries
 from logloc.errors import KIND_EMPTY, KIND_MISMATCH, LogReadError, MapError, UsageError
 from logloc.io.atomic import atomic_path, output_group
@@ -37,8 +38,8 @@ from logloc.io.refinement import REFINEMENT, REFINEMENT_LEAF, Refinement, encode
 from logloc.io.topics import logloc_topic
 from logloc.localize.matchers import Match, Matcher, Query, SequenceMatcher, SingleFrameMatcher
 from logloc.localize.pose_from_neighbours import POSE_METHODS, POSE_TOP1, pose_from_neighbours
-from logloc.localize.search import BACKEND_AUTO, DEFAULT_TOP_K, NNIndex
-from logloc.localize.sequence import SEARCH_FLEX, SequenceConfig
+from logloc.localize.search import BACKEND_AUTO, BACKENDS, DEFAULT_TOP_K, STORAGES, NNIndex
+from logloc.localize.sequence import SEARCH_FLEX, SEARCHES, SequenceConfig
 from logloc.localize.sequence.camera import CameraSequencer
 from logloc.mapdb import MapDB, load_map
 from logloc.refine.localizer import (
@@ -90,27 +91,27 @@ class LocalizeConfig:
     ``camera``, two query logs giving one name is refused. ``method`` checks the map's.
     """
 
-    map_path: str | Path
-    pose_format: str = "vl"
-    top_k: int = DEFAULT_TOP_K
-    method: str | None = None
-    cameras: tuple[str, ...] | None = None
-    batch_size: int = DEFAULT_BATCH
-    sequence: int = 1
-    two_sided: bool = False
-    sequence_search: str = SEARCH_FLEX
-    odometry_topic: str | None = None
-    pose_from: str = POSE_TOP1
-    pose_k: int = 3
-    index: str = BACKEND_AUTO
-    index_storage: str = "float32"
-    strict: bool = False
-    refine: str = REFINE_AUTO
-    refine_config: RefineConfig | None = None
-    camera_map: Mapping[str, str] = field(default_factory=dict)
-    name_by: str = "camera"
-    log_names: Mapping[str, str] = field(default_factory=dict)
-    retrieval_poses: bool = False
+    map_path: str | Path = opt.option(flag="--map", help="the map (MCAP) to localize against")
+    pose_format: str = opt.option("vl", "--pose-format", "vl (benchmark lines, default), tum (evo), kapture (--poses names a folder)", choices=POSE_FORMATS)
+    top_k: int = opt.option(DEFAULT_TOP_K, "--top-k", "map matches kept per query (default %(default)s, as in the Python API)")
+    method: str | None = opt.option(None, "--method", "check the map was built with this method")
+    cameras: tuple[str, ...] | None = opt.cameras_option("query camera (repeatable)")
+    batch_size: int = opt.internal(DEFAULT_BATCH, "images per describe call: a memory/speed knob of the Python API")
+    sequence: int = opt.option(1, "--sequence", "match each frame with its camera's last N frames (SeqSLAM-style; default 1: single frame)", metavar="N")
+    two_sided: bool = opt.option(False, "--two-sided", "offline: centre the --sequence window on each frame instead of ending it there")
+    sequence_search: str = opt.option(SEARCH_FLEX, "--sequence-search", "--sequence paths: flex (default) may change speed, stop and restart at any frame; lines are SeqSLAM's straight paths", choices=SEARCHES)
+    odometry_topic: str | None = opt.option(None, "--odometry-topic", "query pose topic of wheel/visual odometry: its travelled distance constrains --sequence paths (never guessed; drift of a few percent is tolerated)", metavar="T")
+    pose_from: str = opt.option(POSE_TOP1, "--pose-from", "pose of the top-1 match, or a weighted average of the best --pose-k (ewb, bdi, csi)", choices=POSE_METHODS)
+    pose_k: int = opt.option(3, "--pose-k", "matches averaged by --pose-from (default %(default)s)")
+    index: str = opt.option(BACKEND_AUTO, "--index", "search backend: auto (default: the map's stored index, else exact for small maps, quantized, ivf by size), exact, faiss, quantized (uint8 + float32 rerank), ivf (approximate), stored", choices=BACKENDS)
+    index_storage: str = opt.option("float32", "--index-storage", "map descriptor storage of the exact backend", choices=STORAGES)
+    strict: bool = opt.option(False, "--strict", opt.STRICT_HELP)
+    refine: str = opt.option(REFINE_AUTO, "--refine", "6-DoF refinement by local features + PnP: auto (default) when the map has local features, pnp (say so when it has none), none: retrieval poses", choices=(REFINE_AUTO, *REFINE_CHOICES))
+    refine_config: RefineConfig | None = opt.internal(None, "the refinement's tuning (logloc.refine.localizer.RefineConfig): a Python object")
+    camera_map: Mapping[str, str] = opt.option(factory=dict, flag="--camera-map", help="match this query camera against the map camera of another name, e.g. front=cam0 (repeatable)", action="append", metavar="CAMERA=MAP_CAMERA", built="camera_map")
+    name_by: str = opt.option("camera", "--name-by", "pose-file names <camera>/<stamp_us>.jpg (default; two logs giving one name is refused) or <log>/<camera>/<stamp_us>.jpg, which cannot collide", choices=NAME_BY)
+    log_names: Mapping[str, str] = opt.internal(factory=dict, why="query path -> log id: the command derives it from the query logs with --name-by log", built="log_names")
+    retrieval_poses: bool = opt.option(False, "--retrieval-poses", "also write the retrieval-only poses (as --refine none) to FILE, e.g. for report", metavar="FILE", built="retrieval_poses")
 
     @property
     def sequence_config(self) -> SequenceConfig:
