@@ -320,7 +320,7 @@ class Log:
                 damaged(cam, raw, index, None, err)
                 return None
             stamp = _msg.header_stamp_ns(msg) or raw.log_time_ns
-            if guard.is_copy(cam.name, raw, msg, stamp):
+            if decode and guard.is_copy(cam.name, raw, msg, stamp):  # pose-only passes need no CRCs
                 st.duplicates += 1
                 return None
             last_stamp, last_pos = last.get(cam.name, (-(2**62), None))
