@@ -9,17 +9,18 @@ from typing import Any
 
 from logloc.cli_common import (
     add_fleet_options,
-    add_strict,
-    cameras,
     check_inputs,
     damaged_note,
-    distance,
     drive,
     fleet_exit,
-    positive_int,
     progress_for,
 )
+from logloc.cli_options import add_config_options, config_from_args
 from logloc.errors import EXIT_OK, LoglocError, MapError
+from logloc.stages import BuildMapConfig
+
+# The BuildMapConfig fields `map add` has flags for (the method and local features are the map's).
+ADD_FIELDS = ("pose_topic", "world_frame", "cameras", "every_n", "min_distance_m", "strict", "index_kind")
 
 
 def map_info(path: str | Path) -> dict[str, Any]:
@@ -105,17 +106,15 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_add(args: argparse.Namespace) -> int:
     from logloc.mapdb.append import BaseMap
-    from logloc.stages import BuildMapConfig, BuildMapStage, Files
+    from logloc.stages import BuildMapStage, Files
 
     with progress_for(args, "map add") as progress:
         check_inputs(args.logs, "a log")
         base = BaseMap.open(args.map)
         if not base.meta.get("method"):
             raise MapError(f"{args.map}: the map names no descriptor method", path=Path(args.map))
-        config = BuildMapConfig(method=base.meta["method"], pose_topic=args.pose_topic, world_frame=args.world_frame,
-                                cameras=cameras(args), every_n=args.every_n, min_distance_m=args.min_distance,
-                                strict=args.strict, local_features=base.meta.get("local_features", "none"),
-                                index_kind=args.index_kind, append_to=args.map)
+        config = config_from_args(BuildMapConfig, args, args.logs, only=ADD_FIELDS, method=base.meta["method"],
+                                  local_features=base.meta.get("local_features", "none"), append_to=args.map)
         out = Path(args.output or args.map)
         summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(out), progress)
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
@@ -133,7 +132,6 @@ def _global_options(p: argparse.ArgumentParser) -> None:
 
 def add_commands(sub: Any) -> None:
     """Add `logloc map ...` to the `logloc` subparsers ``sub``."""
-    from logloc.mapdb.index import INDEX_AUTO, INDEX_KINDS, INDEX_MIN_ROWS
 
     p = sub.add_parser("map", help="what a map holds (info); add traversals to it (add)")
     p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="as JSON (map info)")
@@ -150,15 +148,6 @@ def add_commands(sub: Any) -> None:
     q.add_argument("map", help="map file (MCAP) to grow; replaced atomically unless -o is given")
     q.add_argument("logs", nargs="+", help="new traversals (logs whose images have poses)")
     q.add_argument("-o", "--output", default=None, help="write the grown map here instead (the map is kept)")
-    src = q.add_mutually_exclusive_group()
-    src.add_argument("--pose-topic", default=None, help="topic giving camera poses")
-    src.add_argument("--world-frame", default=None, help="chain /tf from this frame to each image frame")
-    q.add_argument("--camera", action="append", help="camera name, namespace or topic (repeatable)")
-    q.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
-    q.add_argument("--min-distance", type=distance, default=0.0, help="skip frames closer than this (m)")
-    q.add_argument("--index-kind", default=INDEX_AUTO, choices=list(INDEX_KINDS),
-                   help=f"stored search index: auto (cameras of >= {INDEX_MIN_ROWS} images, or the map has one), "
-                   "ivfpq, none")
-    add_strict(q)
+    add_config_options(q, BuildMapConfig, only=ADD_FIELDS)
     q.set_defaults(func=_cmd_add)
     add_fleet_options(q)

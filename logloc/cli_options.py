@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 from logloc.cli_common import camera_map, method_options
@@ -81,11 +81,13 @@ def _kwargs(f: dataclasses.Field[Any], spec: Mapping[str, Any], fill: Mapping[st
     return kw
 
 
-def add_config_options(p: argparse.ArgumentParser, cls: type[Any], *, fill: Mapping[str, str] | None = None) -> None:
-    """Add ``cls``'s flags to ``p``, in field order (``fill``: text for ``{name}`` in helps)."""
+def add_config_options(p: argparse.ArgumentParser, cls: type[Any], *, fill: Mapping[str, str] | None = None,
+                       only: Collection[str] | None = None) -> None:
+    """Add ``cls``'s flags to ``p``, in field order (``fill``: text for ``{name}`` in helps;
+    ``only``: these fields' flags, for a command that sets the others itself)."""
     groups: dict[str, Any] = {}
     for f, spec in declared(cls):
-        if spec is None:
+        if spec is None or (only is not None and f.name not in only):
             continue
         target: Any = p
         if "exclusive" in spec:
@@ -98,14 +100,18 @@ def add_config_options(p: argparse.ArgumentParser, cls: type[Any], *, fill: Mapp
             target.add_argument(*str(extra["flag"]).split(), **kw)
 
 
-def config_from_args(cls: type[Any], args: argparse.Namespace, inputs: Sequence[str], **given: Any) -> Any:
+def config_from_args(cls: type[Any], args: argparse.Namespace, inputs: Sequence[str], *,
+                     only: Collection[str] | None = None, **given: Any) -> Any:
     """The config ``cls`` from the namespace ``add_config_options`` parsed into (``given``:
-    fields the command sets itself); a repeatable flag not given keeps the field's default."""
+    fields the command sets itself; ``only`` as there, the other fields keep their defaults);
+    a repeatable flag not given keeps the field's default."""
     values: dict[str, Any] = {}
     for f, spec in declared(cls):
         built = (spec or f.metadata).get("built")
         if f.name in given:
             values[f.name] = given[f.name]
+        elif only is not None and f.name not in only:
+            continue
         elif built is not None:
             values[f.name] = BUILDERS[built](args, inputs)
         elif spec is not None:
