@@ -1,5 +1,6 @@
-"""What the `logloc` subcommands share: the parser class, option groups (fleet, method
-options, camera maps), the stage driver (one process or logloc.fleet) and summary notes."""
+"""What the `logloc` subcommands share: the parser class, the fleet options, method options
+and camera maps from their flags, the stage driver (one process or logloc.fleet) and summary
+notes (the stages' own options are generated from their configs: logloc.cli_options)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,6 @@ from typing import Any
 
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL
 from logloc.progress import Progress
-
-# argparse types, declared with the stage configs (logloc.stages.options)
-from logloc.stages.options import distance as distance
-from logloc.stages.options import positive_int as positive_int
 
 
 class Parser(argparse.ArgumentParser):
@@ -68,9 +65,6 @@ def methods_help() -> str:
     return "\n".join(lines)
 
 
-def add_method_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--method-opt", action="append", metavar="NAME=VALUE",
-                   help="set an option of the descriptor method, e.g. pca_dim=256 (listed below)")
 
 
 def drive(args: argparse.Namespace, stage: Any, inputs: Sequence[str], outputs: Any,
@@ -88,8 +82,6 @@ def drive(args: argparse.Namespace, stage: Any, inputs: Sequence[str], outputs: 
                       segment_s=args.segment, progress=progress)
     return fleet.result, fleet
 
-def cameras(args: argparse.Namespace) -> tuple[str, ...] | None:
-    return tuple(args.camera) if args.camera else None
 
 
 def damaged_note(damaged: dict[str, dict[str, int]] | None) -> str:
@@ -110,13 +102,8 @@ def camera_map(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, str]:
     return pairs
 
 
-def add_camera_map(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--camera-map", action="append", metavar="CAMERA=MAP_CAMERA", help=what + " (repeatable)")
 
 
-def add_strict(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--strict", action="store_true",
-                   help="fail on the first damaged image instead of skipping and counting it")
 
 
 def add_fleet_options(p: argparse.ArgumentParser) -> None:

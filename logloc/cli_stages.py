@@ -13,12 +13,12 @@ from logloc.cli_common import (
     drive,
     fleet_exit,
     methods_help,
-    positive_int,
     progress_for,
 )
 from logloc.cli_options import add_config_options, config_from_args
 from logloc.errors import EXIT_OK, UsageError
 from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
+from logloc.stages.options import positive_int
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
