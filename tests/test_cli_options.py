@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from typing import Any
 
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from logloc.cli import build_parser
 from logloc.cli_options import config_from_args, declared, field_default, flags_of
 from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
+from logloc.stages.base import config_record
 from logloc.stages.options import CLI
 
 # command -> (its config, the arguments it needs besides the config's flags, the config's required fields)
@@ -73,3 +75,20 @@ def test_flags_given_reach_the_config() -> None:
                          "--no-colour", "--threads", "2", "--strict", "--checkpoint", "synth"])
     assert config_from_args(SegmentConfig, args, args.logs) == SegmentConfig(
         checkpoint="synth", cameras=("front", "rear"), every_n=3, colour=False, threads=2, strict=True)
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_the_fleet_config_hash_covers_every_field(command: str) -> None:
+    cls, _, required = COMMANDS[command]
+    record = config_record(cls(**required))
+    assert set(record) == {f.name for f in dataclasses.fields(cls)}
+    assert json.loads(json.dumps(record)) == record == config_record(cls(**required))  # JSON, and stable
+
+
+def test_a_nested_config_or_object_is_recorded_stably() -> None:
+    from logloc.refine.localizer import RefineConfig
+
+    a = config_record(LocalizeConfig(map_path="m.mcap", refine_config=RefineConfig(), camera_map={"b": "x", "a": "y"}))
+    b = config_record(LocalizeConfig(map_path="m.mcap", refine_config=RefineConfig(), camera_map={"a": "y", "b": "x"}))
+    assert a == b and a["refine_config"]["type"] == "RefineConfig" and list(a["camera_map"]) == ["a", "b"]
+    assert config_record(DescribeConfig(fit_images=7))["fit_images"] == 7  # not listed by fleet_config, still hashed

@@ -29,7 +29,7 @@ from logloc.fleet.manifest import (
 )
 from logloc.fleet.plan import Job, plan_jobs, segment_ns
 from logloc.io.log import file_stats
-from logloc.stages.base import Files, RunContext, Stage
+from logloc.stages.base import Files, RunContext, Stage, config_record
 from logloc.stages.common import ProgressFn, no_progress
 from logloc.stages.method import hash_json
 
@@ -118,7 +118,8 @@ def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *
     rd = Path(run_dir) if run_dir is not None else default_run_dir(outputs.mcap)
     rd.mkdir(parents=True, exist_ok=True)
     payload = stage.prepare(paths, cache=rd, resume=resume)
-    config = {"stage": stage.name, **stage.fleet_config(payload), **({"segment_ns": seg_ns} if seg_ns else {})}
+    config = {"stage": stage.name, "fields": config_record(stage.config), **stage.fleet_config(payload),
+              **({"segment_ns": seg_ns} if seg_ns else {})}
     with locked(rd):
         parts = rd / PARTS
         parts.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,7 @@ an Executor, then calls the same merge. Per-worker caches live in the ``RunConte
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import glob
 import logging
@@ -27,7 +28,7 @@ import os
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
@@ -155,6 +156,28 @@ def config_of(cls: type[Any], **options: Any) -> Any:
         if key in options and options[key] is None:
             del options[key]
     return cls(**options)
+
+
+def config_record(config: Any) -> dict[str, Any]:
+    """Every field of a stage config as JSON (tuples as lists, mappings with str keys, nested
+    configs as dicts; a Python object by its type, as ``fleet_config`` adds what ``prepare``
+    made of it): what a fleet manifest's config hash is derived from, so a field added to a
+    config is in it without anyone listing it."""
+    return {f.name: _plain(getattr(config, f.name)) for f in dataclasses.fields(config)}
+
+
+def _plain(v: Any) -> Any:
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in sorted(v.items(), key=lambda kv: str(kv[0]))}
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {"type": type(v).__qualname__, **config_record(v)}
+    return f"{type(v).__module__}.{type(v).__qualname__}"
 
 
 def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
