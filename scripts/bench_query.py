@@ -127,10 +127,21 @@ def neighbour_stats(db: np.ndarray, q: np.ndarray) -> str:
             f"step/median {step:.3f}, components 50%/90% {np.searchsorted(c, .5) + 1}/{np.searchsorted(c, .9) + 1}")
 
 
-def reference_top1(db: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Exact float64 L1 top-1: float64 over the float32 exact top-32 (faiss or torch)."""
+def reference_top1(db: np.ndarray, q: np.ndarray, block: int = 65536) -> np.ndarray:
+    """Exact float64 L1 top-1: float64 over the float32 exact top-32 (torch, map in blocks:
+    no copy of the map)."""
     out = np.empty(q.shape[0], dtype=np.int64)
-    idx = NNIndex(db, "l1", backend="faiss" if faiss_available() else "exact").search(q, 32)[1]
+    qt = torch.from_numpy(q)
+    best_d = torch.full((q.shape[0], 0), np.inf)
+    best_i = torch.zeros((q.shape[0], 0), dtype=torch.int64)
+    for a in range(0, db.shape[0], block):
+        d = torch.cdist(qt, torch.from_numpy(db[a : a + block]), p=1.0)
+        top = torch.topk(d, min(32, d.shape[1]), dim=1, largest=False)
+        best_d = torch.cat([best_d, top.values], 1)
+        best_i = torch.cat([best_i, top.indices + a], 1)
+        keep = torch.topk(best_d, min(32, best_d.shape[1]), dim=1, largest=False).indices
+        best_d, best_i = torch.gather(best_d, 1, keep), torch.gather(best_i, 1, keep)
+    idx = best_i.numpy()
     for r in range(q.shape[0]):
         d = np.abs(db[idx[r]].astype(np.float64) - q[r].astype(np.float64)).sum(1)
         out[r] = idx[r][np.argmin(d)]
@@ -156,7 +167,7 @@ def store(db: np.ndarray, work: Path) -> tuple[Path, str, float]:
         return path, "auto", time.perf_counter() - t
     params = IndexParams.for_size(db.shape[0], db.shape[1])
     index = train_ivfpq(training_sample(db, params), params)
-    add_rows(index, db, 0)
+    add_rows(index, db, 0, params.spill)
     path = work / "map.mcap.bench.index"
     stamps = np.arange(db.shape[0], dtype=np.int64)
     write_index_file(path, "bench", "l1", [CameraRows("/cam0", stamps, iter([db]), index, params, db.shape[1])])

@@ -12,6 +12,7 @@ read into memory; a query reads its short list of descriptor rows from the map.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -41,6 +42,24 @@ INDEX_MIN_ROWS = 50_000
 MAGIC = b"LOGLOCIX"
 FORMAT = 1
 _ALIGN = 64
+BIG_CALL_ROWS = 16384
+
+
+@contextlib.contextmanager
+def faiss_threads(rows: int) -> Iterator[None]:
+    """One OpenMP thread for faiss calls on fewer than BIG_CALL_ROWS rows: their threads spin
+    between calls, and on a loaded 2-core machine adding 100 rows took 4.7 s with two threads
+    against 0.04 s with one (a query: alike). Big calls keep every thread."""
+    faiss = faiss_or_none()
+    if faiss is None or rows >= BIG_CALL_ROWS:
+        yield
+        return
+    prev = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(prev)
 
 
 def faiss_or_none() -> Any:
@@ -55,13 +74,16 @@ def faiss_or_none() -> Any:
 class IndexParams:
     """An IVF-PQ index's shape: ``nlist`` coarse cells, ``m`` product sub-quantizers of
     ``nbits`` bits (``m`` bytes a row at 8 bits), ``nprobe`` cells probed per query and
-    ``shortlist`` candidates re-ranked exactly."""
+    ``shortlist`` candidates re-ranked exactly. Each row is stored in its ``spill`` nearest
+    cells: a query under another condition than the map's lands beside its place's cells,
+    and a second cell per row found more of them than probing twice as many cells."""
 
     nlist: int
     m: int
     nprobe: int
     shortlist: int
     nbits: int = 8
+    spill: int = 2
 
     @staticmethod
     def for_size(n: int, dim: int) -> IndexParams:
@@ -70,7 +92,7 @@ class IndexParams:
         nlist = int(min(1024, max(1, min(n // 39, round(math.sqrt(n))))))
         m = max((d for d in range(1, min(dim, max(1, dim // 16)) + 1) if dim % d == 0), default=1)
         nbits = int(max(1, min(8, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
-        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, 48), shortlist=256, nbits=nbits)
+        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, 96), shortlist=256, nbits=nbits, spill=2)
 
 
 def wants_index(kind: str, rows: int) -> bool:
@@ -104,11 +126,27 @@ def training_sample(rows: NDArray[Any], params: IndexParams, seed: int = 0) -> N
     return np.ascontiguousarray(rows[pick], np.float32)
 
 
-def add_rows(index: Any, rows: NDArray[Any], first_id: int, chunk: int = 65536) -> None:
+def add_with_ids(index: Any, x: NDArray[np.float32], ids: NDArray[np.int64], spill: int) -> None:
+    """Add rows ``x`` with ``ids``, each into its ``spill`` nearest cells."""
+    faiss = faiss_or_none()
+    x = np.ascontiguousarray(x, np.float32)
+    ids = np.ascontiguousarray(ids, np.int64)
+    with faiss_threads(x.shape[0]):
+        if spill <= 1:
+            index.add_with_ids(x, ids)
+            return
+        ivf = faiss.extract_index_ivf(index)
+        _, cells = ivf.quantizer.search(x, min(spill, ivf.nlist))
+        for j in range(cells.shape[1]):
+            col = np.ascontiguousarray(cells[:, j], np.int64)
+            ivf.add_core(x.shape[0], faiss.swig_ptr(x), faiss.swig_ptr(ids), faiss.swig_ptr(col), None)
+
+
+def add_rows(index: Any, rows: NDArray[Any], first_id: int, spill: int = 1, chunk: int = 65536) -> None:
     """Add ``rows`` (memory map or array) to ``index`` with ids ``first_id, first_id + 1, ...``."""
     for a in range(0, rows.shape[0], chunk):
         blk = np.ascontiguousarray(rows[a : a + chunk], np.float32)
-        index.add_with_ids(blk, np.arange(first_id + a, first_id + a + blk.shape[0], dtype=np.int64))
+        add_with_ids(index, blk, np.arange(first_id + a, first_id + a + blk.shape[0], dtype=np.int64), spill)
 
 
 def renumber(index: Any, new_id_of: NDArray[np.int64]) -> None:
@@ -152,10 +190,12 @@ class CameraIndex:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held in memory: codes and ids, coarse centroids, product codebooks."""
+        """Bytes held in memory: codes and ids (once per cell a row is in), coarse centroids,
+        product codebooks."""
         dim = self._descriptors.shape[1]
         code = -(-self.params.m * self.params.nbits // 8)
-        return int(len(self) * (code + 8) + self.params.nlist * dim * 4 + (1 << self.params.nbits) * dim * 4)
+        return int(len(self) * self.params.spill * (code + 8) + self.params.nlist * dim * 4
+                   + (1 << self.params.nbits) * dim * 4)
 
     def rows(self, ids: NDArray[np.int64]) -> NDArray[np.float32]:
         """Descriptor rows ``ids`` (sorted, unique) read from the file, not through the memory
@@ -181,7 +221,8 @@ class CameraIndex:
 
     def candidates(self, q: NDArray[np.float32], c: int) -> NDArray[np.int64]:
         """(Q, c) map rows nearest in approximate L2, best first; -1 where a list ran short."""
-        _, ids = self.index.search(np.ascontiguousarray(q, np.float32), c)
+        with faiss_threads(0):  # queries: one thread (callers batch 16 at a time; threads spin)
+            _, ids = self.index.search(np.ascontiguousarray(q, np.float32), c)
         return np.asarray(ids, np.int64)
 
 
@@ -247,7 +288,7 @@ def write_index_file(target: Path, build_id: str, metric: str, cameras: list[Cam
             st_off = _pad(f)
             f.write(np.ascontiguousarray(cam.stamps_ns, np.int64).tobytes())
             d_off, n = _write_rows(f, cam.blocks)
-            if n != cam.stamps_ns.shape[0] or cam.index.ntotal != n:
+            if n != cam.stamps_ns.shape[0] or cam.index.ntotal != n * min(cam.params.spill, cam.params.nlist):
                 raise MapError(f"{target}: index of {cam.namespace} has {cam.index.ntotal} codes and {n} rows "
                                f"for {cam.stamps_ns.shape[0]} images", path=target, kind=KIND_CORRUPT)
             blob = faiss.serialize_index(cam.index)
@@ -256,7 +297,8 @@ def write_index_file(target: Path, build_id: str, metric: str, cameras: list[Cam
             footer["cameras"][cam.namespace] = {
                 "kind": INDEX_IVFPQ, "rows": n, "dim": cam.dim, "stamps": st_off, "descriptors": d_off,
                 "faiss": [f_off, int(blob.size)], "nlist": cam.params.nlist, "m": cam.params.m,
-                "nprobe": cam.params.nprobe, "shortlist": cam.params.shortlist, "nbits": cam.params.nbits}
+                "nprobe": cam.params.nprobe, "shortlist": cam.params.shortlist, "nbits": cam.params.nbits,
+                "spill": cam.params.spill}
         raw = json.dumps(footer, sort_keys=True).encode()
         f.write(raw)
         f.write(struct.pack("<Q", len(raw)))
@@ -317,7 +359,7 @@ def open_index(path: Path, build_id: str | None = None) -> MapIndex:
                 index = faiss.deserialize_index(blob)
                 del blob
                 params = IndexParams(int(c["nlist"]), int(c["m"]), int(c["nprobe"]), int(c["shortlist"]),
-                                     int(c.get("nbits", 8)))
+                                     int(c.get("nbits", 8)), int(c.get("spill", 1)))
                 cameras[ns] = CameraIndex(ns, str(c["kind"]), index, stamps, desc, params)
     except (KeyError, TypeError, ValueError, RuntimeError, OSError) as err:
         raise MapError(f"{path}: damaged index file: {err}", path=path, kind=KIND_CORRUPT) from err

@@ -22,6 +22,7 @@ from logloc.mapdb.index import (
     IndexParams,
     MapIndex,
     add_rows,
+    add_with_ids,
     faiss_or_none,
     index_file_name,
     renumber,
@@ -113,14 +114,14 @@ class IndexBuilder:
             fresh = np.setdiff1d(np.arange(stamps.size), new_row_of_old, assume_unique=True)
             for a in range(0, fresh.size, 65536):
                 ids = fresh[a : a + 65536]
-                index.add_with_ids(np.ascontiguousarray(spill[src[ids]], np.float32), ids.astype(np.int64))
+                add_with_ids(index, np.asarray(spill[src[ids]], np.float32), ids.astype(np.int64), base.params.spill)
             log.info("%s: %s: index extended by %d rows to %d (%.1f s, quantizer of the first build kept)",
                      map_path, ns, fresh.size, stamps.size, time.perf_counter() - t0)
             return index, base.params
         params = IndexParams.for_size(int(stamps.size), self.dim)
         rows = _Gather(spill, src)
         index = train_ivfpq(training_sample(rows, params), params)  # type: ignore[arg-type]
-        add_rows(index, rows, 0)  # type: ignore[arg-type]
+        add_rows(index, rows, 0, params.spill)  # type: ignore[arg-type]
         log.info("%s: %s: IVF-PQ index of %d rows (%d cells, %d bytes a row) in %.1f s", map_path, ns,
                  stamps.size, params.nlist, params.m, time.perf_counter() - t0)
         return index, params
