@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -92,3 +93,16 @@ def test_a_nested_config_or_object_is_recorded_stably() -> None:
     b = config_record(LocalizeConfig(map_path="m.mcap", refine_config=RefineConfig(), camera_map={"a": "y", "b": "x"}))
     assert a == b and a["refine_config"]["type"] == "RefineConfig" and list(a["camera_map"]) == ["a", "b"]
     assert config_record(DescribeConfig(fit_images=7))["fit_images"] == 7  # not listed by fleet_config, still hashed
+
+
+def test_a_field_no_fleet_config_lists_still_redoes_the_jobs(tmp_path: Path) -> None:
+    from logloc import fleet
+    from tests.logfactory import simple_spec, write_log
+
+    logs = [write_log(tmp_path / "logs", "ros2-mcap", simple_spec(n=4), name=f"t{i}") for i in range(2)]
+    out, rd = tmp_path / "d.mcap", tmp_path / "rd"
+    assert fleet.describe(logs, out, method="thumbnail", run_dir=rd).counts() == {"done": 2}
+    assert fleet.describe(logs, out, method="thumbnail", run_dir=rd, resume=True).counts() == {"skipped": 2}
+    # DescribeStage.fleet_config does not name batch_size; the config record does
+    again = fleet.describe(logs, out, method="thumbnail", run_dir=rd, resume=True, batch_size=3)
+    assert again.counts() == {"done": 2}
