@@ -125,3 +125,17 @@ def test_cli_map_add_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert "16 images" in out and "search index: none" in out
     assert main(["map", "add", str(mp), str(b)]) == 2  # already in the map: one line, exit 2
     assert "already in the map" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sequence", [1, 4])
+def test_localize_through_the_stored_index(tmp_path: Path, sequence: int) -> None:
+    from logloc.io.posefile import read_poses
+    from logloc.pipeline import localize
+
+    a = _log(tmp_path, "a", 1_700_000_000, 0, 24)
+    q = _log(tmp_path / "q", "q", 1_750_000_000, 0, 24)  # the same images, another time
+    build_map([a], tmp_path / "map.mcap", method="thumbnail", index_kind="ivfpq", local_features="none")
+    localize([q], tmp_path / "map.mcap", tmp_path / "loc.mcap", tmp_path / "poses.txt", sequence=sequence)
+    entries = sorted(read_poses(tmp_path / "poses.txt"), key=lambda e: e.stamp_ns)
+    x = np.array([e.world_from_camera.t_xyz[0] for e in entries])
+    np.testing.assert_allclose(x, np.arange(24.0), atol=1e-6)
