@@ -29,6 +29,7 @@ NAME=PATH`` adds further checkpoints as rows).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -167,7 +168,13 @@ def main() -> int:
     ap.add_argument("--max-gap", type=float, default=0.15,
                     help="a default may trail the best method on one validation set by at most this")
     ap.add_argument("--sequence", type=int, default=10, help="sequence length for the default's row; 0 skips")
+    ap.add_argument("--sequence-for", default="chosen,current",
+                    help="whose sequence rows: the measured default (chosen), logloc's DEFAULT_METHOD (current)")
+    ap.add_argument("--corridor-floor", type=float, default=0.85,
+                    help="issue 27's floor for the default on corridor: checked and printed, never used to choose")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (the hybrid)")
+    ap.add_argument("--reuse", default="", help="methods whose rows are read from the last run's "
+                    "WORK/rows.json instead of measured again (e.g. thumbnail,densevlad)")
     args = ap.parse_args()
     import torch
 
@@ -185,24 +192,40 @@ def main() -> int:
     print("|---" * (len(cols) + 1) + "|")
     names = [n for n in args.methods.split(",") if n] + list(args.model)
     val_scores: dict[str, list[float]] = {}
+    cache = Path(args.work) / "rows.json"
+    rows = json.loads(cache.read_text()) if cache.exists() else {}
+    reuse = {n for n in args.reuse.split(",") if n}
+    sets = [t.name for t in val + rep]
     for name in names:
-        v = [single_recall(build(name, args.weights), t) for t in val]
-        on_corridor = build(name, args.weights)  # fitted on the corridor database by its row
-        r = [single_recall(on_corridor if t is rep[0] else build(name, args.weights), t) for t in rep]
-        rate = describe_rate(on_corridor, rep[0].queries)
         label = name.partition("=")[0]
+        if label in reuse and rows.get(label, {}).get("sets") == sets:
+            v, r, rate, ident = rows[label]["val"], rows[label]["rep"], rows[label]["rate"], rows[label]["id"]
+        else:
+            v = [single_recall(build(name, args.weights), t) for t in val]
+            on_corridor = build(name, args.weights)  # fitted on the corridor database by its row
+            r = [single_recall(on_corridor if t is rep[0] else build(name, args.weights), t) for t in rep]
+            rate = describe_rate(on_corridor, rep[0].queries)
+            ident = on_corridor.method_id  # type: ignore[attr-defined]
+            rows[label] = {"sets": sets, "val": v, "rep": r, "rate": rate, "id": ident}
+            cache.write_text(json.dumps(rows, indent=1))
         val_scores[label] = v
-        ident = on_corridor.method_id  # type: ignore[attr-defined]
         print(f"| {label} | " + " | ".join(f"{x:.3f}" for x in v) + f" | **{np.mean(v):.3f}** | "
               + " | ".join(f"{x:.3f}" for x in r) + f" | {rate:.0f} | {ident} |", flush=True)
     winner, why = choose(val_scores, args.max_gap)
-    print(f"\ndefault by measurement: {winner} ({why}); logloc's DEFAULT_METHOD is {DEFAULT_METHOD}"
-          + ("" if winner == DEFAULT_METHOD else " -> change it"))
+    print(f"\ndefault by measurement: {winner} ({why}); logloc's DEFAULT_METHOD is {DEFAULT_METHOD}")
+    corridor = rows[winner]["rep"][0]
+    print(f"floor check (not a choice): {winner} on corridor {corridor:.3f} "
+          f"{'>=' if corridor >= args.corridor_floor else '<'} {args.corridor_floor:.2f}; "
+          f"beats thumbnail on every set: "
+          f"{all(a > b for a, b in zip(rows[winner]['val'] + rows[winner]['rep'], rows['thumbnail']['val'] + rows['thumbnail']['rep'], strict=True)) if 'thumbnail' in rows else 'n/a'}")
     if args.sequence > 1:
-        spec = next(n for n in names if n.partition("=")[0] == winner)
-        for task in rep:
-            single, seq = sequence_recall(build(spec, args.weights), task, args.sequence)
-            print(f"{winner} on {task.name}: single frame {single:.3f}, --sequence {args.sequence} {seq:.3f}")
+        wanted = {"chosen": winner, "current": DEFAULT_METHOD}
+        for label in dict.fromkeys(wanted[w] for w in args.sequence_for.split(",") if w in wanted):
+            spec = next((n for n in names if n.partition("=")[0] == label), label)
+            for task in rep:
+                single, seq = sequence_recall(build(spec, args.weights), task, args.sequence)
+                print(f"{label} on {task.name}: single frame {single:.3f}, --sequence {args.sequence} "
+                      f"{seq:.3f}", flush=True)
     return 0
 
 
