@@ -10,6 +10,7 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 from logloc.cli_common import camera_map, method_options
+from logloc.stages.base import config_of
 from logloc.stages.options import CLI
 
 
@@ -119,7 +120,7 @@ def config_from_args(cls: type[Any], args: argparse.Namespace, inputs: Sequence[
             if spec.get("action") == "append":
                 value = tuple(value) if value else field_default(f)
             values[f.name] = value
-    return cls(**values)
+    return config_of(cls, **values)  # as the Python API builds it
 
 
 def flags_of(cls: type[Any]) -> dict[str, list[str]]:

@@ -22,7 +22,7 @@ from logloc.io.mcap_out import SEMANTIC_LEAF, McapOut
 from logloc.io.topics import logloc_topic
 from logloc.stages.base import Files, RunContext, Stage, Window
 from logloc.stages.common import DEFAULT_BATCH, add_damaged, batches, check_outputs, frame_total
-from logloc.stages.options import STRICT_HELP, internal, option, positive_int
+from logloc.stages.options import STRICT_HELP, cameras_option, internal, option, positive_int
 from logloc.stages.parts import merged_messages, move_into_place, part_metadata, write_raw
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,7 @@ class SegmentConfig:
     1 can be many times faster than 2."""
 
     checkpoint: str | Path | None = option(None, "--checkpoint", "segmentation checkpoint, or a shipped one: camvid, synth (default: camvid; synth when every log is synthetic)")
-    cameras: tuple[str, ...] | None = option(None, "--camera", "camera name, namespace or topic (repeatable)", action="append", dest="camera")
+    cameras: tuple[str, ...] | None = cameras_option()
     every_n: int = option(1, "--every-n", "use every N-th frame", type=positive_int)
     colour: bool = option(True, "--no-colour", "write only the class-id channel")
     batch_size: int = internal(DEFAULT_BATCH, "images per forward pass: a memory/speed knob of the Python API")
