@@ -54,8 +54,8 @@ class DenseVLAD(DescriptorMethod):
     (number of PCA images - 1), the rank of the centred data, so a small fit set gives
     fewer dims. Compared with the L2 distance.
 
-    Version 2 (this one) computes the descriptors as matrix products, ~15x faster than
-    version 1's ``cv2.SIFT.compute`` at keypoints; its bytes match OpenCV's but for
+    Version 2 (this one) computes the descriptors as matrix products, with 12-14x less
+    CPU per image than version 1's ``cv2.SIFT.compute`` at keypoints (docs/methods.md); its bytes match OpenCV's but for
     rounding in under 0.01 % of them, and the vocabulary a fit learns differs slightly, so
     maps of version 1 are refused (rebuild them).
 

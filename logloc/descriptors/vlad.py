@@ -67,47 +67,37 @@ def vlad(
     the K blocks to unit L2 norm, empty blocks stay zero), then global L2 normalisation.
     Returns a (K * d,) float32 vector.
     """
-    k = centroids.shape[0]
-    if x.shape[0] == 0:
-        return np.zeros(k * centroids.shape[1], dtype=np.float32)
-    centroid_sq = np.einsum("ij,ij->i", centroids, centroids)
-    assignment = nearest_centroid(x, centroids, centroid_sq)
-    sums, counts = cluster_sums(x, assignment, k)
-    residuals = sums - counts[:, None].astype(np.float32) * centroids
-    if power != 1.0:
-        residuals = np.sign(residuals) * np.abs(residuals) ** np.float32(power)
-    flat = l2_normalise_rows(residuals).ravel()
-    return l2_normalise_rows(flat[None, :])[0]
+    return vlad_batch([x], centroids, power)[0]
 
 
 def vlad_batch(
     descriptors: Sequence[NDArray[np.float32]], centroids: NDArray[np.float32], power: float = 1.0
 ) -> NDArray[np.float32]:
-    """``vlad`` of each image's local descriptors, with one assignment product for the batch.
+    """``vlad`` of each image's local descriptors (B, K * d), float32.
 
-    Equal to ``np.stack([vlad(x, centroids, power) for x in descriptors])``, and each row
-    independent of the rest of the batch; returns (B, K * d) float32.
+    Each image gets its own products of the same shapes as alone (assignment, then the
+    residual sums as one-hot @ descriptors: a third faster than sorting and ``reduceat``),
+    so a row never depends on the rest of the batch.
     """
     k, d = centroids.shape
-    out = np.zeros((len(descriptors), k * d), dtype=np.float32)
-    counts_per_image = [x.shape[0] for x in descriptors]
-    if not any(counts_per_image):
-        return out
-    x = np.concatenate(descriptors).astype(np.float32, copy=False)
     centroid_sq = np.einsum("ij,ij->i", centroids, centroids)
-    # One product per image (the same shapes as alone), so a batch changes no assignment;
-    # image b's word w is cluster b * k + w of one big clustering, so one sort sums all.
-    assignment = np.concatenate([
-        b * k + nearest_centroid(local, centroids, centroid_sq)
-        for b, local in enumerate(descriptors)
-    ])
-    sums, counts = cluster_sums(x, assignment, len(descriptors) * k)
-    residuals = sums.reshape(-1, k, d) - counts.reshape(-1, k, 1).astype(np.float32) * centroids
+    sums = np.zeros((len(descriptors), k, d), dtype=np.float32)
+    counts = np.zeros((len(descriptors), k, 1), dtype=np.float32)
+    for b, local in enumerate(descriptors):
+        n = local.shape[0]
+        if n == 0:
+            continue
+        local = local.astype(np.float32, copy=False)
+        assignment = nearest_centroid(local, centroids, centroid_sq)
+        onehot = np.zeros((k, n), dtype=np.float32)
+        onehot[assignment, np.arange(n)] = 1.0
+        np.matmul(onehot, local, out=sums[b])
+        counts[b, :, 0] = np.bincount(assignment, minlength=k)
+    residuals = sums - counts * centroids
     if power != 1.0:
         residuals = np.sign(residuals) * np.abs(residuals) ** np.float32(power)
     flat = l2_normalise_rows(residuals).reshape(len(descriptors), k * d)
-    out[:] = l2_normalise_rows(flat)
-    return out
+    return l2_normalise_rows(flat)
 
 
 class Reservoir:
