@@ -83,6 +83,26 @@ def nordland_pairs(count: int, size: tuple[int, int]) -> list[Pair]:
     return pairs
 
 
+def choose_input_size(out: str, val: list[tuple[np.ndarray, np.ndarray]],
+                      sizes: list[tuple[int, int]]) -> dict[str, float]:
+    """Score the best checkpoint on CamVid val at each input size; keep the best size in ``out``."""
+    from logloc.models.segmentation import Segmenter, load_segmenter
+    from logloc.training.seg_real import evaluate_split
+
+    seg = load_segmenter(out)
+    scores: dict[str, float] = {}
+    for w, h in sizes:
+        trial = Segmenter(seg.model, seg.classes, seg.palette, (w, h), info=seg.info)
+        scores[f"{w}x{h}"] = evaluate_split(trial, val)[0]
+        print(f"val mIoU at input {w}x{h}: {scores[f'{w}x{h}']:.4f}", file=sys.stderr, flush=True)
+    best = max(scores, key=lambda k: scores[k])
+    w, h = (int(v) for v in best.split("x"))
+    if (w, h) != seg.input_size:
+        info = {**seg.info, "val_miou": f"{scores[best]:.4f}", "input_size_chosen_on_val": json.dumps(scores)}
+        Segmenter(seg.model, seg.classes, seg.palette, (w, h), info=info).save(out)
+    return scores
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default=str(REPO / "logloc" / "data" / "seg_camvid.pt"))
@@ -100,10 +120,17 @@ def main() -> int:
     ap.add_argument("--branch-from", default=None,
                     help="start from another run's resume file (e.g. --omega 0 from a copy of the CE + L_corr "
                          "run's resume file taken half-way: the L_corr ablation)")
+    ap.add_argument("--sizes", default="240x180,320x240",
+                    help="input sizes the best checkpoint is scored at on val after training (the best is kept)")
+    ap.add_argument("--choose-only", action="store_true", help="only the input-size choice on an existing OUT")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)
+    sizes = [(int(a), int(b)) for a, b in (v.lower().split("x") for v in args.sizes.split(","))]
+    if args.choose_only:
+        choose_input_size(args.out, read_camvid(args.camvid, "val"), sizes)
+        return 0
     t0 = time.perf_counter()
     data = RealSegData(read_camvid(args.camvid, "train"), read_camvid(args.camvid, "val"))
     if not args.no_synth:
@@ -115,6 +142,7 @@ def main() -> int:
     cfg = RealSegConfig(budget_s=args.budget_s, val_every_s=args.val_every, omega=args.omega,
                         threads=args.threads, synth_per_batch=1 if data.synth else 0)
     record = train_real_segmenter(data, cfg, args.out, args.resume, branch_from=args.branch_from)
+    record["input_size_scores"] = choose_input_size(args.out, data.val, sizes)
     rec_path = Path(args.record) if args.record else Path(args.resume).with_suffix(".json")
     rec_path.write_text(json.dumps(record, indent=1))
     print(f"{args.out}: best val mIoU {record['best_miou']:.4f} at step {record['best_step']} "

@@ -352,6 +352,7 @@ def _train(data: RealSegData, cfg: RealSegConfig, out: Path, resume: Path, branc
     info = {"trained_by": "scripts/train_default_seg_camvid.py", "train_config": str(asdict(cfg)),
             "data": f"camvid train {len(data.train)}, synthetic {len(data.synth)}, nordland pairs {len(data.pairs)}"}
     use_corr = cfg.omega > 0 and cfg.pairs > 0 and bool(data.pairs)
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     n_synth = cfg.synth_per_batch if data.synth else 0
     last_val = last_ckpt = record["elapsed"]
     ce_avg = corr_avg = float("nan")
@@ -397,7 +398,15 @@ def _train(data: RealSegData, cfg: RealSegConfig, out: Path, resume: Path, branc
             batch_pairs = [data.pairs[int(i)] for i in pick]
             size = batch_pairs[0].ref.image.shape[1::-1]
             both = [p.ref.image for p in batch_pairs] + [_augment(p.tgt.image, rng) for p in batch_pairs]
+            # The pairs (Nordland, tiny upsampled frames) are normalised by their own batch
+            # statistics but must not move BatchNorm's running statistics, which evaluation
+            # uses: momentum 0 leaves them as the labelled batches set them.
+            momenta = [m.momentum for m in bns]
+            for m in bns:
+                m.momentum = 0.0
             pl = model(images_to_tensor(both, size))
+            for m, mom in zip(bns, momenta, strict=True):
+                m.momentum = mom
             npr = len(batch_pairs)
             loss_corr = correspondence_loss(pl[:npr], pl[npr:], batch_pairs, size, cfg.corr_points, rng)
             ramp = min(1.0, frac / cfg.corr_warmup) if cfg.corr_warmup > 0 else 1.0
