@@ -17,6 +17,8 @@ MAP_METADATA = "logloc.map"  # logloc.mapdb's record; read here without loading 
 
 
 def _head(path: Path, n: int = 4096) -> bytes:
+    if not path.is_file():  # a FIFO would wait for a writer here: its readers say what it is
+        return b""
     try:
         with path.open("rb") as f:
             return f.read(n)

@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 
 from logloc.errors import KIND_CORRUPT, KIND_EMPTY, KIND_NOT_A_LOG, KIND_NOT_FOUND, LogReadError
+from logloc.io.atomic import special_kind
 from logloc.io.base import LogBackend
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,10 @@ def open_backends(path: Path) -> list[LogBackend]:
 
     if not path.exists():
         raise LogReadError(f"{path}: no such file or folder", path=path, kind=KIND_NOT_FOUND)
+    special = special_kind(path)
+    if special is not None:  # a FIFO would hang the open, and no log is read without seeking
+        raise LogReadError(f"{path}: is {special}, not a log file (logs are read by seeking: give the file)",
+                           path=path, kind=KIND_NOT_A_LOG)
     if path.is_dir():
         if (path / "metadata.yaml").exists():
             storage, files = _rosbag2_storage_files(path)

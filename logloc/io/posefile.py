@@ -10,6 +10,7 @@ per camera, ``<stem>.<camera><suffix>`` beside the given path (no combined file)
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import math
 import os
@@ -279,9 +280,18 @@ def _parse_tum(path: Path, lineno: int, tokens: list[str], camera: str) -> PoseF
     return PoseFileEntry(camera, stamp_ns, world_from_camera)
 
 
+def _read_text(path: Path) -> str:
+    """The file's text; a FIFO is opened without waiting for a writer (a FIFO nobody writes to
+    reads as empty instead of hanging; process substitution, ``<(...)``, reads as usual)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as f:
+        fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+        return f.read().decode("utf-8")
+
+
 def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = _read_text(path)
     except FileNotFoundError as err:
         raise PoseFileError(f"{path}: pose file not found", path=path, kind=KIND_NOT_FOUND) from err
     except UnicodeDecodeError as err:

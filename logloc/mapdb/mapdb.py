@@ -168,7 +168,8 @@ def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
     if path.is_dir():
         raise MapError(f"{path}: a folder (a rosbag2 bag?), not a logloc map; {_CONVERTED}", path=path)
     if not path.is_file():
-        raise MapError(f"{path}: no such map file", path=path)
+        raise MapError(f"{path}: no such map file" if not path.exists() else f"{path}: not a file, not a map",
+                       path=path)
     if path.stat().st_size == 0:
         raise MapError(f"{path}: map file is empty", path=path, kind=KIND_EMPTY)
     with path.open("rb") as f:

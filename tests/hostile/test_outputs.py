@@ -188,3 +188,20 @@ def test_other_character_devices(tmp_path: Path, logs: dict[str, Path], capfd: p
     else:
         assert_bad_input(r, device)
         assert not out.exists()  # the MCAP waits for its pose file
+
+
+def test_fifo_given_as_an_input_never_hangs(tmp_path: Path, logs: dict[str, Path],
+                                            capfd: pytest.CaptureFixture[str]) -> None:
+    """A FIFO nobody writes to, given where a log, a map or a pose file belongs: one line each
+    (a log or a map is read by seeking; a pose file reads as empty), no wait for a writer."""
+    fifo = tmp_path / "in.fifo"
+    os.mkfifo(fifo)
+    r = run_cli(capfd, "info", fifo)
+    assert_bad_input(r, str(fifo), "FIFO")
+    r = run_cli(capfd, "build-map", fifo, "-o", tmp_path / "m.mcap", "--method", "thumbnail")
+    assert_bad_input(r, str(fifo), "FIFO")
+    r = run_cli(capfd, "localize", logs["query"], "--map", fifo, "-o", tmp_path / "l.mcap", "--poses", tmp_path / "p.txt")
+    assert_bad_input(r, str(fifo))
+    r = run_cli(capfd, "evaluate", fifo, "--gt", logs["query"])
+    assert r.code == 2 and str(fifo) in r.err, r.err
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and leftovers(tmp_path, {"in", "in.fifo"}) == []
