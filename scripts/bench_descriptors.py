@@ -104,6 +104,20 @@ def images_per_second(method: DescriptorMethod, images: list) -> tuple[float, fl
     return len(images) / wall, 1000.0 * cpu / len(images)
 
 
+def interleaved(old: DescriptorMethod, new: DescriptorMethod, images: list, rounds: int) -> tuple[float, float]:
+    """Wall-clock and CPU speed-up of ``new`` over ``old``, batches taken in turn, so both
+    see the same load (a busy machine's share of a core drifts between rows)."""
+    wall = {"old": 0.0, "new": 0.0}
+    cpu = {"old": 0.0, "new": 0.0}
+    for _ in range(rounds):
+        for key, method in (("old", old), ("new", new)):
+            w, c = time.perf_counter(), time.process_time()
+            method.describe(images)
+            wall[key] += time.perf_counter() - w
+            cpu[key] += time.process_time() - c
+    return wall["old"] / wall["new"], cpu["old"] / cpu["new"]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--methods", nargs="+", default=DEFAULT_SPECS, metavar="SPEC")
@@ -140,8 +154,10 @@ def main(argv: list[str] | None = None) -> int:
           + ("" if summer is None else f"; nordland held-out {len(summer)} + {len(winter or [])} (25 m)"))
     print(header)
     print("-" * len(header))
+    fitted: dict[str, DescriptorMethod] = {}
     for spec in args.methods:
         method = parse_spec(spec)
+        fitted[spec] = method
         with blas_threads(1):
             best = nearest(method, refs, queries)
             corridor_hits = int(np.sum(np.abs(best - np.arange(len(queries))) <= TOLERANCE))
@@ -154,6 +170,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{spec:34s} {method.dim:6d}"
               + "".join(f" {rate:15.1f} {cpu_ms:7.1f}" for rate, cpu_ms in speeds)
               + f" {corridor_hits / len(queries):6.3f} ({corridor_hits:3d}){nord}", flush=True)
+    if "densevlad-v1" in fitted and "densevlad" in fitted:
+        old, new = fitted["densevlad-v1"], parse_spec("densevlad")
+        new.set_state(old.get_state())  # one vocabulary: only the local descriptors differ
+        with blas_threads(1):
+            for size in sizes:
+                batch = speed_sets[size][:BATCH]
+                wall_x, cpu_x = interleaved(old, new, batch, rounds=3)
+                print(f"densevlad over densevlad-v1, {size[0]}x{size[1]}, batches taken in turn: "
+                      f"{wall_x:.1f}x wall-clock, {cpu_x:.1f}x CPU time", flush=True)
     return 0
 
 
