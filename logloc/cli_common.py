@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL
@@ -14,11 +14,47 @@ from logloc.progress import Progress
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as one line and exit code 2 (its default code)."""
+    """argparse that reports usage errors as one line and exit code 2 (its default code), and
+    adds a command's deferred arguments (``defer``) when it is first parsed or shown: a stage
+    command's options come from its config, whose module imports the stage's libraries, so
+    `logloc info` does not wait for them."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._deferred: list[Callable[[argparse.ArgumentParser], None]] = []
+
+    def defer(self, add: Callable[[argparse.ArgumentParser], None]) -> None:
+        self._deferred.append(add)
+
+    def complete(self) -> Parser:
+        """Add the deferred arguments now (parsing and help do it themselves)."""
+        while self._deferred:
+            self._deferred.pop(0)(self)
+        return self
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        self.complete()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self.complete()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self.complete()
+        return super().format_usage()
 
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(EXIT_BAD_INPUT)
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a command's own flag: logloc.stages.options.positive_int, imported
+    when a value is parsed (deferred on purpose: logloc.stages imports every stage module)."""
+    from logloc.stages.options import positive_int as parse
+
+    return parse(text)
 
 
 def progress_for(args: argparse.Namespace, label: str, unit: str = "images",

@@ -15,9 +15,8 @@ from logloc.cli_common import (
     fleet_exit,
     progress_for,
 )
-from logloc.cli_options import add_config_options, config_from_args
+from logloc.cli_options import config_from_args, defer_config_options
 from logloc.errors import EXIT_OK, LoglocError, MapError
-from logloc.stages import BuildMapConfig
 
 # The BuildMapConfig fields `map add` has flags for (the method and local features are the map's).
 ADD_FIELDS = ("pose_topic", "world_frame", "cameras", "every_n", "min_distance_m", "strict", "index_kind")
@@ -106,7 +105,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_add(args: argparse.Namespace) -> int:
     from logloc.mapdb.append import BaseMap
-    from logloc.stages import BuildMapStage, Files
+    from logloc.stages import BuildMapConfig, BuildMapStage, Files
 
     with progress_for(args, "map add") as progress:
         check_inputs(args.logs, "a log")
@@ -148,6 +147,6 @@ def add_commands(sub: Any) -> None:
     q.add_argument("map", help="map file (MCAP) to grow; replaced atomically unless -o is given")
     q.add_argument("logs", nargs="+", help="new traversals (logs whose images have poses)")
     q.add_argument("-o", "--output", default=None, help="write the grown map here instead (the map is kept)")
-    add_config_options(q, BuildMapConfig, only=ADD_FIELDS)
+    defer_config_options(q, "BuildMapConfig", only=ADD_FIELDS)
     q.set_defaults(func=_cmd_add)
-    add_fleet_options(q)
+    q.defer(add_fleet_options)

@@ -9,9 +9,11 @@ import dataclasses
 from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
-from logloc.cli_common import camera_map, method_options
-from logloc.stages.base import config_of
-from logloc.stages.options import CLI
+from logloc.cli_common import Parser, camera_map, method_options
+
+# logloc.stages (the configs, config_of, logloc.stages.options) is imported in the functions
+# on purpose: its package imports every stage module, which a command that is not a stage
+# command (and `logloc help`) never needs (see defer_config_options).
 
 
 def _log_names(args: argparse.Namespace, inputs: Sequence[str]) -> dict[str, str]:
@@ -39,6 +41,8 @@ def field_default(f: dataclasses.Field[Any]) -> Any:
 def declared(cls: type[Any]) -> list[tuple[dataclasses.Field[Any], dict[str, Any] | None]]:
     """Each field of the config ``cls`` with its flag declaration (None: Python API only);
     a field declared with neither option() nor internal() is a bug, said here."""
+    from logloc.stages.options import CLI  # deferred on purpose (see the module's imports)
+
     out = []
     for f in dataclasses.fields(cls):
         if CLI not in f.metadata:
@@ -101,11 +105,26 @@ def add_config_options(p: argparse.ArgumentParser, cls: type[Any], *, fill: Mapp
             target.add_argument(*str(extra["flag"]).split(), **kw)
 
 
+def defer_config_options(p: Parser, config: str, *, fill: Callable[[], Mapping[str, str]] | None = None,
+                         only: Collection[str] | None = None) -> None:
+    """``add_config_options`` for the config class named ``config`` (of logloc.stages) when
+    ``p`` is first parsed or shown (``fill`` then gives the texts for the helps)."""
+
+    def add(parser: argparse.ArgumentParser) -> None:
+        import logloc.stages  # deferred on purpose: the stage modules and their libraries
+
+        add_config_options(parser, getattr(logloc.stages, config), fill=fill() if fill else None, only=only)
+
+    p.defer(add)
+
+
 def config_from_args(cls: type[Any], args: argparse.Namespace, inputs: Sequence[str], *,
                      only: Collection[str] | None = None, **given: Any) -> Any:
     """The config ``cls`` from the namespace ``add_config_options`` parsed into (``given``:
     fields the command sets itself; ``only`` as there, the other fields keep their defaults);
     a repeatable flag not given keeps the field's default."""
+    from logloc.stages.base import config_of  # deferred on purpose (see the module's imports)
+
     values: dict[str, Any] = {}
     for f, spec in declared(cls):
         built = (spec or f.metadata).get("built")

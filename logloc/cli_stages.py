@@ -13,12 +13,11 @@ from logloc.cli_common import (
     drive,
     fleet_exit,
     methods_help,
+    positive_int,
     progress_for,
 )
-from logloc.cli_options import add_config_options, config_from_args
+from logloc.cli_options import config_from_args, defer_config_options
 from logloc.errors import EXIT_OK, UsageError
-from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
-from logloc.stages.options import positive_int
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -30,7 +29,7 @@ def _loading(logs: list[str], map_path: str | None = None) -> str:
 def _cmd_describe(args: argparse.Namespace) -> int:
     with progress_for(args, "describe", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import DescribeStage, Files
+        from logloc.stages import DescribeConfig, DescribeStage, Files
 
         config = config_from_args(DescribeConfig, args, args.logs)
         summary, fleet = drive(args, DescribeStage(config), args.logs, Files(Path(args.output)), progress)
@@ -41,7 +40,7 @@ def _cmd_describe(args: argparse.Namespace) -> int:
 def _cmd_build_map(args: argparse.Namespace) -> int:
     with progress_for(args, "build-map", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import BuildMapStage, Files
+        from logloc.stages import BuildMapConfig, BuildMapStage, Files
 
         config = config_from_args(BuildMapConfig, args, args.logs)
         summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(Path(args.output)), progress)
@@ -57,7 +56,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         check_inputs(args.queries, "a query log", query=True)
         if args.rig and args.pose_format != "kapture":
             raise UsageError("--rig describes the cameras of a kapture export: give --pose-format kapture")
-        from logloc.stages import Files, LocalizeStage
+        from logloc.stages import Files, LocalizeConfig, LocalizeStage
 
         config = config_from_args(LocalizeConfig, args, args.queries)
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
@@ -77,7 +76,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_segment(args: argparse.Namespace) -> int:
     with progress_for(args, "segment", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import Files, SegmentStage
+        from logloc.stages import Files, SegmentConfig, SegmentStage
 
         config = config_from_args(SegmentConfig, args, args.logs)
         summary, fleet = drive(args, SegmentStage(config), args.logs, Files(Path(args.output)), progress)
@@ -112,45 +111,59 @@ def _cmd_train_seg(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def add_commands(sub: Any) -> None:
-    """Add these subcommands to the `logloc` subparsers ``sub``."""
+def _methods() -> dict[str, str]:
     from logloc.descriptors import available_methods
 
-    methods = ", ".join(available_methods())
+    return {"methods": ", ".join(available_methods())}
+
+
+def _methods_epilog(p: argparse.ArgumentParser) -> None:
+    p.epilog = methods_help()
+
+
+def _add_rig(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", default=None, metavar="FILE",
+                   help="kapture: rigs.txt for the cameras (rig_id, sensor_id, qw..tz as sensor_from_rig, "
+                        "sensor ids the camera names); default: from the query logs' /tf_static")
+
+
+def add_commands(sub: Any) -> None:
+    """Add these subcommands to the `logloc` subparsers ``sub`` (a stage command's options,
+    generated from its config, are added when the command is parsed or shown)."""
 
     p = sub.add_parser("describe", help="compute global descriptors into a new MCAP file",
-                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
-    add_config_options(p, DescribeConfig, fill={"methods": methods})
+    defer_config_options(p, "DescribeConfig", fill=_methods)
+    p.defer(_methods_epilog)
     p.set_defaults(func=_cmd_describe)
-    add_fleet_options(p)
+    p.defer(add_fleet_options)  # after the config's options, as before
 
     p = sub.add_parser("build-map", help="make a map from logs whose images have poses",
-                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=methods_help())
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", nargs="+", help="one or several traversals")
     p.add_argument("-o", "--output", required=True, help="map file (MCAP)")
-    add_config_options(p, BuildMapConfig, fill={"methods": methods})
+    defer_config_options(p, "BuildMapConfig", fill=_methods)
+    p.defer(_methods_epilog)
     p.set_defaults(func=_cmd_build_map)
-    add_fleet_options(p)
+    p.defer(add_fleet_options)  # after the config's options, as before
 
     p = sub.add_parser("localize", help="localize query logs against a map")
     p.add_argument("queries", nargs="+", help="query logs")
     p.add_argument("-o", "--output", required=True, help="output MCAP with pose and localization channels")
     p.add_argument("--poses", required=True, help="pose file to write")
-    add_config_options(p, LocalizeConfig)
-    p.add_argument("--rig", default=None, metavar="FILE",
-                   help="kapture: rigs.txt for the cameras (rig_id, sensor_id, qw..tz as sensor_from_rig, "
-                        "sensor ids the camera names); default: from the query logs' /tf_static")
+    defer_config_options(p, "LocalizeConfig")
+    p.defer(_add_rig)
     p.set_defaults(func=_cmd_localize)
-    add_fleet_options(p)
+    p.defer(add_fleet_options)  # after the config's options, as before
 
     p = sub.add_parser("segment", help="write semantic class-id and colour channels into a new MCAP")
     p.add_argument("logs", nargs="+")
     p.add_argument("-o", "--output", required=True, help="output MCAP file")
-    add_config_options(p, SegmentConfig)
+    defer_config_options(p, "SegmentConfig")
     p.set_defaults(func=_cmd_segment)
-    add_fleet_options(p)
+    p.defer(add_fleet_options)  # after the config's options, as before
 
     p = sub.add_parser("train-seg", help="train the PSPNet segmenter (cross-entropy + correspondence loss)")
     p.add_argument("logs", nargs="+", help="traversals: labels where a log has them, pairs between them")

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from logloc.cli import build_parser
+from logloc.cli_common import Parser
 from logloc.cli_options import config_from_args, declared, field_default, flags_of
 from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
 from logloc.stages.base import config_record
@@ -29,8 +30,8 @@ COMMANDS: dict[str, tuple[type[Any], list[str], dict[str, Any]]] = {
 def _subparser(command: str) -> argparse.ArgumentParser:
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     p = sub.choices[command]
-    assert isinstance(p, argparse.ArgumentParser)
-    return p
+    assert isinstance(p, Parser)
+    return p.complete()  # the config's options are added on first use
 
 
 @pytest.mark.parametrize("cls", [BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig])
@@ -106,3 +107,14 @@ def test_a_field_no_fleet_config_lists_still_redoes_the_jobs(tmp_path: Path) -> 
     # DescribeStage.fleet_config does not name batch_size; the config record does
     again = fleet.describe(logs, out, method="thumbnail", run_dir=rd, resume=True, batch_size=3)
     assert again.counts() == {"done": 2}
+
+
+def test_the_stage_modules_load_only_for_a_stage_command() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from logloc.cli import build_parser; p = build_parser(); "
+            "p.parse_args(['info', 'x.mcap']); print('logloc.stages' in sys.modules); "
+            "p.parse_args(['segment', 'x.mcap', '-o', 'y.mcap']); print('logloc.stages' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True"]
