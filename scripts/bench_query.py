@@ -17,12 +17,14 @@ shipped model, 1,024-D L1) of nordland-train (1,200 summer map images, winter qu
 nearest / median distance 0.574, second / first nearest 1.073, consecutive-image step /
 median 0.84, 11 / 157 principal components for 50% / 90% of the variance. The model: places
 along a route (a piecewise-linear path through a space whose per-dimension scale decays as
-j^-0.6, as a descriptor's PCA spectrum does), each place seen by 8 traversals, each traversal
-with its own condition offset and per-image noise; queries are a place under a new condition.
-Its own statistics (one traversal; printed by ``--stats``): nearest / median 0.63, second /
-first 1.43, step / median 0.91, 7 / 166 components; against all 8 traversals the second
-nearest is within 1.5% of the first (other traversals of the same place): a harder top-1
-than the real set. Not isotropic noise. Timings on a shared machine are noisy: run it a few
+j^-0.6, as a descriptor's PCA spectrum does, then a fixed random rotation and L2
+normalisation, as the hybrid's), each place seen by 8 traversals, each traversal with its
+own condition offset and per-image noise; queries are a place under a new condition. Its
+own statistics (50k map, ``--stats``): over 1,200 rows of one traversal nearest / median
+0.691, second / first 1.024, step / median 0.673, 9 / 166 components; over 6,000 rows
+0.632 / 1.038 / 0.674 / 9 / 227. As on the real set, the exact L2 top-8 holds the exact L1
+top-1 (real: 98% in the top 8, 100% in the top 32). Its second nearest is closer to the
+first than the real set's: a harder top-1. Not isotropic noise. Timings on a shared machine are noisy: run it a few
 times; the CPU's capability is printed with them.
 
     python scripts/bench_query.py [--sizes 10k,20k,100k,1m] [--queries 256] [--single 20]
