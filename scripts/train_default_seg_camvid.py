@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reproduces the shipped real-image segmenter logloc/data/seg_camvid.pt (CPU, ~70 min, resumable).
+"""Reproduces the shipped real-image segmenter logloc/data/seg_camvid.pt (CPU, ~90 min, resumable).
 
 Data (see logloc/training/seg_real.py for the loss and the loop):
 - CamVid train (367 images, ../shared/data/camvid/train) for L_ce; CamVid val (101) only
@@ -11,12 +11,17 @@ Data (see logloc/training/seg_real.py for the loss and the loop):
   evenly), aligned by ``alignment_correspondences`` at 128x96, for L_corr. The held-out
   part (images-14310 ..) is for scripts/eval_seg_camvid.py only.
 
-Running it again with the same ``--resume`` file continues where it stopped (the budget is
-training wall time, kept in the resume file); ``--omega 0`` trains the CE-only ablation
-(give it its own ``--out`` and ``--resume``; ``--branch-from`` starts it from a copy of
-another run's resume file, as the ablation in docs/segmentation.md does).
+The shipped recipe is two phases of one schedule: CE + L_corr (omega 1) for the first half
+of the budget, then CE only (omega 0) from that state for the second half: CamVid val chose
+it over CE + L_corr throughout (docs/segmentation.md). ``--omega-after 1`` trains the
+CE + L_corr-throughout model instead (give it its own ``--out`` and ``--resume``).
 
-    python scripts/train_default_seg_camvid.py [--budget-s 4200] [--out logloc/data/seg_camvid.pt]
+Running it again with the same ``--resume`` file continues where it stopped (the budget is
+training wall time, kept in the resume files: RESUME.phase1.pt for the first phase,
+RESUME for the second); ``--branch-from`` starts a single phase from a copy of another
+run's resume file.
+
+    python scripts/train_default_seg_camvid.py [--budget-s 5100] [--out logloc/data/seg_camvid.pt]
 """
 
 from __future__ import annotations
@@ -113,9 +118,11 @@ def main() -> int:
     ap.add_argument("--synth-frames", type=int, default=60)
     ap.add_argument("--no-synth", action="store_true")
     ap.add_argument("--pairs", type=int, default=600, help="Nordland training-part places for L_corr")
-    ap.add_argument("--budget-s", type=float, default=4200.0)
+    ap.add_argument("--budget-s", type=float, default=5100.0)
     ap.add_argument("--val-every", type=float, default=300.0)
-    ap.add_argument("--omega", type=float, default=1.0)
+    ap.add_argument("--omega", type=float, default=1.0, help="L_corr weight until --switch-at")
+    ap.add_argument("--omega-after", type=float, default=0.0, help="L_corr weight after --switch-at")
+    ap.add_argument("--switch-at", type=float, default=0.5, help="share of the budget at which omega switches")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--branch-from", default=None,
                     help="start from another run's resume file (e.g. --omega 0 from a copy of the CE + L_corr "
@@ -135,13 +142,23 @@ def main() -> int:
     data = RealSegData(read_camvid(args.camvid, "train"), read_camvid(args.camvid, "val"))
     if not args.no_synth:
         data.synth = synthetic(Path(args.synth_dir), args.synth_frames)
-    if args.omega > 0:
+    if args.omega > 0 or args.omega_after > 0:
         data.pairs = nordland_pairs(args.pairs, (128, 96))
     print(f"data: camvid train {len(data.train)}, val {len(data.val)}, synthetic {len(data.synth)}, "
           f"nordland pairs {len(data.pairs)} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-    cfg = RealSegConfig(budget_s=args.budget_s, val_every_s=args.val_every, omega=args.omega,
-                        threads=args.threads, synth_per_batch=1 if data.synth else 0)
-    record = train_real_segmenter(data, cfg, args.out, args.resume, branch_from=args.branch_from)
+    def config(omega: float) -> RealSegConfig:
+        return RealSegConfig(budget_s=args.budget_s, val_every_s=args.val_every, omega=omega,
+                             threads=args.threads, synth_per_batch=1 if data.synth else 0)
+
+    if args.branch_from or args.switch_at >= 1.0 or args.omega_after == args.omega:
+        record = train_real_segmenter(data, config(args.omega), args.out, args.resume,
+                                      branch_from=args.branch_from)
+    else:
+        # phase 1 (omega) to switch_at of the budget, then phase 2 (omega_after) from its state
+        first = Path(args.resume).with_suffix(".phase1.pt")
+        train_real_segmenter(data, config(args.omega), Path(args.resume).with_suffix(".phase1_best.pt"), first,
+                             stop_at_s=args.switch_at * args.budget_s)
+        record = train_real_segmenter(data, config(args.omega_after), args.out, args.resume, branch_from=first)
     record["input_size_scores"] = choose_input_size(args.out, data.val, sizes)
     rec_path = Path(args.record) if args.record else Path(args.resume).with_suffix(".json")
     rec_path.write_text(json.dumps(record, indent=1))

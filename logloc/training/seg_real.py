@@ -303,25 +303,29 @@ def _save_resume(path: Path, state: dict[str, Any]) -> None:
 
 def train_real_segmenter(data: RealSegData, cfg: RealSegConfig, out: str | os.PathLike[str],
                          resume: str | os.PathLike[str], *,
-                         branch_from: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+                         branch_from: str | os.PathLike[str] | None = None,
+                         stop_at_s: float | None = None) -> dict[str, Any]:
     """Train (or continue) until ``cfg.budget_s`` of training time; the best-val checkpoint
     goes to ``out``. Returns the run's record (val history, best mIoU, per-class IoU).
 
     ``branch_from``: when ``resume`` does not exist yet, start from another run's resume
     file (its model, optimiser, RNG and elapsed time) with this config's ``omega``, and
     choose the best checkpoint among this branch's own validations only (the ablation of
-    L_corr over the rest of a run).
+    L_corr over the rest of a run). ``stop_at_s``: stop (and write the resume file) once
+    this much of the budget is spent, the schedule still that of the whole budget.
     """
     cfg.validate()
     prev = torch.get_num_threads()
     torch.set_num_threads(max(1, cfg.threads))
     try:
-        return _train(data, cfg, Path(out), Path(resume), Path(branch_from) if branch_from else None)
+        return _train(data, cfg, Path(out), Path(resume), Path(branch_from) if branch_from else None,
+                      cfg.budget_s if stop_at_s is None else min(stop_at_s, cfg.budget_s))
     finally:
         torch.set_num_threads(prev)
 
 
-def _train(data: RealSegData, cfg: RealSegConfig, out: Path, resume: Path, branch: Path | None) -> dict[str, Any]:
+def _train(data: RealSegData, cfg: RealSegConfig, out: Path, resume: Path, branch: Path | None,
+           stop_at: float) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     model = PSPNet(preset(cfg.preset, len(CAMVID_CLASSES)))
@@ -375,7 +379,7 @@ def _train(data: RealSegData, cfg: RealSegConfig, out: Path, resume: Path, branc
             seg.save(out)
 
     model.train()
-    while record["elapsed"] < cfg.budget_s:
+    while record["elapsed"] < stop_at:
         t0 = time.perf_counter()
         frac = record["elapsed"] / cfg.budget_s
         lr = cfg.lr * min(1.0, (record["step"] + 1) / cfg.warmup_steps) * (1.0 - frac) ** 0.9
