@@ -10,7 +10,7 @@
    class maps there (one class everywhere scores agreement 1 but NMI 0).
 3. Speed at 640x480 (images/s, batch 16; torch threads 1 and 2).
 
-    python scripts/eval_seg_camvid.py [--with CKPT] [--without CE_ONLY_CKPT] [--no-mcap]
+    python scripts/eval_seg_camvid.py [--with CKPT --with-label NAME] [--without CKPT --without-label NAME] [--no-mcap]
 """
 
 from __future__ import annotations
@@ -117,16 +117,18 @@ def speed(seg: Segmenter, threads: int, n: int = 32) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--with", dest="with_corr", default=str(shipped_checkpoint_path("camvid")),
-                    help="CE + L_corr checkpoint (default: the shipped camvid one)")
-    ap.add_argument("--without", default=None, help="CE-only checkpoint (omega 0), if trained")
+                    help="checkpoint (default: the shipped camvid one)")
+    ap.add_argument("--without", default=None, help="a checkpoint trained without L_corr (or without it in part)")
+    ap.add_argument("--with-label", default="shipped (camvid)", help="the --with model's name in the tables")
+    ap.add_argument("--without-label", default="CE only", help="the --without model's name in the tables")
     ap.add_argument("--camvid", default=str(CAMVID))
     ap.add_argument("--no-mcap", action="store_true", help="skip the logloc segment run on packed val")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    runs = {"CE + L_corr": load_segmenter(args.with_corr)}
+    runs = {args.with_label: load_segmenter(args.with_corr)}
     if args.without:
-        runs = {"CE only": load_segmenter(args.without), **runs}
+        runs = {args.without_label: load_segmenter(args.without), **runs}
     val = read_camvid(args.camvid, "val")
     _, held = _nordland.split()
     held_pairs = load_pairs(held, (128, 96))
@@ -153,7 +155,7 @@ def main() -> int:
         print(f"| {name} | {miou:.3f} | {r['agreement']:.3f} | {r['nmi']:.3f} | {r['classes_used']:.0f} | "
               f"{r['pairs']:.0f} ({r['pixels']:.0f} px) |")
 
-    seg = runs["CE + L_corr"]
+    seg = runs[args.with_label]
     w, h = seg.input_size
     print(f"\n## Speed: 640x480 RGB in, model input {w}x{h}, batch 16 (busy 2-core AMD EPYC, AVX2)\n")
     print("| torch threads | images/s |")
