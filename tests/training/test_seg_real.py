@@ -165,3 +165,22 @@ def test_branch_from_another_run_changes_omega_and_picks_its_own_best(tmp_path: 
     rec = train_real_segmenter(data, ce, tmp_path / "b.pt", tmp_path / "b_resume.pt", branch_from=main_resume)
     assert rec["branched_from"]["step"] == first["step"] and rec["branched_from"]["omega"] == 1.0
     assert rec["step"] > first["step"] and rec["best_step"] > first["step"] and (tmp_path / "b.pt").is_file()
+
+
+def test_correspondence_pairs_do_not_move_batchnorm_running_statistics(tmp_path: Path) -> None:
+    import torch
+
+    a, _ = _street(30, 24, 32)
+    b = np.roll(a, 2, axis=1)
+    corr, _ = alignment_correspondences(a, b)
+    pairs = [Pair(PosedImage(a, None, None, None, None, "s", 0), PosedImage(b, None, None, None, None, "w", 0), corr)]
+    stats = []
+    for with_pairs in (True, False):  # one step each: the same labelled batch, pairs or not
+        data = RealSegData([_street(i) for i in range(3)], [_street(10)], pairs=pairs if with_pairs else [])
+        cfg = RealSegConfig(preset="cpu", input_size=(48, 36), crop=(32, 24), batch=2, pairs=1, budget_s=1e-3,
+                            corr_warmup=0.0, corr_points=64)
+        resume = tmp_path / f"r{with_pairs}.pt"
+        assert train_real_segmenter(data, cfg, tmp_path / f"s{with_pairs}.pt", resume)["step"] == 1
+        state = torch.load(resume, weights_only=False)["model"]
+        stats.append({k: v for k, v in state.items() if k.endswith(("running_mean", "running_var"))})
+    assert stats[0] and all(torch.equal(stats[0][k], stats[1][k]) for k in stats[0])
