@@ -15,7 +15,9 @@ import pytest
 
 from logloc.cli import EXIT_SIGINT, EXIT_SIGTERM
 
-SYNTH = ["--frames", "60", "--width", "48", "--height", "36", "--conditions", "night"]
+# about 8 s on a quiet 2-core AMD EPYC: the mid-run signals (3 s) must land before it ends
+# on a faster machine too
+SYNTH = ["--frames", "200", "--width", "48", "--height", "36", "--conditions", "night"]
 
 
 def _logloc(*args: str) -> subprocess.Popen[str]:
@@ -33,9 +35,9 @@ def _stop(proc: subprocess.Popen[str], sig: int, after_s: float) -> tuple[int, s
 
 
 @pytest.mark.parametrize(("sig", "code", "line", "after_s"), [
-    (signal.SIGTERM, EXIT_SIGTERM, "logloc: terminated (SIGTERM)", 0.3),  # while starting up
-    (signal.SIGTERM, EXIT_SIGTERM, "logloc: terminated (SIGTERM)", 2.0),  # mid-run
-    (signal.SIGINT, EXIT_SIGINT, "logloc: interrupted", 2.0),
+    (signal.SIGTERM, EXIT_SIGTERM, "logloc: terminated (SIGTERM)", 1.0),  # while starting up (loading)
+    (signal.SIGTERM, EXIT_SIGTERM, "logloc: terminated (SIGTERM)", 3.0),  # mid-run
+    (signal.SIGINT, EXIT_SIGINT, "logloc: interrupted", 3.0),
 ])
 def test_a_signal_ends_synth_with_one_line_and_nothing_written(tmp_path: Path, sig: int, code: int, line: str,
                                                                after_s: float) -> None:
