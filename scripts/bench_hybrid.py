@@ -9,7 +9,9 @@ the process (all its threads: what a loaded machine's wall clock hides).
     python scripts/bench_hybrid.py [--methods hybrid,thumbnail,densevlad] [--frames 200]
         [--images 64] [--threads 2]
 
-Prints a table with the load average (the machine is shared: compare rows of one run).
+Prints a table with the load average (the machine is shared: compare rows of one run);
+under each method's wall-clock describe rates, the rates per CPU-second of the process
+(what one free core would give, all threads counted).
 """
 
 from __future__ import annotations
@@ -57,11 +59,13 @@ def main() -> int:
             if method.needs_fit:
                 method.fit(sets[(160, 120)])
             rates = []
+            cpu_rates = []
             for s in SIZES:
                 method.describe(sets[s][:2])
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 method.describe(sets[s])
                 rates.append(len(sets[s]) / (time.perf_counter() - t0))
+                cpu_rates.append(len(sets[s]) / max(1e-9, time.process_time() - c0))
             out = Path(tmp) / name
             out.mkdir()
             # Retrieval only: no local features in the map, no 6-DoF refinement (the
@@ -75,6 +79,7 @@ def main() -> int:
             print(f"{name:<12}               " + "".join(f" {r:9.1f}" for r in rates)
                   + f"   {n / secs:10.1f} ({n} frames, {secs:.1f} s; {n / cpu:.0f} per CPU-second)"
                   f"  {method.method_id}", flush=True)
+            print(f"{'':<12} per CPU-second" + "".join(f" {r:9.1f}" for r in cpu_rates), flush=True)
     return 0
 
 

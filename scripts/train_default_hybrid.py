@@ -18,6 +18,14 @@ command again continues where it stopped (the seconds already trained count agai
 ``--budget``, minutes of training steps; evaluation and data preparation come on top).
 At the end the best checkpoint is copied to ``-o`` (atomically). Records the wall-clock
 times in ``--work``/times.json.
+
+The shipped file (hybrid@b9936d237d) was made by ``python scripts/train_default_hybrid.py
+--work /tmp/h7/work -o /tmp/h7/hybrid_new.pt --budget 70`` (then copied into logloc/data)
+on this 2-core machine with one torch thread at load average 10-39: 70 minutes of steps
+(1,588 steps of 24 pairs), 74.4 minutes wall clock with the validations, after the 18
+synthetic worlds had been made (about 15 minutes at that load). The best validation mean,
+0.592, came at the 8th validation (step 975). The time budget makes the step count depend
+on the machine's load; the steps themselves are seeded. Results: docs/hybrid.md.
 """
 
 from __future__ import annotations

@@ -137,7 +137,7 @@ def test_shipped_default() -> None:
     assert method.dim == 1024
     # The id the README and users' maps name: a config field added later without its old
     # value in checkpoint._LATER_FIELDS would change it (and refuse every older map).
-    assert method.method_id == "hybrid@473d5f107d"
+    assert method.method_id == "hybrid@b9936d237d"
     images, labels = _batch(1)
     assert method.describe(images, labels=labels).shape == (1, 1024)  # type: ignore[call-arg]
 
