@@ -182,7 +182,7 @@ def serve(path: Path, queries: Path, ref: Path, n_single: int) -> dict[str, Any]
     ref_top1 = np.load(ref)
     if path.suffix == ".index":
         cam = open_index(path).cameras["/cam0"]
-        index = NNIndex(cam.descriptors, "l1", backend="auto", stored=cam.index)
+        index = NNIndex(cam.descriptors, "l1", backend="auto", stored=cam)
     else:
         index = NNIndex(np.load(path), "l1", backend="auto")
     index.search(q[:2], 5)  # warm-up (threads, caches)
@@ -255,7 +255,10 @@ def main() -> int:
             np.save(work / "q.npy", q)
             np.save(work / "ref.npy", ref)
             out = subprocess.run([sys.executable, __file__, "--serve", str(stored), str(work / "q.npy"),
-                                  str(work / "ref.npy"), str(args.single)], check=True, capture_output=True, text=True)
+                                  str(work / "ref.npy"), str(args.single)], capture_output=True, text=True)
+            if out.returncode != 0:
+                sys.stderr.write(out.stderr)
+                raise SystemExit(f"the query process failed (exit {out.returncode})")
             row = json.loads(out.stdout.strip().splitlines()[-1])
             size_mb = stored.stat().st_size / 1e6
         print(f"# {n}: generated {gen_s:.0f} s, exact reference {ref_s:.0f} s, stored in {store_s:.0f} s ({size_mb:.0f} MB)")

@@ -136,9 +136,10 @@ class _StoredBackend:
         return ExactBackend(self.stored.descriptors, self.metric, "float32", 64 << 20).distances(q)
 
     def _ranked(self, q: NDArray[np.float32], c: int) -> Result:
-        # 16 queries at a time bound the (Q, c, D) rows gathered for the rerank
-        if q.shape[0] > 16:
-            parts = [self._ranked(q[i : i + 16], c) for i in range(0, q.shape[0], 16)]
+        # 4 queries at a time keep the (Q, c, D) rows gathered for the rerank in cache (16 made
+        # a replayed query slower than a single one)
+        if q.shape[0] > 4:
+            parts = [self._ranked(q[i : i + 4], c) for i in range(0, q.shape[0], 4)]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         cand = self.stored.candidates(q, c)
         # faiss pads a short list with -1: repeat the best candidate (its distance is kept)
