@@ -192,7 +192,19 @@ def serve(path: Path, queries: Path, ref: Path, n_single: int) -> dict[str, Any]
     return {"backend": index.backend if index.kernel is None else f"{index.backend}/{index.kernel}",
             "single_ms": round(statistics.median(singles) * 1e3, 3), "replay_ms": round(replay, 3),
             "top1": round(float(np.mean(top1 == ref_top1)), 4),
-            "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+            "rss_mb": round(_peak_rss_mb(), 1)}
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak RSS: VmHWM, the high-water mark of its own memory since exec
+    (ru_maxrss would carry the forking parent's RSS over into the child)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def in_process_rows(db: np.ndarray, q: np.ndarray, ref: np.ndarray, backends: list[str], n_single: int) -> None:
