@@ -23,7 +23,9 @@ from .registry import (
 )
 from .thumbnail import Thumbnail
 
-# The method the pipeline uses when none is named; chosen by corridor recall@1.
+# The method the pipeline uses when none is named. scripts/method_table.py's rule (best
+# validation-mix mean) picks the shipped hybrid, which fails issue 27's floors (corridor
+# 0.216 < 0.85, below thumbnails on two real sets): densevlad stays (docs/methods.md).
 DEFAULT_METHOD = "densevlad"
 
 __all__ = [
