@@ -5,7 +5,7 @@
 #
 # Synthetic world seed 0: the overcast reference traversal is the only one whose labels
 # are used (L_ce); sunny, night, rain and winter traversals take part only through exact
-# depth correspondences to it (L_corr, omega = 1). The conditions scripts/eval_segmentation.py
+# depth correspondences to it (L_corr, omega = 1). The conditions experiments/eval_segmentation.py
 # scores as held out (low_sun, dusk, fog, snow, autumn) never appear in training.
 # `scripts/train_default_seg.sh /tmp/seg_nocorr.pt --omega 0` trains the ablation.
 set -euo pipefail

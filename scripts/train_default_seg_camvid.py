@@ -9,7 +9,7 @@ Data (see logloc/training/seg_real.py for the loss and the loop):
   one image per batch.
 - Nordland summer/winter pairs of the training part only (images-00010 .. 14300, spread
   evenly), aligned by ``alignment_correspondences`` at 128x96, for L_corr. The held-out
-  part (images-14310 ..) is for scripts/eval_seg_camvid.py only.
+  part (images-14310 ..) is for experiments/eval_seg_camvid.py only.
 
 The shipped recipe is two phases of one schedule: CE + L_corr (omega 1) for the first half
 of the budget, then CE only (omega 0) from that state for the second half: CamVid val chose

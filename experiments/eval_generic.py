@@ -2,7 +2,7 @@
 """Recall@1 of descriptor methods on the generic descriptor's validation mix and on the
 real sets kept out of all training (corridor; nordland-train's held-out part).
 
-    python scripts/eval_generic.py [--methods hybrid,thumbnail,densevlad]
+    python experiments/eval_generic.py [--methods hybrid,thumbnail,densevlad]
         [--hybrid NAME=CHECKPOINT ...] [--sets val,corridor,nordland-heldout]
         [--work DIR] [--json OUT]
 

@@ -10,7 +10,7 @@
    class maps there (one class everywhere scores agreement 1 but NMI 0).
 3. Speed at 640x480 (images/s, batch 16; torch threads 1 and 2).
 
-    python scripts/eval_seg_camvid.py [--with CKPT --with-label NAME] [--without CKPT --without-label NAME] [--no-mcap]
+    python experiments/eval_seg_camvid.py [--with CKPT --with-label NAME] [--without CKPT --without-label NAME] [--no-mcap]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 
 import _nordland
 

@@ -8,7 +8,7 @@ The pool is the posed frames of synthetic seasons logs (``--frames`` per travers
 after one warm-up refresh (which for Ray includes starting the actors and shipping the frames;
 shown apart as "first").
 
-    scripts/bench_train_cache.py [--frames 100] [--repeats 3] [--executors inprocess,local,ray]
+    experiments/bench_train_cache.py [--frames 100] [--repeats 3] [--executors inprocess,local,ray]
 """
 
 from __future__ import annotations

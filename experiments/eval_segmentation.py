@@ -3,7 +3,7 @@
 without L_corr, and images/s. Prints markdown tables.
 
     scripts/train_default_seg.sh /tmp/seg_nocorr.pt --omega 0      # the ablation
-    python scripts/eval_segmentation.py --without /tmp/seg_nocorr.pt
+    python experiments/eval_segmentation.py --without /tmp/seg_nocorr.pt
 
 Evaluation data is a synthetic world of another seed (places never seen in training):
 its overcast reference traversal and one traversal per condition. Conditions marked
