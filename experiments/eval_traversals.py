@@ -8,7 +8,7 @@ then sunny and rain added with ``build_map(..., append_to=...)`` (the DenseVLAD 
 the first log is kept). Queries: night, fog, snow, mixed foliage (in neither map). Retrieval
 only (no refinement), single frame, the default method.
 
-    python scripts/eval_traversals.py [--seeds 1,2] [--frames 60] [--work DIR]
+    python experiments/eval_traversals.py [--seeds 1,2] [--frames 60] [--work DIR]
 """
 
 from __future__ import annotations
