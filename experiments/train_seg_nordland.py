@@ -37,32 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scri
 
 import _nordland
 
+from logloc.training.seg_real import season_consistency
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def nmi(a: np.ndarray, b: np.ndarray) -> float:
-    """Normalised mutual information (arithmetic mean of the entropies); 0 when either is constant."""
-    a = np.asarray(a, np.int64)
-    b = np.asarray(b, np.int64)
-    if a.size == 0:
-        return float("nan")
-    _, ai = np.unique(a, return_inverse=True)
-    _, bi = np.unique(b, return_inverse=True)
-    joint = np.zeros((ai.max() + 1, bi.max() + 1))
-    np.add.at(joint, (ai, bi), 1.0)
-    joint /= joint.sum()
-    pa, pb = joint.sum(1), joint.sum(0)
-
-    def entropy(p: np.ndarray) -> float:
-        p = p[p > 0]
-        return float(-(p * np.log(p)).sum())
-
-    ha, hb = entropy(pa), entropy(pb)
-    if ha == 0.0 or hb == 0.0:
-        return 0.0
-    nz = joint > 0
-    mi = float((joint[nz] * np.log(joint[nz] / np.outer(pa, pb)[nz])).sum())
-    return mi / (0.5 * (ha + hb))
 
 
 def load_pairs(names: list[str], size: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -71,33 +48,6 @@ def load_pairs(names: list[str], size: tuple[int, int]) -> list[tuple[np.ndarray
     w, h = size
     return [(resize_image(_nordland.read_rgb(_nordland.ROOT / "summer" / n), w, h),
              resize_image(_nordland.read_rgb(_nordland.ROOT / "winter" / n), w, h)) for n in names]
-
-
-def consistency_scores(seg: object, pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
-    from logloc.training.correspondence import alignment_correspondences
-    from logloc.training.segmentation import _points
-
-    summer = seg([s for s, _ in pairs])  # type: ignore[operator]
-    winter = seg([w for _, w in pairs])  # type: ignore[operator]
-    a_all: list[np.ndarray] = []
-    b_all: list[np.ndarray] = []
-    aligned = 0
-    for (s_img, w_img), ls, lw in zip(pairs, summer, winter, strict=True):
-        corr, _ = alignment_correspondences(s_img, w_img)
-        if not len(corr):
-            continue
-        aligned += 1
-        h, w = ls.shape
-        xr, yr = _points(corr.xy_ref, (w, h))
-        xt, yt = _points(corr.xy_tgt, (w, h))
-        a_all.append(ls[yr.numpy(), xr.numpy()])
-        b_all.append(lw[yt.numpy(), xt.numpy()])
-    a = np.concatenate(a_all)
-    b = np.concatenate(b_all)
-    used = np.unique(np.concatenate([np.concatenate([x.ravel() for x in summer]),
-                                     np.concatenate([x.ravel() for x in winter])]))
-    return {"agreement": float(np.mean(a == b)), "nmi": nmi(a, b), "pairs": aligned,
-            "pixels": int(a.size), "clusters_used": int(used.size)}
 
 
 def main() -> int:
@@ -163,9 +113,9 @@ def main() -> int:
                         ("CE only", out_ce), ("CE + L_corr", out_corr)):
         if not path.is_file():
             continue
-        r = consistency_scores(load_segmenter(path), held_pairs)
-        print(f"| {label} | {r['agreement']:.3f} | {r['nmi']:.3f} | {r['clusters_used']} | "
-              f"{r['pairs']} ({r['pixels']} px) |", flush=True)
+        r = season_consistency(load_segmenter(path), held_pairs)
+        print(f"| {label} | {r['agreement']:.3f} | {r['nmi']:.3f} | {r['classes_used']:.0f} | "
+              f"{r['pairs']:.0f} ({r['pixels']:.0f} px) |", flush=True)
     return 0
 
 

@@ -61,7 +61,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         config = config_from_args(LocalizeConfig, args, args.queries)
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
         summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
-        if args.pose_format == "kapture" and summary is not None:
+        if args.pose_format == "kapture":
             from logloc.io.kapture_rig import finish_kapture, log_prefixes
 
             finish_kapture(args.poses, args.output, args.queries, rig_file=args.rig,
