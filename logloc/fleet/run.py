@@ -101,6 +101,22 @@ def default_run_dir(out: Path) -> Path:
     return out.with_name(out.name + ".run")
 
 
+def _run_folder(rd: Path) -> Path:
+    """``rd``, made if missing.
+
+    Raises:
+        FleetError: it exists and is not a folder, or it cannot be made.
+    """
+    if rd.exists() and not rd.is_dir():
+        raise FleetError(f"{rd}: the run folder is not a folder (give --run-dir a folder, "
+                         "new or from an earlier run)", path=rd)
+    try:
+        rd.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise FleetError(f"{rd}: cannot make the run folder: {err.strerror or err}", path=rd) from err
+    return rd
+
+
 def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *,
               executor: str | Executor = "local", address: str | None = None, resume: bool = False,
               run_dir: str | Path | None = None, segment_s: float | None = None,
@@ -115,8 +131,7 @@ def run_fleet(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files, *
     paths = [Path(p) for p in inputs]
     seg_ns = segment_ns(segment_s)
     stage.check(paths, outputs)
-    rd = Path(run_dir) if run_dir is not None else default_run_dir(outputs.mcap)
-    rd.mkdir(parents=True, exist_ok=True)
+    rd = _run_folder(Path(run_dir) if run_dir is not None else default_run_dir(outputs.mcap))
     payload = stage.prepare(paths, cache=rd, resume=resume)
     config = {"stage": stage.name, "fields": config_record(stage.config), **stage.fleet_config(payload),
               **({"segment_ns": seg_ns} if seg_ns else {})}

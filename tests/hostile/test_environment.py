@@ -58,6 +58,16 @@ def test_parent_is_a_file(tmp_path: Path, logs: dict[str, Path], capfd: pytest.C
     assert_bad_input(r, str(blocker), "is a file")
 
 
+def test_run_dir_that_is_not_a_folder(tmp_path: Path, logs: dict[str, Path], capfd: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "blocker"
+    blocker.write_text("x")
+    for rd in (blocker, Path(os.devnull)):
+        r = _localize(capfd, logs, tmp_path / "loc.mcap", tmp_path / "poses.txt", "--run-dir", rd)
+        assert_bad_input(r, str(rd), "not a folder")  # type: ignore[arg-type]
+        assert not (tmp_path / "poses.txt").exists() and not (tmp_path / "loc.mcap").exists()
+    assert blocker.read_text() == "x"
+
+
 def test_file_name_too_long(tmp_path: Path, logs: dict[str, Path], capfd: pytest.CaptureFixture[str]) -> None:
     long = tmp_path / ("m" * 300 + ".mcap")
     r = run_cli(capfd, "build-map", logs["map_log"], "-o", long, "--method", "thumbnail")
