@@ -104,17 +104,24 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_add(args: argparse.Namespace) -> int:
+    return add_to_map(args, args.map, "map add")
+
+
+def add_to_map(args: argparse.Namespace, map_path: str, command: str) -> int:
+    """`map add MAP LOGS` (and `build-map LOGS --append MAP`, its alias): ``args.logs`` added
+    to ``map_path``, in place or into ``args.output``, with the map's method and local features
+    (any of build-map's other options not in :data:`ADD_FIELDS` is not used)."""
     from logloc.mapdb.append import BaseMap
     from logloc.stages import BuildMapConfig, BuildMapStage, Files
 
-    with progress_for(args, "map add") as progress:
+    with progress_for(args, command) as progress:
         check_inputs(args.logs, "a log")
-        base = BaseMap.open(args.map)
+        base = BaseMap.open(map_path)
         if not base.meta.get("method"):
-            raise MapError(f"{args.map}: the map names no descriptor method", path=Path(args.map))
+            raise MapError(f"{map_path}: the map names no descriptor method", path=Path(map_path))
         config = config_from_args(BuildMapConfig, args, args.logs, only=ADD_FIELDS, method=base.meta["method"],
-                                  local_features=base.meta.get("local_features", "none"), append_to=args.map)
-        out = Path(args.output or args.map)
+                                  local_features=base.meta.get("local_features", "none"), append_to=map_path)
+        out = Path(args.output or map_path)
         summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(out), progress)
     frames = ", ".join(f"{k}: {v}" for k, v in sorted(summary.frames.items()))
     extra = f"; {summary.without_pose} frames without a pose skipped" if summary.without_pose else ""

@@ -161,11 +161,11 @@ def full_msgdef(datatype: str) -> str:
 def _compression() -> CompressionType:
     # mcap compresses through optional modules; fall back rather than fail to write.
     with contextlib.suppress(ImportError):
-        import zstandard  # noqa: F401
+        import zstandard  # deferred: probes for the compressor  # noqa: F401
 
         return CompressionType.ZSTD
     with contextlib.suppress(ImportError):
-        import lz4.frame  # noqa: F401
+        import lz4.frame  # deferred: probes for the compressor  # noqa: F401
 
         return CompressionType.LZ4
     log.warning("neither zstandard nor lz4 is installed: writing uncompressed MCAP chunks")
@@ -272,6 +272,13 @@ class McapOut:
         self._write(topic, datatype, data, log_time_ns)
 
     def _write(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
+        channel_id = self.register(topic, datatype)
+        log_time_ns = int(log_time_ns)
+        self._require_writer().add_message(channel_id, log_time=log_time_ns, data=data, publish_time=log_time_ns)
+        self.message_count += 1
+
+    def register(self, topic: str, datatype: str) -> int:
+        """The channel id of ``topic`` (registered, with its schema, the first time)."""
         writer = self._require_writer()
         known = self._topic_types.get(topic)
         if known is not None and known != datatype:
@@ -291,9 +298,7 @@ class McapOut:
             )
             self._channels[topic] = channel_id
         self._topic_types[topic] = datatype
-        log_time_ns = int(log_time_ns)
-        writer.add_message(channel_id, log_time=log_time_ns, data=data, publish_time=log_time_ns)
-        self.message_count += 1
+        return channel_id
 
     def write_descriptor(
         self,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,9 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import KIND_MISMATCH, MapError
+from logloc.io.mcap_copy import copy_chunks
+from logloc.io.mcap_out import McapOut
 from logloc.io.topics import LOGLOC_SEGMENT
 from logloc.mapdb.index import MapIndex
-from logloc.mapdb.mapdb import MAP_METADATA, METHOD_ATTACHMENT, open_stored_index
+from logloc.mapdb.mapdb import MAP_METADATA, METHOD_ATTACHMENT, open_stored_index, traversal_runs
 from logloc.refine.store import (
     LOCAL_FEATURES_LEAF,
     MAP_POINTS_LEAF,
@@ -101,16 +103,38 @@ class BaseMap:
             raise MapError(f"{path}: not a logloc map", path=path)
         return BaseMap(path, meta, state, open_stored_index(path, meta), clouds)
 
-    def messages(self) -> Iterator[Msg]:
-        """The map's messages in file order, its point clouds left out (the merge writes each
-        camera's cloud once, old points first, then the new traversals')."""
+    def messages(self, topics: Callable[[str], bool] | None = None) -> Iterator[Msg]:
+        """The map's messages in file order (only ``topics`` where given), its point clouds
+        left out (the merge writes each camera's cloud once, old points first, then the new
+        traversals')."""
         from mcap.reader import make_reader
 
         with self.path.open("rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            want = None if topics is None or summary is None else [
+                c.topic for c in summary.channels.values() if topics(c.topic)]
+            for schema, channel, message in reader.iter_messages(topics=want, log_time_order=False):
                 if _leaf_namespace(channel.topic, MAP_POINTS_LEAF) is not None:
                     continue
+                if topics is not None and not topics(channel.topic):
+                    continue
                 yield message.log_time, channel.topic, schema.name if schema is not None else "", bytes(message.data)
+
+    def copy_into(self, mo: McapOut) -> Iterable[Msg]:
+        """Write the map's messages into ``mo`` (opened, empty): its chunks copied as they are
+        (no message decoded: appending costs little per old image), except those holding a
+        point cloud. Returns the messages still to write (those chunks' other messages), or,
+        where the file's chunks cannot be copied raw, every message (:meth:`messages`)."""
+        copied = copy_chunks(mo, self.path, lambda t: _leaf_namespace(t, MAP_POINTS_LEAF) is not None)
+        if copied is None:
+            log.info("%s: chunks not copied as they are; re-writing the map message by message", self.path)
+            return self.messages()
+        return copied.rewritten
+
+    def indexed_namespaces(self) -> set[str]:
+        """Cameras whose rows the stored index holds (an append takes them from it)."""
+        return set(self.index.cameras) if self.index is not None else set()
 
     def check_new(self, logs: list[Path], sha256: Callable[[Path], str], method_id: str | None = None) -> None:
         """Refuse logs the map holds already (by content) and a method other than the map's."""
@@ -161,3 +185,31 @@ class StructureAppender:
             if ns not in self.written:
                 self.write_raw(logloc_topic(ns, MAP_POINTS_LEAF), cloud_datatype,
                                encode_point_cloud(stamp, frame, xyz, obs), log_time)
+
+
+def merge_runs(runs: list[list[int]] | None, stamps_ns: NDArray[np.int64], traversal: NDArray[np.int64]) -> list[list[int]]:
+    """The traversal runs (mapdb.traversal_runs) of a map grown by images ``stamps_ns`` of
+    ``traversal``, from its own ``runs`` alone: the old images' stamps are not needed (the
+    old traversal resumes one nanosecond after each new image), so an append reads none of
+    the old messages. An old image of the very stamp of a new one reads as the new one's."""
+    st = np.asarray(stamps_ns, np.int64)
+    tr = np.asarray(traversal, np.int64)
+    if not runs:
+        return traversal_runs(st, tr)
+    starts = np.array([r[0] for r in runs], np.int64)
+    ids = np.array([r[1] for r in runs], np.int64)
+    events: dict[int, int] = {int(a): int(b) for a, b in zip(starts, ids, strict=True)}
+    new = set(st.tolist())
+    order = np.lexsort((tr, st))
+    for s, t in zip(st[order].tolist(), tr[order].tolist(), strict=True):
+        events[s] = t
+        nxt = s + 1
+        if nxt not in new and nxt not in events:
+            at = int(np.searchsorted(starts, nxt, side="right")) - 1
+            if at >= 0:  # the old traversal going on after this image
+                events[nxt] = int(ids[at])
+    out: list[list[int]] = []
+    for s in sorted(events):
+        if not out or out[-1][1] != events[s]:
+            out.append([s, events[s]])
+    return out

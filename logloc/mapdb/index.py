@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from logloc.errors import KIND_CORRUPT, KIND_UNSUPPORTED, MapError, UsageError
 from logloc.io.atomic import atomic_path
+from logloc.io.mcap_copy import copy_range
 
 log = logging.getLogger(__name__)
 
@@ -256,10 +257,26 @@ def _pad(f: Any) -> int:
     return int(pos + extra)
 
 
-def _write_rows(f: Any, rows: Iterator[NDArray[Any]]) -> tuple[int, int]:
+@dataclass(frozen=True)
+class FileRows:
+    """``rows`` float32 rows of ``dim`` lying at ``offset`` in the file ``path`` (an older
+    index file's): written by a copy in the kernel, not read into memory."""
+
+    path: str
+    offset: int
+    rows: int
+    dim: int
+
+
+def _write_rows(f: Any, rows: Iterator[NDArray[Any] | FileRows]) -> tuple[int, int]:
     off = _pad(f)
     n = 0
     for blk in rows:
+        if isinstance(blk, FileRows):
+            with open(blk.path, "rb") as src:
+                copy_range(src, blk.offset, 4 * blk.rows * blk.dim, f)
+            n += blk.rows
+            continue
         f.write(np.ascontiguousarray(blk, np.float32).tobytes())
         n += blk.shape[0]
     return off, n
@@ -272,7 +289,7 @@ class CameraRows:
 
     namespace: str
     stamps_ns: NDArray[np.int64]
-    blocks: Iterator[NDArray[Any]]
+    blocks: Iterator[NDArray[Any] | FileRows]
     index: Any
     params: IndexParams
     dim: int

@@ -19,6 +19,7 @@ from logloc.mapdb.index import (
     INDEX_NONE,
     CameraIndex,
     CameraRows,
+    FileRows,
     IndexParams,
     MapIndex,
     add_rows,
@@ -73,24 +74,33 @@ class IndexBuilder:
         cams: list[CameraRows] = []
         rows_of: dict[str, int] = {}
         spills: list[Any] = []
+        based = set(self.base.cameras) if self.base is not None and self.kind != INDEX_NONE else set()
         try:
-            for ns in sorted(self._files):
-                self._files[ns].close()
+            for f in self._files.values():
+                f.close()
+            for ns in sorted(set(self._files) | based):
                 by_stamp = self._row_of[ns]
-                stamps = np.array(sorted(s for s in by_stamp if s in self._posed[ns]), np.int64)
-                kept = self.base is not None and ns in self.base.cameras and self.kind != INDEX_NONE
-                if stamps.size == 0 or not (kept or wants_index(self.kind, int(stamps.size))):
+                new = np.array(sorted(s for s in by_stamp if s in self._posed[ns]), np.int64)
+                base = self.base.cameras[ns] if self.base is not None and ns in based else None
+                if base is not None and not _extends(base, self.dim):
+                    base = None
+                total = new.size + (len(base) if base is not None else 0)
+                if total == 0 or not (base is not None or wants_index(self.kind, int(total))):
                     continue
                 if faiss_or_none() is None:
                     log.warning("%s: %s: no stored index (faiss-cpu is not installed)", map_path, ns)
                     continue
-                spill = np.memmap(self.scratch / f"index-{sorted(self._files).index(ns)}.f32", np.float32, "r",
-                                  shape=(self._count[ns], self.dim))
+                spill = (np.memmap(self._spill_path(ns), np.float32, "r", shape=(self._count[ns], self.dim))
+                         if self._count[ns] else np.empty((0, self.dim), np.float32))
                 spills.append(spill)
-                src = np.array([by_stamp[int(s)] for s in stamps], np.int64)
-                index, params = self._camera_index(map_path, ns, stamps, spill, src)
-                cams.append(CameraRows(ns, stamps, _blocks(spill, src), index, params, self.dim))
-                rows_of[ns] = int(stamps.size)
+                src = np.array([by_stamp[int(s)] for s in new], np.int64)
+                if base is not None:
+                    cam = self._extended(map_path, ns, base, new, spill, src)
+                else:
+                    index, params = self._trained(map_path, ns, new, spill, src)
+                    cam = CameraRows(ns, new, _blocks(spill, src), index, params, self.dim)
+                cams.append(cam)
+                rows_of[ns] = int(cam.stamps_ns.size)
             if not cams:
                 return None
             name = index_file_name(map_path.name, build_id)
@@ -101,23 +111,37 @@ class IndexBuilder:
                 f.close()
             del spills
 
-    def _camera_index(self, map_path: Path, ns: str, stamps: NDArray[np.int64], spill: NDArray[Any],
-                      src: NDArray[np.int64]) -> tuple[Any, IndexParams]:
+    def _spill_path(self, ns: str) -> Path:
+        return self.scratch / f"index-{list(self._files).index(ns)}.f32"
+
+    def _extended(self, map_path: Path, ns: str, base: CameraIndex, new: NDArray[np.int64], spill: NDArray[Any],
+                  src: NDArray[np.int64]) -> CameraRows:
+        """The base camera's index with the new rows encoded by its trained quantizer (no
+        retraining: the old rows' candidates do not move); its rows copied from the base file."""
         t0 = time.perf_counter()
-        base = self.base.cameras.get(ns) if self.base is not None else None
-        if base is not None and _extends(base, stamps, self.dim):
-            faiss = faiss_or_none()
-            index = faiss.clone_index(base.index)
-            new_row_of_old = np.searchsorted(stamps, np.asarray(base.stamps_ns))
-            if not np.array_equal(new_row_of_old, np.arange(len(base))):
-                renumber(index, new_row_of_old)
-            fresh = np.setdiff1d(np.arange(stamps.size), new_row_of_old, assume_unique=True)
-            for a in range(0, fresh.size, 65536):
-                ids = fresh[a : a + 65536]
-                add_with_ids(index, np.asarray(spill[src[ids]], np.float32), ids.astype(np.int64), base.params.spill)
-            log.info("%s: %s: index extended by %d rows to %d (%.1f s, quantizer of the first build kept)",
-                     map_path, ns, fresh.size, stamps.size, time.perf_counter() - t0)
-            return index, base.params
+        old = np.asarray(base.stamps_ns)
+        dup = np.isin(new, old)
+        if dup.any():
+            log.warning("%s: %s: %d new images have the stamp of a map image; the map's are kept in the index",
+                        map_path, ns, int(dup.sum()))
+            new, src = new[~dup], src[~dup]
+        stamps = np.union1d(old, new)
+        at_old, at_new = np.searchsorted(stamps, old), np.searchsorted(stamps, new)
+        faiss = faiss_or_none()
+        index = faiss.clone_index(base.index)
+        if not np.array_equal(at_old, np.arange(old.size)):
+            renumber(index, at_old)
+        for a in range(0, new.size, 65536):
+            add_with_ids(index, np.asarray(spill[src[a : a + 65536]], np.float32), at_new[a : a + 65536],
+                         base.params.spill)
+        log.info("%s: %s: index extended by %d rows to %d (%.1f s, quantizer of the first build kept)",
+                 map_path, ns, new.size, stamps.size, time.perf_counter() - t0)
+        return CameraRows(ns, stamps, _merged_blocks(base.descriptors, at_old, spill, src, at_new, stamps.size),
+                          index, base.params, self.dim)
+
+    def _trained(self, map_path: Path, ns: str, stamps: NDArray[np.int64], spill: NDArray[Any],
+                 src: NDArray[np.int64]) -> tuple[Any, IndexParams]:
+        t0 = time.perf_counter()
         params = IndexParams.for_size(int(stamps.size), self.dim)
         rows = _Gather(spill, src)
         index = train_ivfpq(training_sample(rows, params), params)  # type: ignore[arg-type]
@@ -127,13 +151,35 @@ class IndexBuilder:
         return index, params
 
 
-def _extends(base: CameraIndex, stamps: NDArray[np.int64], dim: int) -> bool:
-    """Whether every row of ``base`` is still a row of the grown camera (then its codes stay)."""
-    old = np.asarray(base.stamps_ns)
-    if base.descriptors.shape[1] != dim or old.size > stamps.size:
-        return False
-    at = np.searchsorted(stamps, old)
-    return bool(np.all(at < stamps.size) and np.array_equal(stamps[np.minimum(at, stamps.size - 1)], old))
+def _extends(base: CameraIndex, dim: int) -> bool:
+    """Whether the base camera's index can take the new rows (same dimension)."""
+    return int(base.descriptors.shape[1]) == dim
+
+
+def _merged_blocks(old: NDArray[Any], at_old: NDArray[np.int64], spill: NDArray[Any], src: NDArray[np.int64],
+                   at_new: NDArray[np.int64], n: int, rows: int = 65536) -> Iterator[NDArray[np.float32] | FileRows]:
+    """The grown camera's rows in stamp order: the new ones in blocks of ``rows``, the base
+    file's rows between them as runs copied from that file (no old row read into memory)."""
+    mm: Any = old
+    raw = isinstance(mm, np.memmap) and mm.filename is not None
+    dim = int(old.shape[1])
+    pos, i_old, i_new = 0, 0, 0
+    while pos < n:
+        if i_new < at_new.size and at_new[i_new] == pos:  # a run of new rows
+            j = i_new
+            while j < at_new.size and j - i_new < rows and at_new[j] == pos + (j - i_new):
+                j += 1
+            yield np.asarray(spill[src[i_new:j]], np.float32)
+            pos, i_new = pos + (j - i_new), j
+            continue
+        end = int(at_new[i_new]) if i_new < at_new.size else n  # old rows up to the next new one
+        k = end - pos
+        if raw:
+            yield FileRows(str(mm.filename), int(mm.offset) + 4 * dim * i_old, k, dim)
+        else:
+            for a in range(0, k, rows):
+                yield np.asarray(old[i_old + a : i_old + min(k, a + rows)], np.float32)
+        pos, i_old = end, i_old + k
 
 
 class _Gather:

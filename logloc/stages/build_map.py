@@ -30,7 +30,7 @@ from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.topics import logloc_topic
 from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT
-from logloc.mapdb.append import BaseMap, StructureAppender
+from logloc.mapdb.append import BaseMap, StructureAppender, merge_runs
 from logloc.mapdb.index import (
     INDEX_AUTO,
     INDEX_KINDS,
@@ -289,7 +289,7 @@ class BuildMapStage(Stage[BuildMapConfig]):
             # one part (a single-process run) keeps its own record: runs of tied stamps in
             # several traversals cannot be read back image by image
             "traversals": metas[0].get("traversals", "{}") if len(paths) == 1 else
-            json.dumps(_merged_traversals(paths, metas, sources)),
+            json.dumps(_merged_traversals(paths, metas, sources, base is not None)),
             "frames": str(sum(frames.values())),
             "without_pose": str(without_pose),
         })
@@ -302,12 +302,17 @@ class BuildMapStage(Stage[BuildMapConfig]):
         # (message, whether it is new): an appended-to map's own messages go through as they
         # are (its local features have their 3-D structure already)
         streams: Iterable[tuple[Msg, bool]] = ((m, True) for m in merged_messages(new_parts, scratch))
-        if base is not None:
-            streams = heapq.merge(((m, False) for m in base.messages()), streams, key=lambda m: m[0][0])
         with McapOut(outputs.mcap) as mo:
+            if base is not None:  # its chunks copied as they are; what is left merged by time
+                streams = heapq.merge(((m, False) for m in base.copy_into(mo)), streams, key=lambda m: m[0][0])
+                indexed = base.indexed_namespaces()
+                if builder is not None:  # the index takes the old rows of its cameras from the old index
+                    for msg in base.messages(lambda t: t.endswith(("/logloc/descriptor", "/logloc/map_pose"))
+                                             and _structure_namespace(t) not in indexed):
+                        builder.add_message(str(_structure_namespace(msg[1])), msg[1], msg[3])
             for msg, new in streams:
                 ns = _structure_namespace(msg[1])
-                if builder is not None and ns is not None:
+                if builder is not None and ns is not None and new:
                     builder.add_message(ns, msg[1], msg[3])
                 if structure is not None and ns is not None and new:
                     if msg[1].endswith(f"/{LOCAL_FEATURES_LEAF}"):
@@ -426,12 +431,19 @@ def _structure_namespace(topic: str) -> str | None:
 
 
 def _merged_traversals(parts: Sequence[Path], metas: Sequence[dict[str, str]],
-                       sources: list[Any]) -> dict[str, list[list[int]]]:
+                       sources: list[Any], grown: bool = False) -> dict[str, list[list[int]]]:
     """Each map image's traversal in the merged map: a part's ids index its own sources,
-    re-numbered as indices into the merged sources."""
+    re-numbered as indices into the merged sources. ``grown``: the first part is the map
+    appended to, whose runs are merged with the new images' (its messages are not read)."""
     from logloc.io.cdr import parse_global_descriptor
 
     per_ns: dict[str, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
+    base_runs: dict[str, list[list[int]]] = {}
+    if grown:
+        renumber = [sources.index(src) for src in json.loads(metas[0].get("sources", "[]"))]
+        base_runs = {ns: [[a, renumber[b] if 0 <= b < len(renumber) else len(sources) + b] for a, b in runs]
+                     for ns, runs in json.loads(metas[0].get("traversals", "{}")).items()}
+        parts, metas = parts[1:], metas[1:]
     for part, meta in zip(parts, metas, strict=True):
         renumber = [sources.index(src) for src in json.loads(meta.get("sources", "[]"))]
         runs = json.loads(meta.get("traversals", "{}"))
@@ -446,4 +458,6 @@ def _merged_traversals(parts: Sequence[Path], metas: Sequence[dict[str, str]],
             mapped = [renumber[i] if 0 <= i < len(renumber) else len(sources) + int(i) for i in local]
             per_ns[ns][0].extend(st)
             per_ns[ns][1].extend(mapped)
-    return {ns: traversal_runs(np.array(a, np.int64), np.array(b, np.int64)) for ns, (a, b) in sorted(per_ns.items())}
+    out = {ns: merge_runs(base_runs.get(ns), np.array(a, np.int64), np.array(b, np.int64))
+           for ns, (a, b) in sorted(per_ns.items())}
+    return {**base_runs, **out}
