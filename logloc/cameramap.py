@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import re
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 
 from logloc.errors import MapError, UsageError
 from logloc.io.log import open_log
@@ -63,7 +64,6 @@ def check_logs(logs: Sequence[object], camera_map: Mapping[str, str]) -> None:
     """
     if not camera_map:
         return
-    from pathlib import Path
 
 
     cams: list[tuple[str, str, str]] = []

@@ -17,9 +17,12 @@ from collections.abc import Sequence
 from types import FrameType
 from typing import Any
 
-from logloc import __version__
+from logloc import __version__, cli_data, cli_eval, cli_map, cli_stages
 from logloc.cli_common import Parser
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL, LoglocError
+from logloc.io.atomic import os_error_line
+from logloc.progress import OnceFilter
+from logloc.training.cli import add_train_command
 
 log = logging.getLogger("logloc")
 
@@ -60,9 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"logloc {__version__}")
     _add_global_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
-
-    from logloc import cli_data, cli_eval, cli_map, cli_stages
-    from logloc.training.cli import add_train_command
 
     p = sub.add_parser("help", help="list the commands, or show one command's help")
     p.add_argument("topic", nargs="?", help="a command")
@@ -106,7 +106,6 @@ def _help(parser: argparse.ArgumentParser, topic: str | None) -> int:
 
 def _setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING)
-    from logloc.progress import OnceFilter
 
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("logloc: %(levelname)s: %(message)s"))
@@ -119,8 +118,6 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
 
 def _finish_logging() -> None:
     """Say how often a warning that was said once came back (logloc.progress.OnceFilter)."""
-    from logloc.progress import OnceFilter
-
     for h in logging.getLogger("logloc").handlers:
         for f in h.filters:
             if isinstance(f, OnceFilter) and isinstance(h, logging.StreamHandler):
@@ -170,8 +167,6 @@ def _main(argv: list[str]) -> int:
     except BrokenPipeError:
         return EXIT_OK
     except OSError as err:  # the machine, not logloc: a full disk, a folder that cannot be written
-        from logloc.io.atomic import os_error_line
-
         sys.stderr.write(f"logloc: error: {os_error_line(err)}\n")
         return EXIT_BAD_INPUT
     except Exception:

@@ -1,6 +1,15 @@
 """What the `logloc` subcommands share: the parser class, the fleet options, method options
 and camera maps from their flags, the stage driver (one process or logloc.fleet) and summary
-notes (the stages' own options are generated from their configs: logloc.cli_options)."""
+notes (the stages' own options are generated from their configs: logloc.cli_options).
+
+Every `logloc` call, `logloc help` included, builds the whole parser, so the CLI modules
+import at their top only what is light (argparse, logloc.errors, logloc.progress,
+logloc.options). What a command runs (the stages, the fleet, the descriptor methods, the
+readers: numpy, OpenCV, polars, mcap, about 1-2 s to import on a busy 2-core machine; torch
+another 2 s) is imported in the function that runs it, each such import marked ``deferred``
+(tests/test_layers.py), so `logloc help` starts in ~0.05 s and `logloc info` never loads the
+stages (tests/test_cli_options.py).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +19,11 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from logloc.errors import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_PARTIAL
+from logloc.options import positive_int
 from logloc.progress import Progress
+
+__all__ = ["Parser", "add_fleet_options", "camera_map", "check_inputs", "damaged_note", "drive", "fleet_exit",
+           "method_options", "methods_help", "positive_int", "progress_for", "wants_fleet"]
 
 
 class Parser(argparse.ArgumentParser):
@@ -49,14 +62,6 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_BAD_INPUT)
 
 
-def positive_int(text: str) -> int:
-    """argparse type of a command's own flag: logloc.stages.options.positive_int, imported
-    when a value is parsed (deferred on purpose: logloc.stages imports every stage module)."""
-    from logloc.stages.options import positive_int as parse
-
-    return parse(text)
-
-
 def progress_for(args: argparse.Namespace, label: str, unit: str = "images",
                  loading: str = "loading") -> Progress:
     """The command's progress bar: drawn on a terminal (or with --progress), never with -q;
@@ -67,7 +72,7 @@ def progress_for(args: argparse.Namespace, label: str, unit: str = "images",
 def check_inputs(paths: Sequence[str], role: str = "a log", *, query: bool = False) -> None:
     """Refuse, in one line naming the path, a pose file given as a log, a map given as a
     query log (``query``) and a folder of logs of several formats (logloc.io.kinds)."""
-    from logloc.io.kinds import check_log
+    from logloc.io.kinds import check_log  # deferred: the readers (see the module's docstring)
 
     for p in paths:
         check_log(p, role, query=query)
@@ -76,7 +81,7 @@ def check_inputs(paths: Sequence[str], role: str = "a log", *, query: bool = Fal
 def method_options(args: argparse.Namespace) -> dict[str, object] | None:
     """The descriptor method's options from ``--method-opt name=value`` (typed by the
     method's declared options) and ``--weights``."""
-    from logloc.descriptors import DEFAULT_METHOD, method_class
+    from logloc.descriptors import DEFAULT_METHOD, method_class  # deferred: the methods
 
     pairs = args.method_opt or []
     method = args.method or DEFAULT_METHOD  # describe's --method is None without one (the map's)
@@ -88,7 +93,7 @@ def method_options(args: argparse.Namespace) -> dict[str, object] | None:
 
 def methods_help() -> str:
     """The epilog of describe and build-map: every method's options with their defaults."""
-    from logloc.descriptors import available_methods, method_class
+    from logloc.descriptors import available_methods, method_class  # deferred: the methods
 
     lines = ["descriptor method options (--method-opt NAME=VALUE, repeatable; lists comma-separated):"]
     for name in available_methods():
@@ -107,11 +112,11 @@ def drive(args: argparse.Namespace, stage: Any, inputs: Sequence[str], outputs: 
           progress: Progress) -> tuple[Any, Any]:
     """The stage's summary and the fleet's (None for a single-process run): the stage run
     once in this process, or through logloc.fleet when a fleet flag is given."""
-    from logloc.stages import run_once
+    from logloc.stages import run_once  # deferred: the stages (see the module's docstring)
 
     if not wants_fleet(args):
         return run_once(stage, inputs, outputs, progress), None
-    from logloc.fleet import run_fleet
+    from logloc.fleet import run_fleet  # deferred: the fleet
 
     fleet = run_fleet(stage, inputs, outputs, executor=args.executor or ("ray" if args.address else "local"),
                       address=args.address, resume=args.resume, run_dir=args.run_dir,
@@ -131,7 +136,7 @@ def damaged_note(damaged: dict[str, dict[str, int]] | None) -> str:
 
 def camera_map(args: argparse.Namespace, logs: Sequence[str]) -> dict[str, str]:
     """--camera-map's pairs, checked against all the logs before a fleet run splits them."""
-    from logloc.cameramap import check_logs, parse_camera_map
+    from logloc.cameramap import check_logs, parse_camera_map  # deferred: opens logs
 
     pairs = parse_camera_map(args.camera_map)
     check_logs(logs, pairs)
@@ -161,7 +166,7 @@ def wants_fleet(args: argparse.Namespace) -> bool:
 def fleet_exit(args: argparse.Namespace, summary: Any) -> int:
     """After a fleet run, name each failed log on stderr and exit EXIT_PARTIAL if any failed."""
     if summary is not None:
-        from logloc.fleet import failure_lines
+        from logloc.fleet import failure_lines  # deferred: the fleet
 
         for line in failure_lines(summary.failed):
             sys.stderr.write(f"logloc: error: {line}\n")

@@ -11,6 +11,7 @@ from logloc.errors import EXIT_OK
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    # deferred: the readers, as every command's work (logloc.cli_common)
     from logloc.info import expand_logs, format_info, format_logs_info, log_info, logs_info
 
     logs = expand_logs(args.logs)
@@ -28,7 +29,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from logloc.synth import SynthConfig, generate
+    from logloc.synth import SynthConfig, generate  # deferred: the synthetic world
 
     kwargs: dict[str, object] = {"seed": args.seed, "fmt": args.format}
     if args.frames is not None:
@@ -50,7 +51,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_map(args: argparse.Namespace) -> int:
-    from logloc.export import export_colmap
+    from logloc.export import export_colmap  # deferred: the map reader
 
     summary = export_colmap(args.map, args.output, binary=args.binary, localized=args.localized or ())
     pairs = f", {summary.pairs} retrieval pairs" if args.localized else ""
@@ -60,7 +61,7 @@ def _cmd_export_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_layout(args: argparse.Namespace) -> int:
-    from logloc.report.layout import write_layout
+    from logloc.report.layout import write_layout  # deferred: the report package (matplotlib)
 
     print(write_layout(args.output, args.namespace, image_topic=args.image_topic, world_frame=args.world_frame,
                        gt_topic=args.gt_topic))

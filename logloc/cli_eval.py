@@ -1,4 +1,5 @@
-"""The `logloc` subcommands that score pose files: evaluate and report."""
+"""The `logloc` subcommands that score pose files: evaluate and report (evaluate's options
+are generated from logloc.stages.evaluate.EvaluateConfig: logloc.cli_options)."""
 
 from __future__ import annotations
 
@@ -6,23 +7,25 @@ import argparse
 import json
 from typing import Any
 
+from logloc.cli_common import check_inputs
+from logloc.cli_options import config_from_args, defer_config_options
 from logloc.errors import EXIT_OK
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    # deferred: the scoring (polars, the readers), as every command's work (logloc.cli_common)
     from logloc.evaluation import format_table, to_json
     from logloc.evaluation.ape import ape_json, format_ape_table
     from logloc.evaluation.per_pose import write_errors
-    from logloc.stages.evaluate import score_poses
+    from logloc.stages import EvaluateConfig
 
-    by = ("condition", "region") if args.by_region else ("condition",)
-    ev = score_poses(args.poses, args.gt, gt_topic=args.gt_topic, gt_world_frame=args.gt_world_frame,
-                     localized=args.localized or (), name_by=None if args.name_by == "auto" else args.name_by,
-                     regions=args.by_region)
+    config = config_from_args(EvaluateConfig, args, [])
+    by = config.groups()
+    ev = config.score(args.poses)
     ev.require_matches()
     table, ape = ev.table(by), ev.ape(by)
     # several query logs (robots): the same scores per log too
-    per_log = (ev.table(("log",)), ev.ape(("log",))) if len(set(args.gt)) > 1 else None
+    per_log = (ev.table(("log",)), ev.ape(("log",))) if len(set(config.gt_logs)) > 1 else None
     if args.errors:
         write_errors(args.errors, ev.per_pose())
     if args.json:
@@ -45,7 +48,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from logloc.cli_common import check_inputs
+    # deferred: the report (matplotlib, the readers), as every command's work (logloc.cli_common)
     from logloc.io.kinds import check_pose_file
     from logloc.report import write_report
 
@@ -62,21 +65,19 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_evaluate_outputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--errors", default=None, metavar="FILE",
+                   help="write one CSV row per query: name, stamp_ns, condition, log, localized, "
+                        "trans_err_m, rot_err_deg, refined (true/false from --localized)")
+
+
 def add_commands(sub: Any) -> None:
     """Add these subcommands to the `logloc` subparsers ``sub``."""
     p = sub.add_parser("evaluate", help="score a pose file against ground-truth poses")
     p.add_argument("poses")
-    p.add_argument("--gt", action="append", required=True, help="query log with ground-truth poses (repeatable)")
-    p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
-    p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
-    p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N)")
-    p.add_argument("--by-region", action="store_true", help="also group by region (synthetic logs)")
-    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
-                   help="how the pose file names images (localize --name-by); default: detected")
-    p.add_argument("--errors", default=None, metavar="FILE",
-                   help="write one CSV row per query: name, stamp_ns, condition, log, localized, "
-                        "trans_err_m, rot_err_deg, refined (true/false from --localized)")
-    p.add_argument("--json", action="store_true", help="print every table as JSON")
+    defer_config_options(p, "EvaluateConfig")
+    p.defer(_add_evaluate_outputs)  # after the config's options, as before
+    p.add_argument("--json", action="store_true", help="print every table as JSON")  # now: `logloc --json` sees it
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("report", help="HTML evaluation report with plots (one or several runs)")

@@ -1,4 +1,4 @@
-"""A stage command's options generated from its config dataclass (logloc.stages.options):
+"""A command's options generated from its config dataclass (declared with logloc.options):
 ``add_config_options`` adds one argparse argument per declared field, ``config_from_args``
 builds the config back from the parsed namespace, so the CLI's defaults are the config's."""
 
@@ -10,14 +10,15 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 from logloc.cli_common import Parser, camera_map, method_options
+from logloc.options import CLI
 
-# logloc.stages (the configs, config_of, logloc.stages.options) is imported in the functions
-# on purpose: its package imports every stage module, which a command that is not a stage
-# command (and `logloc help`) never needs (see defer_config_options).
+# logloc.stages (the stages' configs, config_of) is imported in the functions on purpose: its
+# package imports every stage module, which a command that is not a stage command (and
+# `logloc help`) never needs (see defer_config_options).
 
 
 def _log_names(args: argparse.Namespace, inputs: Sequence[str]) -> dict[str, str]:
-    from logloc.io.posefile import log_ids
+    from logloc.io.posefile import log_ids  # deferred: the readers (logloc.cli_common)
 
     return log_ids(inputs) if args.name_by == "log" else {}  # the ids of all query logs (a fleet job sees one)
 
@@ -28,6 +29,7 @@ BUILDERS: dict[str, Callable[[argparse.Namespace, Sequence[str]], Any]] = {
     "camera_map": lambda args, inputs: camera_map(args, inputs),
     "log_names": _log_names,
     "retrieval_poses": lambda args, inputs: args.retrieval_poses is not None,
+    "name_by": lambda args, inputs: None if args.name_by in (None, "auto") else args.name_by,  # auto: detected
 }
 
 
@@ -41,12 +43,10 @@ def field_default(f: dataclasses.Field[Any]) -> Any:
 def declared(cls: type[Any]) -> list[tuple[dataclasses.Field[Any], dict[str, Any] | None]]:
     """Each field of the config ``cls`` with its flag declaration (None: Python API only);
     a field declared with neither option() nor internal() is a bug, said here."""
-    from logloc.stages.options import CLI  # deferred on purpose (see the module's imports)
-
     out = []
     for f in dataclasses.fields(cls):
         if CLI not in f.metadata:
-            raise TypeError(f"{cls.__name__}.{f.name}: declare it with logloc.stages.options.option() or internal()")
+            raise TypeError(f"{cls.__name__}.{f.name}: declare it with logloc.options.option() or internal()")
         out.append((f, f.metadata[CLI]))
     return out
 
@@ -111,7 +111,7 @@ def defer_config_options(p: Parser, config: str, *, fill: Callable[[], Mapping[s
     ``p`` is first parsed or shown (``fill`` then gives the texts for the helps)."""
 
     def add(parser: argparse.ArgumentParser) -> None:
-        import logloc.stages  # deferred on purpose: the stage modules and their libraries
+        import logloc.stages  # deferred: the stage modules and their libraries
 
         add_config_options(parser, getattr(logloc.stages, config), fill=fill() if fill else None, only=only)
 
@@ -123,7 +123,7 @@ def config_from_args(cls: type[Any], args: argparse.Namespace, inputs: Sequence[
     """The config ``cls`` from the namespace ``add_config_options`` parsed into (``given``:
     fields the command sets itself; ``only`` as there, the other fields keep their defaults);
     a repeatable flag not given keeps the field's default."""
-    from logloc.stages.base import config_of  # deferred on purpose (see the module's imports)
+    from logloc.stages.base import config_of  # deferred: the stages (see the module's imports)
 
     values: dict[str, Any] = {}
     for f, spec in declared(cls):

@@ -1,4 +1,5 @@
-"""The `logloc` subcommands that run a stage (describe, build-map, localize, segment) and train-seg."""
+"""The `logloc` subcommands that run a stage (describe, build-map, localize, segment) and train-seg
+(each command's options generated from its configs: logloc.cli_options)."""
 
 from __future__ import annotations
 
@@ -13,12 +14,12 @@ from logloc.cli_common import (
     drive,
     fleet_exit,
     methods_help,
-    positive_int,
     progress_for,
 )
 from logloc.cli_map import add_to_map
-from logloc.cli_options import config_from_args, defer_config_options
+from logloc.cli_options import add_config_options, config_from_args, defer_config_options
 from logloc.errors import EXIT_OK, UsageError
+from logloc.training.seg_config import SegTrainConfig, SegTrainData
 
 
 def _loading(logs: list[str], map_path: str | None = None) -> str:
@@ -30,7 +31,7 @@ def _loading(logs: list[str], map_path: str | None = None) -> str:
 def _cmd_describe(args: argparse.Namespace) -> int:
     with progress_for(args, "describe", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import DescribeConfig, DescribeStage, Files
+        from logloc.stages import DescribeConfig, DescribeStage, Files  # deferred: the stages
 
         config = config_from_args(DescribeConfig, args, args.logs)
         summary, fleet = drive(args, DescribeStage(config), args.logs, Files(Path(args.output)), progress)
@@ -45,7 +46,7 @@ def _cmd_build_map(args: argparse.Namespace) -> int:
         raise UsageError("build-map: -o/--output is required (or --append MAP to grow a map)")
     with progress_for(args, "build-map", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import BuildMapConfig, BuildMapStage, Files
+        from logloc.stages import BuildMapConfig, BuildMapStage, Files  # deferred: the stages
 
         config = config_from_args(BuildMapConfig, args, args.logs)
         summary, fleet = drive(args, BuildMapStage(config), args.logs, Files(Path(args.output)), progress)
@@ -61,13 +62,13 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         check_inputs(args.queries, "a query log", query=True)
         if args.rig and args.pose_format != "kapture":
             raise UsageError("--rig describes the cameras of a kapture export: give --pose-format kapture")
-        from logloc.stages import Files, LocalizeConfig, LocalizeStage
+        from logloc.stages import Files, LocalizeConfig, LocalizeStage  # deferred: the stages
 
         config = config_from_args(LocalizeConfig, args, args.queries)
         outputs = Files(Path(args.output), Path(args.poses), Path(args.retrieval_poses) if args.retrieval_poses else None)
         summary, fleet = drive(args, LocalizeStage(config), args.queries, outputs, progress)
         if args.pose_format == "kapture":
-            from logloc.io.kapture_rig import finish_kapture, log_prefixes
+            from logloc.io.kapture_rig import finish_kapture, log_prefixes  # deferred: the readers
 
             finish_kapture(args.poses, args.output, args.queries, rig_file=args.rig,
                            log_prefixes=log_prefixes(args.queries, args.name_by))
@@ -81,7 +82,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_segment(args: argparse.Namespace) -> int:
     with progress_for(args, "segment", loading=_loading(args.logs)) as progress:
         check_inputs(args.logs, "a log")
-        from logloc.stages import Files, SegmentConfig, SegmentStage
+        from logloc.stages import Files, SegmentConfig, SegmentStage  # deferred: the stages
 
         config = config_from_args(SegmentConfig, args, args.logs)
         summary, fleet = drive(args, SegmentStage(config), args.logs, Files(Path(args.output)), progress)
@@ -92,24 +93,12 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_seg(args: argparse.Namespace) -> int:
-    from logloc.training.segmentation import SegTrainConfig, train_seg
+    from logloc.training.segmentation import train_seg  # deferred: torch (~2 s)
 
-    try:
-        w, h = (int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        raise UsageError(f"--size must be WxH, e.g. 160x120, got {args.size!r}") from None
-    config = SegTrainConfig(
-        preset=args.preset, input_size=(w, h), steps=args.steps, batch_labeled=args.batch,
-        batch_pairs=args.pairs, lr=args.lr, omega=args.omega, corr_warmup=args.corr_warmup,
-        clusters=args.clusters,
-        seed=args.seed, threads=args.threads,
-    )
+    config = config_from_args(SegTrainConfig, args, args.logs)
+    data = config_from_args(SegTrainData, args, args.logs)
     with progress_for(args, "train-seg", unit="steps", loading="") as progress:
-        summary = train_seg(
-            args.logs, args.output, config, reference=args.reference, label_logs=args.label_log,
-            every_n=args.every_n, correspondences=args.correspondences, camera=args.camera,
-            init=args.init, progress=progress,
-        )
+        summary = train_seg(args.logs, args.output, config, progress=progress, **data.keywords())
     print(f"{summary.path}: {summary.steps} steps on {summary.labeled_images} labelled images and "
           f"{summary.pairs} pairs; L_ce {summary.loss_ce:.3f}, L_corr {summary.loss_corr:.3f} "
           f"({summary.seconds:.0f} s, {summary.images_per_s:.1f} images/s)")
@@ -117,7 +106,7 @@ def _cmd_train_seg(args: argparse.Namespace) -> int:
 
 
 def _methods() -> dict[str, str]:
-    from logloc.descriptors import available_methods
+    from logloc.descriptors import available_methods  # deferred: the methods
 
     return {"methods": ", ".join(available_methods())}
 
@@ -174,24 +163,6 @@ def add_commands(sub: Any) -> None:
     p = sub.add_parser("train-seg", help="train the PSPNet segmenter (cross-entropy + correspondence loss)")
     p.add_argument("logs", nargs="+", help="traversals: labels where a log has them, pairs between them")
     p.add_argument("-o", "--output", required=True, help="checkpoint to write (.pt)")
-    p.add_argument("--reference", action="append", help="traversal correspondences point into (repeatable; "
-                   "default: the synthetic reference traversal, else the first log)")
-    p.add_argument("--label-log", action="append", help="use labels only from these logs (repeatable; default: all)")
-    p.add_argument("--correspondences", default="auto", choices=["auto", "depth", "sift"],
-                   help="exact from depth, SIFT matching, or depth where present (default)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
-    p.add_argument("--size", default="160x120", help="model input WxH (default 160x120)")
-    p.add_argument("--steps", type=int, default=400)
-    p.add_argument("--batch", type=int, default=6, help="labelled images per step")
-    p.add_argument("--pairs", type=int, default=3, help="correspondence pairs per step")
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--omega", type=float, default=1.0, help="weight of the correspondence loss (0: off)")
-    p.add_argument("--corr-warmup", type=float, default=0.3,
-                   help="share of the steps over which that weight ramps up from 0 (default 0.3)")
-    p.add_argument("--clusters", type=int, default=0, help="k-means classes instead of labels (FGSN)")
-    p.add_argument("--init", default=None, help="start from this checkpoint")
-    p.add_argument("--camera", default=None, help="camera name, namespace or topic")
-    p.add_argument("--every-n", type=positive_int, default=1, help="use every N-th frame")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_config_options(p, SegTrainData)
+    add_config_options(p, SegTrainConfig)
     p.set_defaults(func=_cmd_train_seg)

@@ -36,7 +36,7 @@ class Progress:
         self._closed = False
         self._ticking = threading.Event()
         if self.enabled:
-            from tqdm import tqdm
+            from tqdm import tqdm  # deferred: ~0.1 s at CLI start; only a drawn bar needs it
 
             # a pty nobody sized says 0 x 0: tqdm would hide the bar (row 0 of 0 rows)
             sized = self.tty and _columns(self.stream) is not None

@@ -1,10 +1,11 @@
-"""The stage commands' options are their configs' fields (logloc.stages.options): every field
-has a flag or says why not, and the CLI with no flag given builds the config's defaults."""
+"""The commands' options are their configs' fields (logloc.options): every field has a flag or
+says why not, and the CLI with no flag given builds the config's defaults."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import json
 from pathlib import Path
 from typing import Any
@@ -14,27 +15,48 @@ import pytest
 from logloc.cli import build_parser
 from logloc.cli_common import Parser
 from logloc.cli_options import config_from_args, declared, field_default, flags_of
-from logloc.stages import BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig
+from logloc.options import CLI
+from logloc.stages import (
+    BuildMapConfig,
+    DescribeConfig,
+    EvaluateConfig,
+    LocalizeConfig,
+    SegmentConfig,
+)
 from logloc.stages.base import config_record
-from logloc.stages.options import CLI
+from logloc.training.seg_config import SegTrainConfig, SegTrainData
 
-# command -> (its config, the arguments it needs besides the config's flags, the config's required fields)
+# command -> (its config, the arguments it needs besides the config's flags, the config's required
+# fields: their values, given to the parser as the field's flag and the value's text)
 COMMANDS: dict[str, tuple[type[Any], list[str], dict[str, Any]]] = {
     "build-map": (BuildMapConfig, ["a.mcap", "-o", "out.mcap"], {}),
     "describe": (DescribeConfig, ["a.mcap", "-o", "out.mcap"], {}),
+    "evaluate": (EvaluateConfig, ["p.txt"], {"gt_logs": ("g.mcap",)}),
     "localize": (LocalizeConfig, ["q.mcap", "-o", "out.mcap", "--poses", "p.txt"], {"map_path": "m.mcap"}),
     "segment": (SegmentConfig, ["a.mcap", "-o", "out.mcap"], {}),
+    "train-seg": (SegTrainConfig, ["a.mcap", "-o", "seg.pt"], {}),
+    "train-seg ": (SegTrainData, ["a.mcap", "-o", "seg.pt"], {}),  # the command's second config
 }
+STAGE_COMMANDS = ("build-map", "describe", "localize", "segment")
+
+
+def _argv(cls: type[Any], required: dict[str, Any]) -> list[str]:
+    """The required fields' values as flags (a tuple: its flag once per item)."""
+    out: list[str] = []
+    for name, value in required.items():
+        for item in value if isinstance(value, tuple) else (value,):
+            out += [flags_of(cls)[name][0], str(item)]
+    return out
 
 
 def _subparser(command: str) -> argparse.ArgumentParser:
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    p = sub.choices[command]
+    p = sub.choices[command.strip()]
     assert isinstance(p, Parser)
     return p.complete()  # the config's options are added on first use
 
 
-@pytest.mark.parametrize("cls", [BuildMapConfig, DescribeConfig, LocalizeConfig, SegmentConfig])
+@pytest.mark.parametrize("cls", [c for c, _, _ in COMMANDS.values()], ids=lambda c: c.__name__)
 def test_every_config_field_declares_its_flag_or_why_not(cls: type[Any]) -> None:
     for f in dataclasses.fields(cls):
         assert CLI in f.metadata, f"{cls.__name__}.{f.name}: declare it with option() or internal()"
@@ -57,7 +79,7 @@ def test_the_cli_exposes_every_flag_and_the_configs_defaults(command: str) -> No
             if spec is not None and a.dest == spec.get("dest", f.name) and "built" not in spec \
                     and spec.get("action") != "append" and field_default(f) is not dataclasses.MISSING:
                 assert a.default == field_default(f), f"{command} {a.option_strings}: {a.default!r} != {f.name}"
-    args = p.parse_args([*argv, *[x for k, v in required.items() for x in (flags_of(cls)[k][0], str(v))]])
+    args = p.parse_args([*argv, *_argv(cls, required)])
     got = config_from_args(cls, args, args.__dict__.get("logs") or args.__dict__.get("queries") or [])
     assert got == cls(**required), f"{command} with no flag given builds another config than the Python API's"
 
@@ -79,7 +101,33 @@ def test_flags_given_reach_the_config() -> None:
         checkpoint="synth", cameras=("front", "rear"), every_n=3, colour=False, threads=2, strict=True)
 
 
-@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_evaluate_and_train_seg_flags_reach_their_configs() -> None:
+    p = _subparser("evaluate")
+    args = p.parse_args(["p.txt", "--gt", "a.mcap", "--gt", "b.mcap", "--localized", "l.mcap", "--by-region",
+                         "--name-by", "log", "--gt-topic", "/odom"])
+    assert config_from_args(EvaluateConfig, args, []) == EvaluateConfig(
+        gt_logs=("a.mcap", "b.mcap"), localized=("l.mcap",), by_region=True, name_by="log", gt_topic="/odom")
+    auto = p.parse_args(["p.txt", "--gt", "a.mcap", "--name-by", "auto"])
+    assert config_from_args(EvaluateConfig, auto, []).name_by is None  # auto: detected from the pose file
+    p = _subparser("train-seg")
+    args = p.parse_args(["a.mcap", "-o", "s.pt", "--size", "48x32", "--batch", "2", "--pairs", "1", "--steps", "5",
+                         "--label-log", "a.mcap", "--every-n", "2", "--correspondences", "sift"])
+    assert config_from_args(SegTrainConfig, args, args.logs) == SegTrainConfig(
+        input_size=(48, 32), batch_labeled=2, batch_pairs=1, steps=5)
+    assert config_from_args(SegTrainData, args, args.logs) == SegTrainData(
+        label_logs=("a.mcap",), every_n=2, correspondences="sift")
+
+
+def test_train_seg_keywords_default_to_the_declared_options() -> None:
+    from logloc.training.segmentation import train_seg
+
+    params = inspect.signature(train_seg).parameters
+    for f in dataclasses.fields(SegTrainData):
+        assert params[f.name].default == field_default(f), f"train_seg's {f.name} and SegTrainData's disagree"
+    assert set(SegTrainData().keywords()) <= set(params)
+
+
+@pytest.mark.parametrize("command", STAGE_COMMANDS)
 def test_the_fleet_config_hash_covers_every_field(command: str) -> None:
     cls, _, required = COMMANDS[command]
     record = config_record(cls(**required))

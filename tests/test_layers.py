@@ -6,7 +6,7 @@ and under ``TYPE_CHECKING``. Bottom to top (a module may import its own layer's 
 any layer below; siblings in one layer import each other only where SIBLINGS lists the pair
 with its reason):
 
-    errors, types, geometry, progress, distributed, schemas, logloc/__init__
+    errors, types, geometry, progress, options, distributed, schemas, logloc/__init__
     -> io, cameramap -> models -> descriptors
     -> mapdb, refine, localize, evaluation, synth, training -> stages
     -> fleet, report, export, info, pipeline, segment -> cli, cli_*, run, __main__
@@ -32,7 +32,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "logloc"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("logloc", "errors", "geometry", "types", "progress", "distributed", "schemas"),
+    ("logloc", "errors", "geometry", "types", "progress", "options", "distributed", "schemas"),
     ("io", "cameramap"),
     ("models",),
     ("descriptors",),
@@ -262,6 +262,82 @@ def test_no_import_cycle_between_modules() -> None:
             edges[module] = {t for t in edges[module] if not t.startswith(module + ".")}
     cycles = _cycles(edges)
     assert not cycles, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
+
+
+# An import inside a function is a deliberate deferral of a heavy or optional dependency
+# (torch, pycolmap, ray, faiss, foxglove, ...), said where it is: a comment naming it
+# ``deferred`` (and why) on the import's line or in the comment just above its run of
+# imports. Everything else is imported at the top of its module (issue 26).
+_DEFERRED = re.compile(r"#.*\bdeferred\b", re.IGNORECASE)
+
+
+def _comment_above(lines: list[str], lineno: int) -> str:
+    """The comment lines directly above line ``lineno`` (1-based), joined."""
+    out, i = [], lineno - 2
+    while i >= 0 and lines[i].lstrip().startswith("#"):
+        out.append(lines[i])
+        i -= 1
+    return "\n".join(out)
+
+
+def undeclared_deferrals(text: str) -> list[int]:
+    """Lines of the imports inside a function or class body that say no ``deferred``."""
+    lines = text.splitlines()
+    bad: list[int] = []
+
+    def visit(body: list[ast.stmt], nested: bool) -> None:
+        covered = False  # a `deferred` comment above an import covers the rest of its run
+        for i, node in enumerate(body):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                if i == 0 or not isinstance(body[i - 1], ast.Import | ast.ImportFrom):
+                    covered = False
+                covered = covered or bool(_DEFERRED.search(_comment_above(lines, node.lineno)))
+                own = lines[node.lineno - 1: node.end_lineno or node.lineno]
+                if nested and not covered and not any(_DEFERRED.search(line) for line in own):
+                    bad.append(node.lineno)
+            inner = nested or isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)
+            for field in ("body", "orelse", "finalbody"):
+                child = getattr(node, field, None)
+                if isinstance(child, list) and child and isinstance(child[0], ast.stmt):
+                    visit(child, inner)
+            for handler in getattr(node, "handlers", ()):
+                visit(handler.body, inner)
+            for case in getattr(node, "cases", ()):
+                visit(case.body, inner)
+
+    visit(ast.parse(text).body, False)
+    return sorted(bad)
+
+
+def test_the_deferral_check_fails_on_an_undeclared_function_import(tmp_path: Path) -> None:
+    planted = tmp_path / "planted.py"
+    planted.write_text(
+        "import os\n"
+        "try:\n    import json\nexcept ImportError:\n    json = None\n"  # module scope: fine
+        "def f():\n    import torch  # deferred: ~2 s\n"
+        "    # deferred: optional\n    import ray\n\n    from logloc import errors\n"  # one run: covered
+        "def g():\n    import numpy\n"  # line 13: said nothing
+        "class C:\n    def m(self):\n        if True:\n            from logloc.io import log\n",
+        encoding="utf-8")
+    assert undeclared_deferrals(planted.read_text(encoding="utf-8")) == [13, 17]
+
+
+# Modules whose owners are at work on them (issue 32, big maps) and whose function-level
+# imports move when they are done; a module leaves this list once it is clean, and the test
+# fails if a listed one already is.
+DEFERRALS_PENDING = {"logloc/cli_map.py", "logloc/io/mcap_copy.py", "logloc/localize/search.py",
+                     "logloc/mapdb/append.py", "logloc/mapdb/mapdb.py", "logloc/stages/build_map.py"}
+
+
+def test_function_level_imports_are_deferrals_that_say_so() -> None:
+    found = {str(path.relative_to(ROOT.parent)): undeclared_deferrals(path.read_text(encoding="utf-8"))
+             for path in MODULES.values()}
+    clean = sorted(m for m in DEFERRALS_PENDING if m in found and not found[m])
+    assert not clean, f"take these off DEFERRALS_PENDING, they are clean now: {clean}"
+    bad = [f"{name}:{line}" for name, lines in found.items() if name not in DEFERRALS_PENDING for line in lines]
+    assert not bad, ("imports inside functions: move them to the module's top, or say on the line "
+                     "(or just above) why the dependency is deferred ('# deferred: ...'):\n"
+                     + "\n".join(bad))
 
 
 MAX_LINES = 500

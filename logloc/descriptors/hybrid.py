@@ -32,7 +32,8 @@ Segmenter = Callable[[Sequence[NDArray[np.uint8]]], list[NDArray[np.uint8]]]
 
 
 def _named_segmenter(name: str) -> Segmenter:
-    from logloc.models.checkpoint import named_segmenter  # deferred: torch
+    # deferred: torch (~2 s to import); the training-free methods never load it
+    from logloc.models.checkpoint import named_segmenter
 
     try:
         return named_segmenter(name)
@@ -42,7 +43,7 @@ def _named_segmenter(name: str) -> Segmenter:
 
 def _load_segmenter() -> Segmenter | None:
     try:
-        from logloc.models.segmentation import default_segmenter
+        from logloc.models.segmentation import default_segmenter  # deferred: torch
     except ImportError:
         return None
     seg: Segmenter = default_segmenter()
@@ -52,6 +53,7 @@ def _load_segmenter() -> Segmenter | None:
 def _size_groups(images: Sequence[NDArray[np.uint8]], cfg: Any) -> list[tuple[list[int], tuple[int, int]]]:
     """Indices of ``images`` grouped by their network input size (w, h): the model's
     width x height, or with ``resize`` ``keep`` the aspect-kept size of each image shape."""
+    # deferred: torch, which every module of logloc.models imports
     from logloc.models.hybrid import RESIZE_KEEP
     from logloc.models.preprocess import input_size
 
@@ -120,7 +122,8 @@ class HybridDescriptor(DescriptorMethod):
         return self._ckpt
 
     def _read_weights(self) -> Any:
-        from logloc.models.checkpoint import (  # deferred: torch
+        # deferred: torch (~2 s to import); the training-free methods never load it
+        from logloc.models.checkpoint import (
             CHECKPOINT_FORMAT,
             checkpoint_from_payload,
             make_checkpoint,
@@ -136,7 +139,8 @@ class HybridDescriptor(DescriptorMethod):
         payload = read_payload(path)
         if payload.get("format") == CHECKPOINT_FORMAT:
             return checkpoint_from_payload(payload, str(path))
-        from logloc.models.checkpoint import PAPER_MODEL  # deferred: torch
+        # deferred: torch (see above)
+        from logloc.models.checkpoint import PAPER_MODEL
         from logloc.models.hybrid import HybridNet, load_external_weights
 
         model = HybridNet(PAPER_MODEL)
@@ -153,7 +157,7 @@ class HybridDescriptor(DescriptorMethod):
         return make_checkpoint(model)
 
     def _set_checkpoint(self, ckpt: Any) -> None:
-        import torch
+        import torch  # deferred: see _read_weights
 
         self._ckpt = ckpt
         self._model = ckpt.build().to(torch.device(self.device))
@@ -189,6 +193,7 @@ class HybridDescriptor(DescriptorMethod):
         return state
 
     def set_state(self, state: Mapping[str, NDArray[Any]]) -> None:
+        # deferred: torch (~2 s to import); the training-free methods never load it
         import torch
 
         from logloc.models.checkpoint import (
@@ -234,6 +239,7 @@ class HybridDescriptor(DescriptorMethod):
             DescriptorError: a bad image or label image, or labels are needed and neither
                 given nor predictable (no label channel and no segmentation model).
         """
+        # deferred: torch (~2 s to import); the training-free methods never load it
         import torch
 
         from logloc.models.preprocess import label_tensor, rgb_tensor

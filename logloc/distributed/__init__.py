@@ -17,15 +17,13 @@ from logloc.distributed.base import (
     run_shared_guarded,
 )
 from logloc.distributed.local import LocalExecutor, LocalSession
+from logloc.distributed.ray_executor import RayExecutor  # imports Ray itself only when one starts
 from logloc.errors import UsageError
 
 DEFAULT_EXECUTOR = "local"
 
 
 def _ray(**options: Any) -> Executor:
-    # Imported on use: Ray is an optional extra and slow to import.
-    from logloc.distributed.ray_executor import RayExecutor
-
     return RayExecutor(**options)
 
 

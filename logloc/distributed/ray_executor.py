@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import socket
 from collections.abc import Generator, Iterator, Sequence
 from typing import Any
 
@@ -32,7 +33,7 @@ class _Worker:
 
 def _import_ray() -> Any:
     try:
-        import ray
+        import ray  # deferred: an optional extra (logloc[fleet]), ~1.2 s to import
     except ImportError:
         raise UsageError(
             "--executor ray needs Ray, which is not installed; pip install 'logloc[fleet]'"
@@ -136,8 +137,6 @@ def check_reachable(address: str, timeout_s: float = REACH_TIMEOUT_S) -> None:
     Raises:
         UsageError: no connection to ``host:port`` within ``timeout_s``.
     """
-    import socket
-
     rest = address.removeprefix("ray://")
     host, sep, port = rest.rpartition(":")
     if address in ("auto", "local") or not sep or not host or not port.isdigit():

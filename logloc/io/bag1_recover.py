@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import lz4.frame
+
 from logloc.errors import LogReadError
 from logloc.io._msg import canonical_type
 from logloc.io.base import RawMessage, TopicInfo
@@ -171,8 +173,6 @@ def _decompress(kind: bytes, data: memoryview) -> bytes | None:
     if kind == b"bz2":
         return bz2.decompress(data)
     if kind == b"lz4":
-        import lz4.frame
-
         return lz4.frame.decompress(bytes(data))
     return None
 
@@ -198,6 +198,7 @@ class RecoveredBag:
             st[0] += 1
             st[1] = min(st[1], t)
             st[2] = max(st[2], t)
+        # deferred: rosbags costs ~0.3 s to import; only a bag needs it
         from rosbags.typesys import Stores, get_typestore
 
         self._types_ready: set[str] = set()
@@ -286,7 +287,7 @@ class RecoveredBag:
 
     def _decoder(self, conn: _Conn) -> Any:
         if conn.msgtype not in self._types_ready:
-            from rosbags.typesys import get_types_from_msg
+            from rosbags.typesys import get_types_from_msg  # deferred: as above
 
             if conn.msgtype not in self._typestore.types:
                 try:

@@ -9,7 +9,9 @@ from typing import Any
 
 from logloc.errors import KIND_CORRUPT, LogReadError
 from logloc.io._msg import canonical_type
+from logloc.io.bag1_recover import RecoveredBag
 from logloc.io.base import RawMessage, TopicInfo
+from logloc.io.db3_recover import RecoveredDb3
 
 log = logging.getLogger(__name__)
 
@@ -18,6 +20,7 @@ class BagLog:
     """A ROS 1 bag, a bare rosbag2 .db3 file, or a rosbag2 folder of .db3 files."""
 
     def __init__(self, path: Path) -> None:
+        # deferred: rosbags costs ~0.3 s to import; only a bag or .db3 log needs it
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
 
@@ -130,9 +133,6 @@ class BagLog:
         """This bag read record by record (ROS 1, logloc.io.bag1_recover) or row by row
         (sqlite3, logloc.io.db3_recover), once; ``failure`` when that finds nothing either."""
         if self._recovery is None:
-            from logloc.io.bag1_recover import RecoveredBag
-            from logloc.io.db3_recover import RecoveredDb3
-
             try:
                 if self.path.suffix == ".bag":
                     self._recovery = RecoveredBag(self.path, quiet=True)

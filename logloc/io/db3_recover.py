@@ -9,6 +9,7 @@ immutable, so sqlite writes nothing beside it (no journal, no lock file).
 
 from __future__ import annotations
 
+import heapq
 import logging
 import sqlite3
 from collections.abc import Iterable, Iterator
@@ -73,6 +74,7 @@ class RecoveredDb3:
                                kind=KIND_CORRUPT)
         log.warning("%s: database is damaged; read %d message rows one by one past the damage, %d rows lost",
                     path, sum(len(r) for r in self._rows), lost_total)
+        # deferred: rosbags costs ~0.3 s to import; only a .db3 log needs it
         from rosbags.typesys import Stores, get_typestore
 
         self._store: Any = get_typestore(Stores.ROS2_HUMBLE)
@@ -153,8 +155,6 @@ class RecoveredDb3:
     def messages(
         self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[RawMessage]:
-        import heapq
-
         wanted = set(topics) if topics is not None else None
         streams = [self._file_messages(i, wanted, start_ns, end_ns) for i in range(len(self._files))]
         yield from heapq.merge(*streams, key=lambda m: m.log_time_ns)
@@ -199,7 +199,7 @@ class RecoveredDb3:
     def _typestore_for(self, db: Path, topic: _Topic) -> Any:
         name = topic.type_name
         if name not in self._registered and name not in self._store.types:
-            from rosbags.typesys import get_types_from_idl, get_types_from_msg
+            from rosbags.typesys import get_types_from_idl, get_types_from_msg  # deferred: as above
 
             enc, text = self._defs.get(name, ("", ""))
             try:

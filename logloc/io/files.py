@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from logloc.errors import LogReadError
+from logloc.io.mcap_fingerprint import mcap_fingerprint
 
 
 def log_files(path: Path) -> list[Path]:
@@ -53,8 +54,6 @@ def content_fingerprint(path: Path) -> str:
     bags, rosbag2 sqlite3, MCAP files without CRCs): the sha256 of every byte. Used to
     tell a log rewritten with its size and mtime kept from the one a part was made from.
     """
-    from logloc.io.mcap_fingerprint import mcap_fingerprint
-
     h = hashlib.sha256()
     for f in log_files(path):
         fast = mcap_fingerprint(f) if f.suffix == ".mcap" else None

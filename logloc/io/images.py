@@ -16,6 +16,8 @@ their names are re-exported here.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import logging
 import os
 import struct
@@ -160,9 +162,6 @@ class _NativeStderr:
 
 
 def _c_fflush() -> Callable[[], None]:
-    import ctypes
-    import ctypes.util
-
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
         fflush = libc.fflush

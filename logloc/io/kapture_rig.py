@@ -23,7 +23,8 @@ from logloc.errors import KIND_CORRUPT, KIND_NOT_FOUND, UsageError
 from logloc.io import msg as _msg
 from logloc.io.atomic import atomic_path, output_group
 from logloc.io.log import NO_POSES, open_log
-from logloc.io.mcap_logloc import read_logloc_messages
+from logloc.io.mcap_logloc import _names_by_log, read_logloc_messages
+from logloc.io.posefile import log_ids
 from logloc.io.posefile_kapture import (
     KAPTURE_VERSION_LINE,
     RECORDS_CAMERA,
@@ -104,8 +105,6 @@ def rig_from_tf_static(log_path: str | os.PathLike[str], prefix: str = "") -> Ri
 
 def header_stamps(localized: str | os.PathLike[str]) -> dict[str, int]:
     """Pose-file name -> the image header stamp in ns, from a localized log's pose channels."""
-    from logloc.io.mcap_logloc import _names_by_log
-
     by_log = _names_by_log(localized)
     out: dict[str, int] = {}
     for ns, _t, msg in read_logloc_messages(localized, "pose"):
@@ -122,8 +121,6 @@ def header_stamps(localized: str | os.PathLike[str]) -> dict[str, int]:
 
 def log_prefixes(queries: Sequence[str | os.PathLike[str]], name_by: str) -> dict[str, str]:
     """'<log id>/' per query log with ``--name-by log`` (the kapture devices' prefix), else {}."""
-    from logloc.io.posefile import log_ids
-
     return {k: v + "/" for k, v in log_ids(queries).items()} if name_by == "log" else {}
 
 

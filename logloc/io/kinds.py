@@ -8,6 +8,7 @@ from collections import Counter
 from pathlib import Path
 
 from logloc.errors import KIND_MISMATCH, KIND_NOT_A_LOG, LogReadError
+from logloc.io.mcap_logloc import read_metadata
 from logloc.io.posefile import PoseFileError
 from logloc.types import QueryKey
 
@@ -63,7 +64,6 @@ def is_map(path: Path) -> bool:
     """Whether an MCAP file is a map written by ``build-map`` (it has the map's metadata)."""
     if log_format(path) != "MCAP log":
         return False
-    from logloc.io.mcap_logloc import read_metadata
 
     try:
         return read_metadata(path, MAP_METADATA) is not None

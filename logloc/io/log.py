@@ -5,6 +5,7 @@ from __future__ import annotations
 import heapq
 import logging
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ from logloc.io.frames import (
     FrameStream,
     PoseSpec,
 )
+from logloc.io.images import decode_image, decode_labels, image_size
 from logloc.io.open_backends import open_backends
 from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
@@ -163,10 +165,6 @@ class Log:
         return self._cameras
 
     def _probe(self, cam: CameraStream) -> CameraStream:
-        from dataclasses import replace
-
-        from logloc.io.images import image_size
-
         # A damaged first image must not cost the camera: the size comes from the first
         # image that tells it, within the first few.
         for i, raw in enumerate(self._merged([cam.topic])):
@@ -277,8 +275,6 @@ class Log:
         strict: bool,
         guard: StampGuard,
     ) -> Iterator[ImageFrame]:
-        from logloc.io.images import decode_image, decode_labels
-
         by_topic = {c.topic: c for c in cams}
         infos = self._camera_infos(cams)
         fitted: dict[tuple[str, int, int], CameraInfo | None] = {}
@@ -471,8 +467,6 @@ def _naming_path(stream: Iterator[RawMessage], path: Path) -> Iterator[RawMessag
 
 
 def _with_labels(frame: ImageFrame, labels: np.ndarray | None) -> ImageFrame:
-    from dataclasses import replace
-
     return replace(frame, labels=labels)
 
 

@@ -33,6 +33,7 @@ class _JsonDecoderFactory(DecoderFactory):
 
 
 def _decoder_factories() -> list[DecoderFactory]:
+    # deferred: the three decoder packages cost ~0.2 s; only a log with messages to decode needs them
     from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
     from mcap_ros1.decoder import DecoderFactory as Ros1Factory
     from mcap_ros2.decoder import DecoderFactory as Ros2Factory

@@ -11,10 +11,13 @@ import zlib
 from collections.abc import Iterator
 from typing import IO, Any
 
+import lz4.frame
 import numpy as np
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import CRCValidationError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -100,13 +103,9 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     elif compression in ("zstd", "lz4"):
         try:
             if compression == "zstd":
-                import zstandard
-
                 with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)) as r:
                     out = r.read(size + 1)
             else:
-                import lz4.frame
-
                 out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
         except Exception as err:  # the decompressors raise their own types on bad data
             raise _DamageError(f"does not decompress ({compression}: {err})") from err
@@ -194,8 +193,6 @@ def index_times(f: IO[bytes], offset: int, size: int) -> np.ndarray | None:
 
 def _describe(err: BaseException) -> str:
     """The reader's error as a phrase; a CRC failure (by its type, not its text) says so."""
-    from mcap.stream_reader import CRCValidationError
-
     text = str(err) or type(err).__name__
     if isinstance(err, CRCValidationError):
         return f"a chunk fails its CRC ({text})"

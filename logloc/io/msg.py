@@ -7,8 +7,10 @@ helpers, so it never cares which library decoded a message.
 
 from __future__ import annotations
 
+import base64
 import numbers
 from collections.abc import Mapping
+from datetime import datetime
 from typing import Any
 
 # Canonical type names (ROS 1 style, or foxglove.X for Foxglove schemas).
@@ -86,7 +88,6 @@ def stamp_to_ns(stamp: Any) -> int:
     if isinstance(stamp, Mapping) and "sec" in stamp:
         return int(stamp["sec"]) * 1_000_000_000
     if isinstance(stamp, str):  # protobuf JSON: RFC 3339
-        from datetime import datetime
 
         dt = datetime.fromisoformat(stamp.replace("Z", "+00:00"))
         return int(round(dt.timestamp() * 1e9))
@@ -120,7 +121,6 @@ def as_bytes(data: Any) -> bytes | memoryview:
     if isinstance(data, bytearray):
         return memoryview(data)
     if isinstance(data, str):  # JSON encodes bytes as base64
-        import base64
 
         return base64.b64decode(data)
     if hasattr(data, "tobytes"):

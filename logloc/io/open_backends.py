@@ -7,9 +7,14 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from ruamel.yaml import YAML  # rosbags' own YAML library, so always installed
+
 from logloc.errors import KIND_CORRUPT, KIND_EMPTY, KIND_NOT_A_LOG, KIND_NOT_FOUND, LogReadError
 from logloc.io.atomic import special_kind
+from logloc.io.bag1_recover import RecoveredBag, unindexed_chunks
+from logloc.io.bag_reader import BagLog
 from logloc.io.base import LogBackend
+from logloc.io.mcap_reader import McapLog
 
 log = logging.getLogger(__name__)
 
@@ -28,8 +33,6 @@ def _sniff(path: Path) -> bytes:
 
 
 def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
-    from ruamel.yaml import YAML  # rosbags' own YAML library, so always installed
-
     where = folder / "metadata.yaml"
     try:
         text = where.read_text(encoding="utf-8")
@@ -62,9 +65,6 @@ def _rosbag2_storage_files(folder: Path) -> tuple[str, list[Path]]:
 def open_backends(path: Path) -> list[LogBackend]:
     """The backends that read ``path``: by content, a folder's files each, recovery readers
     for a ROS 1 bag whose index is unreadable or misses chunks."""
-    from logloc.io.bag_reader import BagLog
-    from logloc.io.mcap_reader import McapLog
-
     if not path.exists():
         raise LogReadError(f"{path}: no such file or folder", path=path, kind=KIND_NOT_FOUND)
     special = special_kind(path)
@@ -92,8 +92,6 @@ def open_backends(path: Path) -> list[LogBackend]:
     if head.startswith(_BAG_MAGIC):
         if path.suffix != ".bag":
             raise LogReadError(f"{path}: a ROS 1 bag must have the .bag suffix to be read")
-        from logloc.io.bag1_recover import RecoveredBag, unindexed_chunks
-
         try:
             bag = BagLog(path)
         except LogReadError as err:

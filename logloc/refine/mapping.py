@@ -12,6 +12,8 @@ from numpy.typing import NDArray
 
 from logloc.errors import LoglocError
 from logloc.geometry import is_far
+from logloc.io import msg as _msg
+from logloc.io.images import decode_depth
 from logloc.refine.camera import CameraModel, CameraModelError, camera_model, scaled
 from logloc.refine.features import SiftExtractor
 from logloc.refine.store import FeatureRecord, camera_record
@@ -46,8 +48,6 @@ class _DepthStream:
         self.colour_unpaired = 0
 
     def _read_until(self, log_time_ns: int | None) -> None:
-        from logloc.io import msg as _msg
-
         while not self._done and (log_time_ns is None or self._last_log_ns <= log_time_ns + _DEPTH_WAIT_NS):
             raw = next(self._it, None)
             if raw is None:
@@ -69,9 +69,6 @@ class _DepthStream:
 
     def at(self, stamp_ns: int, log_time_ns: int) -> tuple[NDArray[np.float32], str] | None:
         """The depth image (metres) nearest the stamp within the tolerance and its frame_id."""
-        from logloc.io import msg as _msg
-        from logloc.io.images import decode_depth
-
         self._read_until(log_time_ns)
         for s in [s for s, (t, _) in self._buf.items() if t < log_time_ns - _DEPTH_WAIT_NS]:
             del self._buf[s]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -92,7 +93,7 @@ def estimate_absolute_pose(
 
 def _pycolmap(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, threshold_px: float,
               seed: int, max_trials: int) -> Pose | None:
-    import pycolmap
+    import pycolmap  # deferred: ~0.4 s to import; only refinement (--refine) needs it
 
     # A pinhole camera of the given focal length centred at 0 turns normalised coordinates
     # back into pixels, so the RANSAC threshold is in pixels.
@@ -115,8 +116,6 @@ def _pycolmap(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float
 
 def _opencv(xy: NDArray[np.float64], xyz: NDArray[np.float64], focal_px: float, threshold_px: float,
             max_trials: int) -> Pose | None:
-    import cv2
-
     k = np.array([[focal_px, 0, 0], [0, focal_px, 0], [0, 0, 1.0]])
     px = xy * focal_px
     ok, rvec, tvec, inl = cv2.solvePnPRansac(

@@ -8,6 +8,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import polars as pl
 from numpy.typing import NDArray
@@ -360,8 +361,6 @@ def read_images(
     result; a log that cannot be read is skipped with a warning (the report shows the
     image as unavailable rather than failing).
     """
-    import cv2
-
 
     todo = set(wanted)
     out: dict[ImageKey, NDArray[np.uint8]] = {}

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
@@ -229,8 +230,6 @@ def failures_size(rows: int) -> tuple[int, int]:
 
 
 def _tile(ax: object, image: NDArray[np.uint8] | None, empty_text: str) -> None:
-    from matplotlib.axes import Axes
-
     assert isinstance(ax, Axes)
     ax.set_xticks([])
     ax.set_yticks([])

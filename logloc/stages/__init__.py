@@ -15,6 +15,7 @@ from __future__ import annotations
 from logloc.stages.base import WHOLE, Files, RunContext, Stage, Window, config_of, run_once
 from logloc.stages.build_map import BuildMapConfig, BuildMapStage, BuildMapSummary
 from logloc.stages.describe import DescribeConfig, DescribeStage, DescribeSummary
+from logloc.stages.evaluate import EvaluateConfig
 from logloc.stages.localize import (
     LOCALIZED_METADATA,
     LocalizeConfig,
@@ -37,6 +38,7 @@ __all__ = [
     "DescribeConfig",
     "DescribeStage",
     "DescribeSummary",
+    "EvaluateConfig",
     "Files",
     "LocalizeConfig",
     "LocalizeStage",

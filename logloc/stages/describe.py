@@ -13,6 +13,14 @@ from logloc.errors import KIND_MISMATCH, MapError, UsageError
 from logloc.io.log import NO_POSES, FrameFilter, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.mapdb import METHOD_ATTACHMENT, load_map
+from logloc.options import (
+    STRICT_HELP,
+    cameras_option,
+    internal,
+    method_options_option,
+    option,
+    positive_int,
+)
 from logloc.stages.base import Files, RunContext, Stage, Window
 from logloc.stages.common import (
     DEFAULT_BATCH,
@@ -23,14 +31,6 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import MethodPayload, prepare_method
-from logloc.stages.options import (
-    STRICT_HELP,
-    cameras_option,
-    internal,
-    method_options_option,
-    option,
-    positive_int,
-)
 from logloc.stages.parts import merged_messages, move_into_place, write_raw
 
 

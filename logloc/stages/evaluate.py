@@ -14,14 +14,41 @@ import polars as pl
 
 from logloc.errors import KIND_EMPTY, KIND_MISMATCH, LoglocError, UsageError
 from logloc.evaluation import QueryResult
+from logloc.evaluation import evaluate as score
 from logloc.evaluation.ape import ape_table
 from logloc.evaluation.ground_truth import Estimates, detect_name_by, read_ground_truth
 from logloc.evaluation.per_pose import per_pose_rows
+from logloc.io import msg as _msg
 from logloc.io.kinds import check_log, check_pose_file
-from logloc.io.mcap_logloc import read_localizations
+from logloc.io.mcap_logloc import read_localizations, read_logloc_messages
 from logloc.io.posefile import NAME_BY, read_poses
+from logloc.options import option
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """What a pose file is scored against (``logloc evaluate``'s options): the query logs'
+    ground truth, where in them it is, and how the pose file names the images."""
+
+    gt_logs: tuple[str, ...] = option(flag="--gt", help="query log with ground-truth poses (repeatable)",
+                                      action="append", dest="gt")
+    gt_topic: str | None = option(None, "--gt-topic", "pose topic with the ground truth")
+    gt_world_frame: str | None = option(None, "--gt-world-frame", "ground truth from /tf in this frame")
+    localized: tuple[str, ...] = option((), "--localized", "localized MCAP (adds recall@N)", action="append")
+    by_region: bool = option(False, "--by-region", "also group by region (synthetic logs)")
+    name_by: str | None = option(None, "--name-by", "how the pose file names images (localize --name-by); "
+                                 "default: detected", choices=("auto", *NAME_BY), built="name_by")
+
+    def score(self, poses_path: str | Path) -> Evaluation:
+        """``score_poses`` of ``poses_path`` with these options."""
+        return score_poses(poses_path, self.gt_logs, gt_topic=self.gt_topic, gt_world_frame=self.gt_world_frame,
+                           localized=self.localized, name_by=self.name_by, regions=self.by_region)
+
+    def groups(self) -> tuple[str, ...]:
+        """The columns the tables group by: condition, and region with ``by_region``."""
+        return ("condition", "region") if self.by_region else ("condition",)
 
 
 @dataclass(frozen=True)
@@ -41,8 +68,6 @@ class Evaluation:
 
     def table(self, by: Sequence[str] = ("condition",)) -> pl.DataFrame:
         """Threshold shares and recall@N (logloc.evaluation.evaluate)."""
-        from logloc.evaluation import evaluate as score
-
         return score(self.results, by=tuple(by))
 
     def ape(self, by: Sequence[str] = ("condition",)) -> pl.DataFrame:
@@ -145,9 +170,6 @@ def evaluate(
 def _warn_other_frame(gt_frames: set[str], localized: Sequence[str | Path], gt_logs: Sequence[str | Path]) -> None:
     """Warn when the ground truth's poses name another frame than the localized poses (the
     map's world frame): the scores then compare positions in two frames."""
-    from logloc.io import msg as _msg
-    from logloc.io.mcap_logloc import read_logloc_messages
-
     est_frames: set[str] = set()
     for p in localized:
         for _ns, _t, msg in read_logloc_messages(p, "pose"):

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-import logloc.stages.options as opt
+import logloc.options as opt
 from logloc.cameramap import map_camera_for_queries
 from logloc.errors import KIND_EMPTY, KIND_MISMATCH, LogReadError, MapError, UsageError
 from logloc.io.atomic import atomic_path, output_group
@@ -59,6 +59,7 @@ from logloc.stages.common import (
     batches,
     check_outputs,
     describe_frames,
+    file_sha256,
     frame_total,
 )
 from logloc.stages.method import hash_json
@@ -225,8 +226,6 @@ class LocalizeStage(Stage[LocalizeConfig]):
         return MapPayload(str(Path(c.map_path).resolve()), mp)
 
     def fleet_config(self, payload: Any) -> dict[str, Any]:
-        from logloc.stages.common import file_sha256
-
         c = self.config
         plain = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)
                  if f.name not in ("map_path", "camera_map", "log_names", "refine_config", "batch_size")}

@@ -7,6 +7,8 @@ import heapq
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from mcap.reader import make_reader
+
 from logloc.errors import KIND_CORRUPT, LoglocError, UsageError
 from logloc.io.atomic import atomic_path, is_stream, place
 from logloc.io.mcap_out import McapOut
@@ -24,8 +26,6 @@ class PartError(LoglocError):
 
 def part_messages(path: Path) -> Iterator[Msg]:
     """Messages of a part file in file order (the order the stage wrote them)."""
-    from mcap.reader import make_reader
-
     with path.open("rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -35,8 +35,6 @@ def part_messages(path: Path) -> Iterator[Msg]:
 
 def part_metadata(path: Path, name: str, *, required: bool = True) -> dict[str, str]:
     """The metadata record ``name`` of a part file ({} when absent and not ``required``)."""
-    from mcap.reader import make_reader
-
     with path.open("rb") as f:
         for m in make_reader(f).iter_metadata():
             if m.name == name:

@@ -20,9 +20,9 @@ from logloc.errors import UsageError
 from logloc.io.log import NO_POSES, FrameFilter, open_log
 from logloc.io.mcap_out import SEMANTIC_LEAF, McapOut
 from logloc.io.topics import logloc_topic
+from logloc.options import STRICT_HELP, cameras_option, internal, option, positive_int
 from logloc.stages.base import Files, RunContext, Stage, Window
 from logloc.stages.common import DEFAULT_BATCH, add_damaged, batches, check_outputs, frame_total
-from logloc.stages.options import STRICT_HELP, cameras_option, internal, option, positive_int
 from logloc.stages.parts import merged_messages, move_into_place, part_metadata, write_raw
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,7 @@ class SegmenterPayload:
 
     def get(self) -> Any:
         if self.loaded is None:
+            # deferred: torch (~2 s); loaded once per worker, when the first image comes
             from logloc.models.segmentation import resolve_segmenter
 
             self.loaded = resolve_segmenter(self.checkpoint, synthetic=self.synthetic)
@@ -105,7 +106,7 @@ def _torch_threads(n: int | None) -> Iterator[None]:
     if n is None:
         yield
         return
-    import torch
+    import torch  # deferred: as SegmenterPayload.get
 
     prev = torch.get_num_threads()
     torch.set_num_threads(max(1, n))

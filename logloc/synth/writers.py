@@ -9,7 +9,10 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from mcap_ros2.writer import Writer as Ros2Writer
 from numpy.typing import NDArray
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from logloc.errors import UsageError
 from logloc.synth.traversal import BASE_FROM_CAMERA
@@ -97,13 +100,10 @@ class Ros2McapWriter:
     """ROS 2 profile MCAP: ros2msg schemas (embedded), cdr messages."""
 
     def __init__(self, path: Path, camera: CameraInfo, frame_ids: tuple[str, str, str]) -> None:
-        from mcap_ros2.writer import Writer
-        from rosbags.typesys import Stores, get_typestore
-
         self._cam = camera
         self._world, self._base, self._optical = frame_ids
         self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Writer(self._file)
+        self._w = Ros2Writer(self._file)
         store = get_typestore(Stores.ROS2_HUMBLE)
 
         def schema(name: str) -> Any:
@@ -183,9 +183,6 @@ class Ros1BagWriter:
     """ROS 1 bag (rosbags, Noetic types), uncompressed so output is byte-stable."""
 
     def __init__(self, path: Path, camera: CameraInfo, frame_ids: tuple[str, str, str]) -> None:
-        from rosbags.rosbag1 import Writer
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
         self._cam = camera
         self._world, self._base, self._optical = frame_ids
         store = get_typestore(Stores.ROS1_NOETIC)
@@ -195,7 +192,7 @@ class Ros1BagWriter:
         self._store = store
         self._T = store.types
         path.unlink(missing_ok=True)  # rosbags refuses to overwrite
-        self._w = Writer(path)
+        self._w = Ros1Writer(path)
         self._w.open()
         self._seq = 0
 
@@ -283,6 +280,7 @@ class FoxgloveMcapWriter:
     """Foxglove SDK MCAP: protobuf foxglove.* schemas, explicit log times."""
 
     def __init__(self, path: Path, camera: CameraInfo, frame_ids: tuple[str, str, str]) -> None:
+        # deferred: foxglove-sdk is optional (the dev extra); only --format foxglove needs it
         import foxglove
         from foxglove import channels as ch
 
@@ -309,13 +307,13 @@ class FoxgloveMcapWriter:
 
     @staticmethod
     def _ts(stamp_ns: int) -> Any:
-        from foxglove.messages import Timestamp
+        from foxglove.messages import Timestamp  # deferred: optional
 
         sec, nsec = _sec_nsec(stamp_ns)
         return Timestamp(sec, nsec)
 
     def _ft(self, stamp_ns: int, parent: str, child: str, pose: Pose) -> Any:
-        from foxglove.messages import FrameTransform, Quaternion, Vector3
+        from foxglove.messages import FrameTransform, Quaternion, Vector3  # deferred: optional
 
         x, y, z, w = _xyzw(pose)
         t = pose.t_xyz
@@ -325,7 +323,7 @@ class FoxgloveMcapWriter:
                               rotation=Quaternion(x=x, y=y, z=z, w=w))
 
     def write_start(self, info: dict[str, str], first_stamp_ns: int) -> None:
-        from foxglove.messages import FrameTransforms
+        from foxglove.messages import FrameTransforms  # deferred: optional
 
         self._w.write_metadata(METADATA_NAME, info)
         t0 = first_stamp_ns - 1_000_000
@@ -334,6 +332,7 @@ class FoxgloveMcapWriter:
             self._ft(t0, self._base, self._optical, BASE_FROM_CAMERA)]), log_time=t0)
 
     def write_frame(self, rec: FrameRecord) -> None:
+        # deferred: optional
         from foxglove.messages import (
             CameraCalibration,
             CompressedImage,

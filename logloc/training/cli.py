@@ -1,8 +1,8 @@
 """The `logloc train` subcommand (argument parsing and terminal output only).
 
-Every `logloc` call builds this parser, so the training modules (torch) are imported inside
-the functions that run a training, on purpose; errors and progress are light and imported
-here.
+Every `logloc` call builds this parser, so the training modules (torch, ~2 s) are imported
+inside the functions that run a training, on purpose (each import marked ``deferred``); errors
+and progress are light and imported here.
 """
 
 from __future__ import annotations
@@ -124,13 +124,14 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    # deferred: torch and the training modules (see the module's docstring)
     import torch
 
     from logloc.training.config import preset
     from logloc.training.loop import EpochStats, train
 
     if args.threads:
-        import cv2
+        import cv2  # deferred: as torch
 
         torch.set_num_threads(args.threads)
         cv2.setNumThreads(args.threads)  # augmentation and resizing
@@ -160,6 +161,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
+    # deferred: torch and the training modules (see the module's docstring)
     from logloc.training.config import preset
     from logloc.training.head_stage import train_composed
 
@@ -189,7 +191,7 @@ def _run_compose(args: argparse.Namespace, routes: list[list[str]], overrides: d
 
 def _run_finetune(args: argparse.Namespace, routes: list[list[str]], overrides: dict[str, Any]) -> int:
 
-    from logloc.training.finetune import FinetuneConfig, finetune
+    from logloc.training.finetune import FinetuneConfig, finetune  # deferred: torch
 
     allowed = {"lr", "seed", "val_fraction"}
     extra = sorted(set(overrides) - allowed)

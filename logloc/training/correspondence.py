@@ -21,6 +21,8 @@ from numpy.typing import NDArray
 
 from logloc.errors import LogReadError, UsageError
 from logloc.io import msg as _msg
+from logloc.io.images import decode_depth
+from logloc.io.log import FrameFilter, open_log
 from logloc.types import CameraInfo, Pose
 
 log = logging.getLogger(__name__)
@@ -222,9 +224,6 @@ def read_posed_images(
     Raises:
         LogReadError: if the log cannot be read; UsageError: if it has no camera.
     """
-    from logloc.io.images import decode_depth
-    from logloc.io.log import FrameFilter, open_log
-
     p = Path(path)
     with open_log([p]) as lg:
         cams = lg.select_cameras([camera] if camera else None)[:1]

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from logloc.errors import LoglocError, LogReadError, UsageError
 from logloc.io.log import FrameFilter, PoseSpec, open_log
+from logloc.models import segmentation
 from logloc.models.preprocess import resize_image, resize_labels
 
 logger = logging.getLogger(__name__)
@@ -43,10 +44,6 @@ class Traversal:
 
 def default_segmenter() -> Segmenter | None:
     """The segmentation model of logloc.models.segmentation, or None while it is missing."""
-    try:
-        from logloc.models import segmentation
-    except ImportError:
-        return None
     factory = getattr(segmentation, "default_segmenter", None)
     if factory is None:
         return None

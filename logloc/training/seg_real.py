@@ -31,7 +31,7 @@ from logloc.errors import UsageError
 from logloc.io.atomic import atomic_path
 from logloc.models.segmentation import PSPNet, Segmenter, images_to_tensor, preset
 from logloc.models.segmentation.camvid import CAMVID_CLASSES, CAMVID_IGNORE, CAMVID_PALETTE
-from logloc.training.correspondence import Pair
+from logloc.training.correspondence import Pair, alignment_correspondences
 from logloc.training.segmentation import _augment, correspondence_loss
 
 log = logging.getLogger(__name__)
@@ -219,8 +219,6 @@ def nmi(a: NDArray[np.integer[Any]], b: NDArray[np.integer[Any]]) -> float:
 def season_consistency(seg: Segmenter, pairs: Sequence[tuple[NDArray[np.uint8], NDArray[np.uint8]]]) -> dict[str, float]:
     """Same-pixel-same-class share and NMI over (summer, winter) image pairs of one place,
     aligned by ``alignment_correspondences``; pairs that do not align are left out."""
-    from logloc.training.correspondence import alignment_correspondences
-
     first = seg([s for s, _ in pairs])
     second = seg([w for _, w in pairs])
     a_all: list[NDArray[np.uint8]] = []

@@ -26,51 +26,24 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
+from logloc.io.log import open_log
 from logloc.models.segmentation import (
     PSPNet,
     Segmenter,
     cluster_palette,
+    default_segmenter,
     fit_cluster_labels,
     images_to_tensor,
+    load_segmenter,
     preset,
 )
+from logloc.synth import CLASSES, PALETTE
 from logloc.training.correspondence import Pair, PosedImage, make_pairs, read_posed_images
+from logloc.training.seg_config import SegTrainConfig
 
 log = logging.getLogger(__name__)
 
 IGNORE_CLASS = 0  # "unlabeled" in the synthetic (Cityscapes-like) class set
-
-
-@dataclass(frozen=True)
-class SegTrainConfig:
-    """Hyper-parameters of one training run (defaults: the shipped CPU checkpoint)."""
-
-    preset: str = "cpu"
-    input_size: tuple[int, int] = (160, 120)  # (W, H) the model sees
-    steps: int = 400
-    batch_labeled: int = 6
-    batch_pairs: int = 3
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    omega: float = 1.0  # weight of L_corr; 0 trains on cross-entropy alone
-    # L_corr's targets are the network's own predictions, which are noise at the start:
-    # its weight ramps linearly from 0 to omega over this share of the steps.
-    corr_warmup: float = 0.3
-    corr_points: int = 2048  # correspondences sampled per pair and step
-    augment: bool = True
-    clusters: int = 0  # > 0: k-means classes of an initial segmenter's features (no labels)
-    seed: int = 0
-    threads: int = 1  # more threads slow training down on a shared 2-core machine
-
-    def validate(self) -> None:
-        if self.steps < 1 or self.batch_labeled < 1 or self.batch_pairs < 0:
-            raise UsageError(f"segmentation training needs steps >= 1, batch_labeled >= 1, got {self}")
-        if self.omega < 0:
-            raise UsageError(f"correspondence loss weight must be >= 0, got {self.omega}")
-        if not 0.0 <= self.corr_warmup <= 1.0:
-            raise UsageError(f"correspondence warm-up must be a share of the steps (0-1), got {self.corr_warmup}")
-        if min(self.input_size) < 16:
-            raise UsageError(f"segmentation input size must be at least 16x16, got {self.input_size}")
 
 
 @dataclass(eq=False)
@@ -102,8 +75,6 @@ class TrainSummary:
 
 
 def _is_reference_log(path: str) -> bool:
-    from logloc.io.log import open_log
-
     with open_log([path]) as lg:
         meta = lg.metadata().get("logloc.synth", {})
     return meta.get("traversal") == "reference"
@@ -126,8 +97,6 @@ def build_training_set(
     logs whose label channel feeds L_ce (default: every log that has one). Each log is one
     traversal.
     """
-    from logloc.synth import CLASSES, PALETTE
-
     paths = [str(Path(p)) for p in logs]
     if not paths:
         raise UsageError("segmentation training needs at least one log")
@@ -344,8 +313,6 @@ def train_seg(
     With ``config.clusters`` the classes are k-means clusters of the features of ``init``
     (default: the shipped segmenter) and no label channel is needed.
     """
-    from logloc.models.segmentation import default_segmenter, load_segmenter
-
     data = build_training_set(logs, size=config.input_size, reference=reference,
                               label_logs=label_logs, every_n=every_n,
                               correspondences=correspondences, camera=camera)

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
+from logloc.synth import SynthConfig, generate
 
 from .data import Traversal, read_traversal
 
@@ -260,8 +261,6 @@ SYNTH_CONDITIONS = (
 def synth_world(work: Path, seed: int, frames: int, conditions: int = 5) -> list[Path]:
     """The logs of synthetic world ``seed`` (map + ``conditions`` random query conditions)
     under ``work``, generated once (a finished world is reused)."""
-    from logloc.synth import SynthConfig, generate
-
     out = work / f"world{seed}_f{frames}"
     done = out / "DONE"
     if done.exists():

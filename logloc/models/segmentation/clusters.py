@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -10,7 +11,8 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 
 from logloc.errors import UsageError
-from logloc.models.segmentation.segmenter import Segmenter
+from logloc.models.segmentation.pspnet import PSPNet
+from logloc.models.segmentation.segmenter import Segmenter, cluster_palette
 
 
 def kmeans(
@@ -114,11 +116,6 @@ def cluster_segmenter(
     Raises:
         UsageError: k outside 2..255 or no images.
     """
-    import copy
-
-    from logloc.models.segmentation.pspnet import PSPNet
-    from logloc.models.segmentation.segmenter import cluster_palette
-
     if not 2 <= k <= 255:
         raise UsageError(f"number of clusters must be 2-255, got {k}")
     if not images:
