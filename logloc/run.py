@@ -5,7 +5,10 @@ object carrying its whole config.
 ``logloc.pipeline`` and ``logloc.fleet`` build a stage from keyword options and call one of
 the two drivers; ``run`` takes the stage itself, so a notebook that built a config once gets
 the same outputs from either driver (the fleet's merged outputs equal the single-process
-ones message for message, see ``logloc.fleet``).
+ones message for message, see ``logloc.fleet``) — except where an option keeps state from
+frame to frame (``every_n``, ``min_distance_m``, a ``sequence`` window) over several logs that
+overlap in time or meet end to start: one process reads its logs as one stream merged by log
+time, a fleet job reads one log (docs/architecture.md, "One process and the fleet").
 """
 
 from __future__ import annotations

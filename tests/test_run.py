@@ -57,3 +57,21 @@ def test_bad_input_is_refused_before_any_output(tmp_path: Path, logs: list[Path]
     with pytest.raises(UsageError):
         run(stage, [logs[0], logs[0]], tmp_path / "twice.mcap")
     assert not (tmp_path / "twice.mcap").exists()
+
+
+# The single-process run reads all its logs as one stream merged by log time; a fleet job reads
+# one log. Where an option keeps state from frame to frame (every_n's count, min_distance_m's
+# last kept position, a sequence's window), the two differ once logs overlap in time or the
+# state reaches over a log's end (docs/architecture.md, "One process and the fleet"). Strict:
+# when the single-process path runs per log, these pass and the marks must go.
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="run_once carries subsampling state across logs; a fleet job does not")
+@pytest.mark.parametrize("options", [{"every_n": 2}, {"min_distance_m": 0.3}], ids=["every_n", "min_distance"])
+def test_single_run_and_fleet_subsample_overlapping_logs_alike(tmp_path: Path, options: dict) -> None:
+    src = tmp_path / "logs"
+    both = [write_log(src, "ros2-mcap", traversal(1, n=12), name="a"),
+            write_log(src, "ros1-mcap", traversal(1, n=12, shift_s=0.05), name="b")]  # overlap in time
+    stage = BuildMapStage(BuildMapConfig(method="thumbnail", **options))
+    run(stage, both, tmp_path / "here.mcap")
+    run(stage, both, tmp_path / "fleet.mcap", executor="local")
+    assert dump_mcap(tmp_path / "fleet.mcap")["messages"] == dump_mcap(tmp_path / "here.mcap")["messages"]
