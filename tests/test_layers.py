@@ -340,6 +340,16 @@ def test_function_level_imports_are_deferrals_that_say_so() -> None:
                      + "\n".join(bad))
 
 
+
+def test_no_module_is_imported_by_its_name_as_a_string() -> None:
+    # importlib.import_module("logloc.x") hides an import from the parser above (and so from
+    # every layer check); a module is imported with an import statement, deferred if need be.
+    pattern = re.compile(r"\bimportlib\.import_module\(|\b__import__\(")
+    bad = [f"{path.relative_to(ROOT.parent)}:{i}" for path in MODULES.values()
+           for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1)
+           if pattern.search(line)]
+    assert not bad, "imports by name: " + ", ".join(bad)
+
 MAX_LINES = 500
 # Modules still over MAX_LINES while their owners split them (issue 26); a module leaves this
 # list when it is split, and the test fails if a listed one is already short.
