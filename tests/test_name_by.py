@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -131,3 +132,24 @@ def test_name_by_log_as_tum_writes_a_file_per_robot_camera(fleet: dict[str, Path
     assert all(len(p.read_text().splitlines()) == 6 for p in tmp_path.glob("poses.*.txt"))
     table = evaluate(tmp_path / "poses.txt", [fleet["a"], fleet["b"]], by=("log",))
     assert table["0.25m_2deg"].to_list() == [1.0, 1.0, 1.0] and table["queries"][-1] == 12
+
+
+def test_two_images_of_one_log_within_a_microsecond_are_refused(fleet: dict[str, Path], tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """One log, one camera, two images 400 ns apart: one pose-file name. Single process and a
+    fleet whose time segments split the pair each refuse it in one line naming the log."""
+    spec = _spec("/cam0", range(6), t0=T0 + 500)  # segments cut at T0 + 500 + k s
+    t = T0 + 10**9 + 300  # the pair straddles the first cut, within one microsecond
+    spec.frames[2] = replace(spec.frames[2], stamp_ns=t)
+    spec.frames[3] = replace(spec.frames[3], stamp_ns=t + 400)
+    spec.frames[4:] = [replace(f, stamp_ns=T0 + 2 * 10**9 + i * 10**8) for i, f in enumerate(spec.frames[4:])]
+    log = write_log(tmp_path / "in", "ros2-mcap", spec, name="fast")
+    for extra in ([], ["--executor", "local", "--run-dir", str(tmp_path / "run"), "--segment", "1"]):
+        out = tmp_path / f"out{len(extra)}"
+        out.mkdir()
+        code = main(["-q", "localize", str(log), "--map", str(fleet["map"]), "-o", str(out / "loc.mcap"),
+                     "--poses", str(out / "poses.txt"), *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and "pose-file names would collide" in err[0], err
+        assert ("time segments" in err[0]) if extra else (str(log) in err[0] and "one microsecond" in err[0]), err
+        assert "different logs" not in err[0] and not list(out.iterdir())

@@ -431,11 +431,14 @@ class _QueryWriter:
     def emit(self, match: Match[_QueryRecord]) -> None:
         f, vec, d, idx = match.token, match.vec, match.distances, match.indices
         c, cam = self.config, self.mp.cameras[self.pairing[match.token.camera]]
-        first = self._named_from.setdefault(f.key, f.log)
-        if first != f.log:
+        first = self._named_from.get(f.key)
+        if first is not None:
             raise UsageError(
                 f"{f.log}: image {f.key.name} has the name of one in {first} (same camera name and "
-                "microsecond): pose-file names would collide; give --name-by log")
+                "microsecond): pose-file names would collide; give --name-by log" if first != f.log else
+                f"{f.log}: two images of camera {f.camera} within one microsecond have the name "
+                f"{f.key.name}: pose-file names would collide")
+        self._named_from[f.key] = f.log
         if f.out_namespace not in self._paths_written:
             # the map's whole trajectory, once, at the camera's first query time
             self._paths_written.add(f.out_namespace)

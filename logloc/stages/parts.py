@@ -108,8 +108,8 @@ def write_merged_lines(target: Path, streams: list[Iterator[str]], fmt: str) -> 
             key = pose_line_order(fmt, line)
             if key == last:
                 raise UsageError(
-                    f"{target}: two query images of different logs have the name of "
-                    f"{line.split(maxsplit=1)[0]} (same camera name and microsecond): "
-                    "pose-file names would collide; give --name-by log")
+                    f"{target}: two query images have the name {line.split(maxsplit=1)[0]} (same "
+                    "camera name and microsecond, in two logs or in one log's two time segments): "
+                    "pose-file names would collide; give --name-by log if they are in two logs")
             last = key
             f.write(line + "\n")
