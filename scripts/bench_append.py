@@ -82,17 +82,19 @@ def _index_record(path: Path, rows: np.ndarray, stamps: np.ndarray, kind: str) -
         index_file_name,
         new_build_id,
         train_ivfpq,
+        train_refine,
         training_sample,
         write_index_file,
     )
 
     params = IndexParams.for_size(rows.shape[0], rows.shape[1])
-    index = train_ivfpq(training_sample(rows, params), params)
-    add_rows(index, rows, 0, params.spill)
+    sample = training_sample(rows, params)
+    index, refine = train_ivfpq(sample, params), train_refine(sample, params)
+    add_rows(index, rows, 0, params.spill, refine=refine)
     build = new_build_id()
     name = index_file_name(path.name, build)
     write_index_file(path.parent / name, build, "l1", [CameraRows("/cam0", stamps, iter([rows]), index, params,
-                                                                   rows.shape[1])])
+                                                                   rows.shape[1], refine)])
     return {"index": json.dumps({"file": name, "build_id": build, "kind": kind, "cameras": {"/cam0": len(rows)}})}
 
 

@@ -55,6 +55,7 @@ from logloc.mapdb.index import (
     add_rows,
     open_index,
     train_ivfpq,
+    train_refine,
     training_sample,
     write_index_file,
 )
@@ -168,11 +169,12 @@ def store(db: np.ndarray, work: Path) -> tuple[Path, str, float]:
         np.save(path, db)
         return path, "auto", time.perf_counter() - t
     params = IndexParams.for_size(db.shape[0], db.shape[1])
-    index = train_ivfpq(training_sample(db, params), params)
-    add_rows(index, db, 0, params.spill)
+    sample = training_sample(db, params)
+    index, refine = train_ivfpq(sample, params), train_refine(sample, params)
+    add_rows(index, db, 0, params.spill, refine=refine)
     path = work / "map.mcap.bench.index"
     stamps = np.arange(db.shape[0], dtype=np.int64)
-    write_index_file(path, "bench", "l1", [CameraRows("/cam0", stamps, iter([db]), index, params, db.shape[1])])
+    write_index_file(path, "bench", "l1", [CameraRows("/cam0", stamps, iter([db]), index, params, db.shape[1], refine)])
     return path, "stored", time.perf_counter() - t
 
 

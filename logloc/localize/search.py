@@ -12,8 +12,9 @@
 - ``ivf``: inverted file built in memory (coarse k-means, probe the nearest lists, exact
   rerank); torch/numpy, approximate (logloc.localize.search_ivf).
 - ``stored``: the map's own index, trained at build time and memory-mapped from beside the
-  map (logloc.mapdb.index): its candidates re-ranked exactly (L1 or L2) from the memory-mapped
-  descriptors, so a query reads only its short list of map rows.
+  map (logloc.mapdb.index): IVF cells of 4-bit product codes scanned with faiss's fast-scan
+  kernels, their shortlist ranked again by finer in-memory codes, and its best few re-ranked
+  exactly (L1 or L2) from the memory-mapped descriptors, so a query reads only those rows.
 - ``auto`` (localize's default): ``stored`` where the map has one, else ``exact`` below
   :data:`AUTO_QUANTIZED_ROWS` rows, ``quantized`` up to :data:`AUTO_IVF_ROWS` and ``ivf`` beyond.
 
@@ -136,10 +137,12 @@ class _StoredBackend:
         return ExactBackend(self.stored.descriptors, self.metric, "float32", 64 << 20).distances(q)
 
     def _ranked(self, q: NDArray[np.float32], c: int) -> Result:
-        # 4 queries at a time keep the (Q, c, D) rows gathered for the rerank in cache (16 made
-        # a replayed query slower than a single one)
-        if q.shape[0] > 4:
-            parts = [self._ranked(q[i : i + 4], c) for i in range(0, q.shape[0], 4)]
+        # 8 queries a faiss call: cheaper per query than one (its fast-scan kernels take queries
+        # in groups), while a call of 128 was not (busy 2-core EPYC); the (Q, c, D) rows gathered
+        # for the rerank stay small (c is 32 with refinement codes)
+        g = 8 if c <= 64 else 4
+        if q.shape[0] > g:
+            parts = [self._ranked(q[i : i + g], c) for i in range(0, q.shape[0], g)]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         cand = self.stored.candidates(q, c)
         # faiss pads a short list with -1: repeat the best candidate (its distance is kept)

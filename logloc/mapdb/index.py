@@ -73,11 +73,14 @@ def faiss_or_none() -> Any:
 
 @dataclass(frozen=True)
 class IndexParams:
-    """An IVF-PQ index's shape: ``nlist`` coarse cells, ``m`` product sub-quantizers of
-    ``nbits`` bits (``m`` bytes a row at 8 bits), ``nprobe`` cells probed per query and
-    ``shortlist`` candidates re-ranked exactly. Each row is stored in its ``spill`` nearest
-    cells: a query under another condition than the map's lands beside its place's cells,
-    and a second cell per row found more of them than probing twice as many cells."""
+    """A stored index's shape: ``nlist`` coarse cells (L2), ``m`` product sub-quantizers of
+    ``nbits`` bits (4: searched with faiss's SIMD fast-scan kernels, ``m / 2`` bytes a row),
+    ``nprobe`` cells probed per query, ``shortlist`` candidates taken from those codes. Each
+    row is stored in its ``spill`` nearest cells: a query under another condition than the
+    map's lands beside its place's cells, and a second cell per row found more of them than
+    probing twice as many cells. With ``refine_m`` > 0 the shortlist is ranked again by finer
+    product codes of every row (``refine_m`` bytes a row, in memory) and only its ``rerank``
+    best are re-ranked exactly from the stored float32 rows; else the whole shortlist is."""
 
     nlist: int
     m: int
@@ -85,15 +88,28 @@ class IndexParams:
     shortlist: int
     nbits: int = 8
     spill: int = 2
+    refine_m: int = 0
+    rerank: int = 0
 
     @staticmethod
     def for_size(n: int, dim: int) -> IndexParams:
-        """Defaults by map size, tuned with scripts/bench_query.py (1M x 1024-D: 1024 cells,
-        64 bytes a row, 48 probes, 256 re-ranked)."""
+        """Defaults by map size, tuned with scripts/bench_query.py on held-apart queries (not
+        the ones it reports): at 1M x 1024-D 1,024 cells, 64 bytes a row (128 4-bit codes),
+        192 probes, 4,096 candidates, refined by 256-byte codes to the 32 re-ranked exactly."""
         nlist = int(min(1024, max(1, min(n // 39, round(math.sqrt(n))))))
-        m = max((d for d in range(1, min(dim, max(1, dim // 16)) + 1) if dim % d == 0), default=1)
-        nbits = int(max(1, min(8, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
-        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, 96), shortlist=256, nbits=nbits, spill=2)
+        m = _divisor_at_most(dim, max(1, dim // 8))
+        nbits = int(max(1, min(4, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
+        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, max(1, round(nlist * 0.1875))), shortlist=4096,
+                           nbits=nbits, spill=2, refine_m=_divisor_at_most(dim, max(1, dim // 4)), rerank=32)
+
+    @property
+    def exact_rows(self) -> int:
+        """Rows a query re-ranks exactly."""
+        return self.rerank if self.refine_m else self.shortlist
+
+
+def _divisor_at_most(dim: int, most: int) -> int:
+    return max((d for d in range(1, min(dim, most) + 1) if dim % d == 0), default=1)
 
 
 def wants_index(kind: str, rows: int) -> bool:
@@ -117,6 +133,20 @@ def train_ivfpq(sample: NDArray[np.float32], params: IndexParams, seed: int = 0)
     index.train(np.ascontiguousarray(sample, np.float32))
     index.nprobe = params.nprobe
     return index
+
+
+def train_refine(sample: NDArray[np.float32], params: IndexParams, seed: int = 0) -> Any:
+    """An empty IndexPQ (``refine_m`` 8-bit codes of each whole row) trained on ``sample``, or
+    None where ``params`` want no refinement."""
+    if not params.refine_m:
+        return None
+    faiss = faiss_or_none()
+    bits = int(max(1, min(8, math.floor(math.log2(max(2, sample.shape[0]))))))  # a tiny map: fewer codes
+    refine = faiss.IndexPQ(sample.shape[1], params.refine_m, bits)
+    refine.pq.cp.seed = seed
+    refine.pq.cp.niter = 10
+    refine.train(np.ascontiguousarray(sample, np.float32))
+    return refine
 
 
 def training_sample(rows: NDArray[Any], params: IndexParams, seed: int = 0) -> NDArray[np.float32]:
@@ -143,11 +173,18 @@ def add_with_ids(index: Any, x: NDArray[np.float32], ids: NDArray[np.int64], spi
             ivf.add_core(x.shape[0], faiss.swig_ptr(x), faiss.swig_ptr(ids), faiss.swig_ptr(col), None)
 
 
-def add_rows(index: Any, rows: NDArray[Any], first_id: int, spill: int = 1, chunk: int = 65536) -> None:
-    """Add ``rows`` (memory map or array) to ``index`` with ids ``first_id, first_id + 1, ...``."""
+def add_rows(index: Any, rows: NDArray[Any], first_id: int, spill: int = 1, chunk: int = 65536,
+             refine: Any = None) -> None:
+    """Add ``rows`` (memory map or array) to ``index`` with ids ``first_id, first_id + 1, ...``
+    (and to ``refine``, whose codes are in id order: it must hold ``first_id`` rows)."""
+    if refine is not None and refine.ntotal != first_id:
+        raise MapError(f"refinement codes hold {refine.ntotal} rows, not the {first_id} before these")
     for a in range(0, rows.shape[0], chunk):
         blk = np.ascontiguousarray(rows[a : a + chunk], np.float32)
         add_with_ids(index, blk, np.arange(first_id + a, first_id + a + blk.shape[0], dtype=np.int64), spill)
+        if refine is not None:
+            with faiss_threads(blk.shape[0]):
+                refine.add(blk)
 
 
 def renumber(index: Any, new_id_of: NDArray[np.int64]) -> None:
@@ -166,21 +203,53 @@ def renumber(index: Any, new_id_of: NDArray[np.int64]) -> None:
 
 
 class CameraIndex:
-    """One map camera's stored index: :meth:`candidates` from the PQ codes, ``descriptors`` a
-    read-only memory map of the float32 rows (the map camera's rows, sorted by stamp)."""
+    """One map camera's stored index: :meth:`candidates` from the product codes, ``descriptors``
+    a read-only memory map of the float32 rows (the map camera's rows, sorted by stamp).
+
+    The faiss index is read from the file when first used: for queries (4-bit codes) it is
+    turned into faiss's fast-scan layout (SIMD kernels) and, with refinement codes, wrapped
+    so that its shortlist is ranked again by them; the stored form is kept only for an append
+    (:attr:`index`), not beside the fast-scan one."""
 
     def __init__(self, namespace: str, kind: str, index: Any, stamps_ns: NDArray[np.int64],
-                 descriptors: NDArray[Any], params: IndexParams) -> None:
+                 descriptors: NDArray[Any], params: IndexParams, refine: Any = None,
+                 load: Any = None) -> None:
         self.namespace = namespace
         self.kind = kind
-        self.index = index
+        self._index = index
+        self._load = load  # () -> the stored faiss index, read again from the file
+        self.refine = refine
         self.stamps_ns = stamps_ns
         self._descriptors = descriptors
         self.params = params
-        self.shortlist = params.shortlist
-        index.nprobe = params.nprobe
+        self.shortlist = params.exact_rows
+        self._searcher: Any = None
         self._fd = -1
         self._offset = int(getattr(descriptors, "offset", 0))
+
+    @property
+    def index(self) -> Any:
+        """The stored faiss index (IndexIVFPQ), as trained and filled at build time."""
+        if self._index is None:
+            self._index = self._load()
+        return self._index
+
+    def _search_index(self) -> Any:
+        if self._searcher is None:
+            faiss = faiss_or_none()
+            plain, self._index = self.index, None
+            fast = (faiss.IndexIVFPQFastScan(plain) if plain.pq.nbits == 4 and hasattr(faiss, "IndexIVFPQFastScan")
+                    else plain)
+            fast.nprobe = self.params.nprobe
+            if fast is not plain:
+                del plain
+            if self.refine is not None:
+                fast.ntotal = len(self)  # rows, not codes (a row is in `spill` cells): IndexRefine checks it
+                self._fast = fast
+                self._searcher = faiss.IndexRefine(fast, self.refine)
+            else:
+                self._searcher = fast
+        return self._searcher
 
     @property
     def descriptors(self) -> NDArray[Any]:
@@ -196,7 +265,7 @@ class CameraIndex:
         dim = self._descriptors.shape[1]
         code = -(-self.params.m * self.params.nbits // 8)
         return int(len(self) * self.params.spill * (code + 8) + self.params.nlist * dim * 4
-                   + (1 << self.params.nbits) * dim * 4)
+                   + (1 << self.params.nbits) * dim * 4 + len(self) * self.params.refine_m)
 
     def rows(self, ids: NDArray[np.int64]) -> NDArray[np.float32]:
         """Descriptor rows ``ids`` (sorted, unique) read from the file, not through the memory
@@ -221,9 +290,15 @@ class CameraIndex:
             os.close(self._fd)
 
     def candidates(self, q: NDArray[np.float32], c: int) -> NDArray[np.int64]:
-        """(Q, c) map rows nearest in approximate L2, best first; -1 where a list ran short."""
-        with faiss_threads(0):  # queries: one thread (callers batch 16 at a time; threads spin)
-            _, ids = self.index.search(np.ascontiguousarray(q, np.float32), c)
+        """(Q, c) map rows nearest in approximate L2, best first; -1 where a list ran short.
+        With refinement codes: the ``shortlist`` best by the fast-scan codes ranked again by
+        the finer ones, their best ``c`` returned."""
+        searcher = self._search_index()
+        if self.refine is not None:
+            searcher.k_factor = max(1.0, self.params.shortlist / max(1, c))
+        # queries: one thread (two were slower on a loaded 2-core machine: threads spin)
+        with faiss_threads(0):
+            _, ids = searcher.search(np.ascontiguousarray(q, np.float32), c)
         return np.asarray(ids, np.int64)
 
 
@@ -293,6 +368,7 @@ class CameraRows:
     index: Any
     params: IndexParams
     dim: int
+    refine: Any = None
 
 
 def write_index_file(target: Path, build_id: str, metric: str, cameras: list[CameraRows]) -> None:
@@ -311,11 +387,20 @@ def write_index_file(target: Path, build_id: str, metric: str, cameras: list[Cam
             blob = faiss.serialize_index(cam.index)
             f_off = _pad(f)
             f.write(blob.tobytes())
-            footer["cameras"][cam.namespace] = {
+            entry = {
                 "kind": INDEX_IVFPQ, "rows": n, "dim": cam.dim, "stamps": st_off, "descriptors": d_off,
                 "faiss": [f_off, int(blob.size)], "nlist": cam.params.nlist, "m": cam.params.m,
                 "nprobe": cam.params.nprobe, "shortlist": cam.params.shortlist, "nbits": cam.params.nbits,
-                "spill": cam.params.spill}
+                "spill": cam.params.spill, "refine_m": 0, "rerank": 0}
+            if cam.refine is not None:
+                if cam.refine.ntotal != n:
+                    raise MapError(f"{target}: refinement codes of {cam.namespace} hold {cam.refine.ntotal} rows, "
+                                   f"not {n}", path=target, kind=KIND_CORRUPT)
+                blob = faiss.serialize_index(cam.refine)
+                entry.update({"refine": [_pad(f), int(blob.size)], "refine_m": cam.params.refine_m,
+                              "rerank": cam.params.rerank})
+                f.write(blob.tobytes())
+            footer["cameras"][cam.namespace] = entry
         raw = json.dumps(footer, sort_keys=True).encode()
         f.write(raw)
         f.write(struct.pack("<Q", len(raw)))
@@ -366,21 +451,27 @@ def open_index(path: Path, build_id: str | None = None) -> MapIndex:
                        kind=KIND_UNSUPPORTED)
     cameras: dict[str, CameraIndex] = {}
     try:
-        with path.open("rb") as f:
-            for ns, c in footer["cameras"].items():
-                n, dim = int(c["rows"]), int(c["dim"])
-                stamps = np.memmap(path, np.int64, "r", offset=int(c["stamps"]), shape=(n,))
-                desc = np.memmap(path, np.float32, "r", offset=int(c["descriptors"]), shape=(n, dim))
-                f.seek(int(c["faiss"][0]))
-                blob = np.frombuffer(f.read(int(c["faiss"][1])), np.uint8)
-                index = faiss.deserialize_index(blob)
-                del blob
-                params = IndexParams(int(c["nlist"]), int(c["m"]), int(c["nprobe"]), int(c["shortlist"]),
-                                     int(c.get("nbits", 8)), int(c.get("spill", 1)))
-                cameras[ns] = CameraIndex(ns, str(c["kind"]), index, stamps, desc, params)
+        for ns, c in footer["cameras"].items():
+            n, dim = int(c["rows"]), int(c["dim"])
+            stamps = np.memmap(path, np.int64, "r", offset=int(c["stamps"]), shape=(n,))
+            desc = np.memmap(path, np.float32, "r", offset=int(c["descriptors"]), shape=(n, dim))
+            index = _read_faiss(path, c["faiss"])
+            refine = _read_faiss(path, c["refine"]) if c.get("refine") else None
+            params = IndexParams(int(c["nlist"]), int(c["m"]), int(c["nprobe"]), int(c["shortlist"]),
+                                 int(c.get("nbits", 8)), int(c.get("spill", 1)),
+                                 int(c.get("refine_m", 0)) if refine is not None else 0, int(c.get("rerank", 0)))
+            cameras[ns] = CameraIndex(ns, str(c["kind"]), index, stamps, desc, params, refine,
+                                      load=lambda at=c["faiss"]: _read_faiss(path, at))
     except (KeyError, TypeError, ValueError, RuntimeError, OSError) as err:
         raise MapError(f"{path}: damaged index file: {err}", path=path, kind=KIND_CORRUPT) from err
     return MapIndex(path, str(footer["build_id"]), str(footer.get("metric", "")), cameras)
+
+
+def _read_faiss(path: Path, at: list[int]) -> Any:
+    with path.open("rb") as f:
+        f.seek(int(at[0]))
+        blob = np.frombuffer(f.read(int(at[1])), np.uint8)
+    return faiss_or_none().deserialize_index(blob)
 
 
 def map_index_meta(meta: Mapping[str, Any]) -> dict[str, Any] | None:

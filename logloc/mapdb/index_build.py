@@ -28,6 +28,7 @@ from logloc.mapdb.index import (
     index_file_name,
     renumber,
     train_ivfpq,
+    train_refine,
     training_sample,
     wants_index,
     write_index_file,
@@ -97,8 +98,8 @@ class IndexBuilder:
                 if base is not None:
                     cam = self._extended(map_path, ns, base, new, spill, src)
                 else:
-                    index, params = self._trained(map_path, ns, new, spill, src)
-                    cam = CameraRows(ns, new, _blocks(spill, src), index, params, self.dim)
+                    index, params, refine = self._trained(map_path, ns, new, spill, src)
+                    cam = CameraRows(ns, new, _blocks(spill, src), index, params, self.dim, refine)
                 cams.append(cam)
                 rows_of[ns] = int(cam.stamps_ns.size)
             if not cams:
@@ -134,21 +135,34 @@ class IndexBuilder:
         for a in range(0, new.size, 65536):
             add_with_ids(index, np.asarray(spill[src[a : a + 65536]], np.float32), at_new[a : a + 65536],
                          base.params.spill)
+        refine = None
+        if base.refine is not None:  # its codes in row order: the old ones moved to their new rows
+            refine = faiss.clone_index(base.refine)
+            size = int(refine.sa_code_size())
+            codes = np.empty((stamps.size, size), np.uint8)
+            codes[at_old] = faiss.vector_to_array(base.refine.codes).reshape(old.size, size)
+            for a in range(0, new.size, 65536):
+                codes[at_new[a : a + 65536]] = refine.sa_encode(np.asarray(spill[src[a : a + 65536]], np.float32))
+            refine.reset()
+            faiss.copy_array_to_vector(codes.ravel(), refine.codes)
+            refine.ntotal = int(stamps.size)
         log.info("%s: %s: index extended by %d rows to %d (%.1f s, quantizer of the first build kept)",
                  map_path, ns, new.size, stamps.size, time.perf_counter() - t0)
         return CameraRows(ns, stamps, _merged_blocks(base.descriptors, at_old, spill, src, at_new, stamps.size),
-                          index, base.params, self.dim)
+                          index, base.params, self.dim, refine)
 
     def _trained(self, map_path: Path, ns: str, stamps: NDArray[np.int64], spill: NDArray[Any],
-                 src: NDArray[np.int64]) -> tuple[Any, IndexParams]:
+                 src: NDArray[np.int64]) -> tuple[Any, IndexParams, Any]:
         t0 = time.perf_counter()
         params = IndexParams.for_size(int(stamps.size), self.dim)
         rows = _Gather(spill, src)
-        index = train_ivfpq(training_sample(rows, params), params)  # type: ignore[arg-type]
-        add_rows(index, rows, 0, params.spill)  # type: ignore[arg-type]
-        log.info("%s: %s: IVF-PQ index of %d rows (%d cells, %d bytes a row) in %.1f s", map_path, ns,
-                 stamps.size, params.nlist, params.m, time.perf_counter() - t0)
-        return index, params
+        sample = training_sample(rows, params)  # type: ignore[arg-type]
+        index, refine = train_ivfpq(sample, params), train_refine(sample, params)
+        add_rows(index, rows, 0, params.spill, refine=refine)  # type: ignore[arg-type]
+        log.info("%s: %s: IVF-PQ index of %d rows (%d cells, %d %d-bit codes a row, %d refinement bytes) in %.1f s",
+                 map_path, ns, stamps.size, params.nlist, params.m, params.nbits, params.refine_m,
+                 time.perf_counter() - t0)
+        return index, params, refine
 
 
 def _extends(base: CameraIndex, dim: int) -> bool:
