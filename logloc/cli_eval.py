@@ -1,5 +1,6 @@
-"""The `logloc` subcommands that score pose files: evaluate and report (evaluate's options
-are generated from logloc.stages.evaluate.EvaluateConfig: logloc.cli_options)."""
+"""The `logloc` subcommands that score pose files: evaluate and report (evaluate's options,
+and report's ground-truth ones, are generated from logloc.stages.evaluate.EvaluateConfig:
+logloc.cli_options)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ from typing import Any
 from logloc.cli_common import check_inputs
 from logloc.cli_options import config_from_args, defer_config_options
 from logloc.errors import EXIT_OK
+
+# The EvaluateConfig fields report has flags for (its --localized is one file per pose file).
+REPORT_FIELDS = ("gt_logs", "gt_topic", "gt_world_frame", "name_by")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -51,15 +55,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
     # deferred: the report (matplotlib, the readers), as every command's work (logloc.cli_common)
     from logloc.io.kinds import check_pose_file
     from logloc.report import write_report
+    from logloc.stages import EvaluateConfig
 
+    truth = config_from_args(EvaluateConfig, args, [], only=REPORT_FIELDS)
     for poses in args.poses:
         check_pose_file(poses)
-    check_inputs(args.gt, "a query log with ground-truth poses (--gt)")
+    check_inputs(truth.gt_logs, "a query log with ground-truth poses (--gt)")
     summary = write_report(
-        args.poses, args.gt, args.map, args.output, localized=args.localized or (),
-        map_logs=args.map_log, labels=args.label, gt_topic=args.gt_topic,
-        gt_world_frame=args.gt_world_frame, worst=args.worst, title=args.title,
-        name_by=None if args.name_by == "auto" else args.name_by,
+        args.poses, truth.gt_logs, args.map, args.output, localized=args.localized or (),
+        map_logs=args.map_log, labels=args.label, gt_topic=truth.gt_topic,
+        gt_world_frame=truth.gt_world_frame, worst=args.worst, title=args.title, name_by=truth.name_by,
     )
     print(summary.path)
     return EXIT_OK
@@ -82,7 +87,6 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("report", help="HTML evaluation report with plots (one or several runs)")
     p.add_argument("poses", nargs="+", help="pose file(s); several = runs shown side by side")
-    p.add_argument("--gt", action="append", required=True, help="query log with ground-truth poses (repeatable)")
     p.add_argument("--map", required=True, help="the map the queries were localized against")
     p.add_argument("-o", "--output", required=True, help="report folder (index.html + PNGs)")
     p.add_argument("--localized", action="append", help="localized MCAP (adds recall@N and the matched images); one per pose file")
@@ -90,8 +94,5 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--label", action="append", help="run label, one per pose file (default: file stems)")
     p.add_argument("--worst", type=int, default=6, help="failures shown per run (default 6)")
     p.add_argument("--title", default=None, help="page title")
-    p.add_argument("--name-by", default="auto", choices=["auto", "camera", "log"],
-                   help="how the pose files name images (localize --name-by); default: detected")
-    p.add_argument("--gt-topic", default=None, help="pose topic with the ground truth")
-    p.add_argument("--gt-world-frame", default=None, help="ground truth from /tf in this frame")
+    defer_config_options(p, "EvaluateConfig", only=REPORT_FIELDS)
     p.set_defaults(func=_cmd_report)

@@ -166,3 +166,20 @@ def test_the_stage_modules_load_only_for_a_stage_command() -> None:
             "p.parse_args(['segment', 'x.mcap', '-o', 'y.mcap']); print('logloc.stages' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "True"]
+
+
+def test_report_reads_the_ground_truth_as_evaluate_does() -> None:
+    from logloc.cli_eval import REPORT_FIELDS
+
+    def actions(command: str) -> dict[str, tuple[Any, ...]]:
+        return {a.dest: (tuple(a.option_strings), a.default, a.choices, a.required)
+                for a in _subparser(command)._actions}
+
+    report, evaluate = actions("report"), actions("evaluate")
+    for name, spec in declared(EvaluateConfig):
+        dest = (spec or {}).get("dest", name)
+        if name in REPORT_FIELDS:
+            assert report[dest] == evaluate[dest], f"report's {dest} is not evaluate's"
+    args = _subparser("report").parse_args(["p.txt", "--map", "m.mcap", "-o", "r", "--gt", "g.mcap",
+                                            "--name-by", "auto", "--localized", "l.mcap"])
+    assert config_from_args(EvaluateConfig, args, [], only=REPORT_FIELDS) == EvaluateConfig(gt_logs=("g.mcap",))
