@@ -108,6 +108,7 @@ class LocalizeConfig:
     index_storage: str = opt.option("float32", "--index-storage", "map descriptor storage of the exact backend", choices=STORAGES)
     strict: bool = opt.option(False, "--strict", opt.STRICT_HELP)
     refine: str = opt.option(REFINE_AUTO, "--refine", "6-DoF refinement by local features + PnP: auto (default) when the map has local features, pnp (say so when it has none), none: retrieval poses", choices=(REFINE_AUTO, *REFINE_CHOICES))
+    verify_k: int | None = opt.option(None, "--verify-k", "refinement: global candidates per query whose local features are matched and RANSAC-verified, the verified re-ranked first (default 30; fewer is faster; the --top-k retrieved are always among them)", type=int, metavar="K")
     refine_config: RefineConfig | None = opt.internal(None, "the refinement's tuning (logloc.refine.localizer.RefineConfig): a Python object")
     camera_map: Mapping[str, str] = opt.option(factory=dict, flag="--camera-map", help="match this query camera against the map camera of another name, e.g. front=cam0 (repeatable)", action="append", metavar="CAMERA=MAP_CAMERA", built="camera_map")
     name_by: str = opt.option("camera", "--name-by", "pose-file names <camera>/<stamp_us>.jpg (default; two logs giving one name is refused) or <log>/<camera>/<stamp_us>.jpg, which cannot collide", choices=NAME_BY)
@@ -119,24 +120,25 @@ class LocalizeConfig:
         return SequenceConfig(length=self.sequence, two_sided=self.two_sided, search=self.sequence_search)
 
     @property
+    def refine_settings(self) -> RefineConfig:
+        rc = self.refine_config or RefineConfig()
+        return rc if self.verify_k is None else dataclasses.replace(rc, verify_k=self.verify_k)
+
+    @property
     def use_sequence(self) -> bool:
         return self.sequence > 1 or self.two_sided
 
     def validate(self) -> None:
         if self.top_k < 1:
             raise UsageError(f"--top-k must be >= 1, got {self.top_k}")
-        if self.pose_format not in POSE_FORMATS:
-            raise UsageError(f"unknown pose format '{self.pose_format}'; choose one of: {', '.join(POSE_FORMATS)}")
-        if self.pose_from not in POSE_METHODS:
-            raise UsageError(f"unknown --pose-from '{self.pose_from}'; choose one of: {', '.join(POSE_METHODS)}")
         if self.pose_k < 1:
             raise UsageError(f"--pose-k must be >= 1, got {self.pose_k}")
-        if self.refine not in (REFINE_AUTO, *REFINE_CHOICES):
-            raise UsageError(f"unknown --refine '{self.refine}'; "
-                             f"choose one of: {', '.join((REFINE_AUTO, *REFINE_CHOICES))}")
-        if self.name_by not in NAME_BY:
-            raise UsageError(f"unknown --name-by '{self.name_by}'; choose one of: {', '.join(NAME_BY)}")
+        for what, value, choices in (("pose format", self.pose_format, POSE_FORMATS), ("--pose-from", self.pose_from, POSE_METHODS),
+                                     ("--refine", self.refine, (REFINE_AUTO, *REFINE_CHOICES)), ("--name-by", self.name_by, NAME_BY)):
+            if value not in choices:
+                raise UsageError(f"unknown {what} '{value}'; choose one of: {', '.join(choices)}")
         self.sequence_config.validate()
+        self.refine_settings.validate()
 
 
 @dataclass
@@ -146,14 +148,12 @@ class LocalizeSummary:
     queries: dict[str, int] = field(default_factory=dict)
     damaged: dict[str, dict[str, int]] = field(default_factory=dict)  # camera -> reason -> images
     refined: dict[str, int] = field(default_factory=dict)
-    # refined poses that failed the sanity checks (logloc.refine.sanity): retrieval kept, flagged
-    rejected: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)  # refined, not believed (refine.sanity)
 
 
 @dataclass
 class MapPayload:
-    """The map every worker localizes against: its path (what pickles; each worker loads it
-    once), and in this process the map already loaded for the checks."""
+    """The map workers localize against: its path (what pickles), here also the map loaded."""
 
     path: str
     loaded: MapDB | None = None
@@ -254,7 +254,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
         query_log_of = _query_log_of(inputs)
         ids = dict(c.log_names) if c.log_names else log_ids(inputs)
         has_local = any(cam.local is not None for cam in mp.cameras.values())
-        refiner = QueryRefiner(c.refine_config or RefineConfig()) if c.refine != REFINE_NONE and has_local else None
+        refiner = QueryRefiner(c.refine_settings) if c.refine != REFINE_NONE and has_local else None
         intrinsics: dict[str, CameraInfo] = {}
 
         def record(f: ImageFrame) -> _QueryRecord:

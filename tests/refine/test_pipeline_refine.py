@@ -266,3 +266,20 @@ def test_depth_in_another_frame_is_not_lifted(caplog: pytest.LogCaptureFixture) 
         recs = [other.record(f) for f in frames]
     assert all(r is not None and r.depth_points.shape == (0, 3) for r in recs)
     assert sum("not registered" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_verify_k_flag_bounds_the_verified_candidates(synth: dict[str, Path], mono_map: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["-q", "localize", str(synth["query"]), "--map", str(mono_map), "--top-k", "1"]
+    outs = {}
+    for k in ("30", "2"):
+        assert main([*base, "-o", str(tmp_path / f"{k}.mcap"), "--poses", str(tmp_path / f"{k}.txt"),
+                     "--verify-k", k]) == 0
+        outs[k] = read_refinements([tmp_path / f"{k}.mcap"])
+    assert max(v.verified for v in outs["30"].values()) > 2  # the default verifies more ...
+    assert outs["2"] and max(v.verified for v in outs["2"].values()) <= 2  # ... than asked here
+    capsys.readouterr()
+    assert main([*base, "-o", str(tmp_path / "x.mcap"), "--poses", str(tmp_path / "x.txt"), "--verify-k", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "verification candidates must be >= 0" in err[0]
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "x.txt").exists()
