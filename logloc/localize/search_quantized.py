@@ -24,6 +24,10 @@ KERNELS = (KERNEL_AUTO, KERNEL_BF16, KERNEL_FLOAT32)
 # a float32 product reads the float32 map (4x the codes' bytes) once per call, so it wins only
 # when enough queries share that read; AMX's bf16 wins from a handful.
 BATCH_THRESHOLD = {KERNEL_BF16: 8, KERNEL_FLOAT32: 64}
+# Maps below this many rows answer batches with the SAD scan too: on the AVX2 machine the
+# float32 product replayed 10k rows at 0.75 ms a query against 0.55 ms single (the 10 MB of
+# codes stay in cache), 20k at 0.47 against 1.5 (issue 32: a batch never slower than alone).
+PRODUCT_MIN_ROWS = {KERNEL_BF16: 0, KERNEL_FLOAT32: 15_000}
 _GROUP = 32  # map columns per group in the shortlist's two-level top-k
 
 
@@ -106,11 +110,13 @@ class QuantizedBackend:
         shortlist: candidates per query kept by the matrix-product shortlist (batches).
         kernel: ``bf16``, ``float32`` or ``auto`` (by :func:`default_kernel`).
         batch_threshold: queries at or above this many use the matrix-product path
-            (default: :data:`BATCH_THRESHOLD` of the kernel).
+            (default: :data:`BATCH_THRESHOLD` of the kernel) ...
+        product_min_rows: ... on maps of at least this many rows (default:
+            :data:`PRODUCT_MIN_ROWS` of the kernel).
     """
 
     def __init__(self, db: NDArray[np.float32], metric: str, shortlist: int = 64, kernel: str = KERNEL_AUTO,
-                 batch_threshold: int | None = None) -> None:
+                 batch_threshold: int | None = None, product_min_rows: int | None = None) -> None:
         import torch  # deferred on purpose (see cpu_capability)
 
         self.metric = metric
@@ -118,6 +124,7 @@ class QuantizedBackend:
         self.shortlist = shortlist
         self.kernel = resolve_kernel(kernel)
         self.batch_threshold = batch_threshold or BATCH_THRESHOLD[self.kernel]
+        self.product_min_rows = PRODUCT_MIN_ROWS[self.kernel] if product_min_rows is None else product_min_rows
         self.quant = Quantizer(self.db[:: max(1, self.db.shape[0] // 20000)])
         self.codes = self.quant.encode(self.db)
         n, dim = self.db.shape
@@ -178,7 +185,7 @@ class QuantizedBackend:
         # Rerank a few more than k: a rounding tie on the codes must not drop the true k-th.
         keep = min(n, max(2 * k, 32))
         qc = self.quant.encode(q)
-        if q.shape[0] < self.batch_threshold:
+        if q.shape[0] < self.batch_threshold or n < self.product_min_rows:
             _, idx = cv2.batchDistance(qc, self.codes, cv2.CV_32S, normType=self._cv_norm, K=keep)
             cand = idx.astype(np.int64)
         else:
