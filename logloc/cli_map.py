@@ -116,7 +116,7 @@ def add_to_map(args: argparse.Namespace, map_path: str, command: str) -> int:
 
     with progress_for(args, command) as progress:
         check_inputs(args.logs, "a log")
-        base = BaseMap.open(map_path)
+        base = BaseMap.open(map_path, with_index=False)
         if not base.meta.get("method"):
             raise MapError(f"{map_path}: the map names no descriptor method", path=Path(map_path))
         config = config_from_args(BuildMapConfig, args, args.logs, only=ADD_FIELDS, method=base.meta["method"],

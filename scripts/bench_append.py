@@ -29,7 +29,7 @@ from logloc import __version__
 from logloc.descriptors import create_method, save_state
 from logloc.io.mcap_out import McapOut
 from logloc.io.topics import logloc_topic
-from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT
+from logloc.mapdb import MAP_METADATA, METHOD_ATTACHMENT, load_map
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION, traversal_runs
 from logloc.pipeline import build_map
 from logloc.types import Pose
@@ -119,6 +119,10 @@ def main() -> int:
                 build_map([new_log], work / "grown.mcap", append_to=base, index_kind=kind, local_features="none")
                 dt = time.perf_counter() - t
                 results[(kind, n)] = dt
+                grown = load_map(work / "grown.mcap").cameras["cam0"]  # the append did add every frame
+                if len(grown) != n + args.new or (kind != "none") != (grown.index is not None):
+                    raise SystemExit(f"grown map has {len(grown)} images (index {grown.index is not None}), "
+                                     f"not {n + args.new}")
                 print(json.dumps({"index": kind, "map": n, "new": args.new, "append_s": round(dt, 2),
                                   "base_written_s": round(write_s, 1)}), flush=True)
                 for p in work.glob("grown.mcap*"):

@@ -27,6 +27,10 @@ top-1 (real: 98% in the top 8, 100% in the top 32). Its second nearest is closer
 first than the real set's: a harder top-1. Not isotropic noise. Timings on a shared machine are noisy: run it a few
 times; the CPU's capability is printed with them.
 
+The stored index's defaults (logloc.mapdb.index.IndexParams.for_size: probes, candidates,
+refinement) were tuned on other queries than these: ``queries_for(..., seed=2)``
+(``--query-seed 2`` prints their figures); the reported ones are seed 1 (docs/big-maps.md).
+
     python scripts/bench_query.py [--sizes 10k,20k,100k,1m] [--queries 256] [--single 20]
 """
 
@@ -236,6 +240,7 @@ def main() -> int:
     ap.add_argument("--queries", type=int, default=256, help="queries replayed per map")
     ap.add_argument("--single", type=int, default=20, help="single queries timed (median)")
     ap.add_argument("--backends", default="", help="also time these backends in-process, e.g. exact,faiss,quantized,ivf")
+    ap.add_argument("--query-seed", type=int, default=1, help="queries' seed (1: reported; 2: the index was tuned on)")
     ap.add_argument("--stats", action="store_true", help="print the model's neighbour statistics (first 6,000 rows)")
     ap.add_argument("--serve", nargs=4, metavar=("STORED", "QUERIES", "REF", "SINGLE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -252,7 +257,7 @@ def main() -> int:
     for n in sizes:
         t = time.perf_counter()
         db, place, offsets = fleet_map(n)
-        q = queries_for(place, offsets, args.queries)
+        q = queries_for(place, offsets, args.queries, seed=args.query_seed)
         del place
         gen_s = time.perf_counter() - t
         if args.stats:

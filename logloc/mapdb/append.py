@@ -58,8 +58,8 @@ class BaseMap:
         return list(json.loads(self.meta.get("sources", "[]")))
 
     @staticmethod
-    def open(path: str | Path) -> BaseMap:
-        """Read the map's records (not its messages).
+    def open(path: str | Path, *, with_index: bool = True) -> BaseMap:
+        """Read the map's records (not its messages); its stored index too with ``with_index``.
 
         Raises:
             MapError: not a logloc map."""
@@ -101,7 +101,7 @@ class BaseMap:
         if meta is None or state is None:
             load_map(path)  # says what is wrong with it, in the loader's words
             raise MapError(f"{path}: not a logloc map", path=path)
-        return BaseMap(path, meta, state, open_stored_index(path, meta), clouds)
+        return BaseMap(path, meta, state, open_stored_index(path, meta) if with_index else None, clouds)
 
     def messages(self, topics: Callable[[str], bool] | None = None) -> Iterator[Msg]:
         """The map's messages in file order (only ``topics`` where given), its point clouds

@@ -94,12 +94,13 @@ class IndexParams:
     @staticmethod
     def for_size(n: int, dim: int) -> IndexParams:
         """Defaults by map size, tuned with scripts/bench_query.py on held-apart queries (not
-        the ones it reports): at 1M x 1024-D 1,024 cells, 64 bytes a row (128 4-bit codes),
-        192 probes, 4,096 candidates, refined by 256-byte codes to the 32 re-ranked exactly."""
+        the ones it reports): at 1M x 1024-D 1,000 cells, 64 bytes a row (128 4-bit codes),
+        150 probes, 4,096 candidates, refined by 256-byte codes to the 32 re-ranked exactly
+        (on those queries 150, 170 and 188 probes all gave top-1 0.992; 128 with 2,048 0.977)."""
         nlist = int(min(1024, max(1, min(n // 39, round(math.sqrt(n))))))
         m = _divisor_at_most(dim, max(1, dim // 8))
         nbits = int(max(1, min(4, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
-        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, max(1, round(nlist * 0.1875))), shortlist=4096,
+        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, max(1, round(nlist * 0.15))), shortlist=4096,
                            nbits=nbits, spill=2, refine_m=_divisor_at_most(dim, max(1, dim // 4)), rerank=32)
 
     @property
@@ -352,7 +353,7 @@ def _write_rows(f: Any, rows: Iterator[NDArray[Any] | FileRows]) -> tuple[int, i
                 copy_range(src, blk.offset, 4 * blk.rows * blk.dim, f)
             n += blk.rows
             continue
-        f.write(np.ascontiguousarray(blk, np.float32).tobytes())
+        f.write(memoryview(np.ascontiguousarray(blk, np.float32)).cast("B"))  # type: ignore[arg-type]  # no copy
         n += blk.shape[0]
     return off, n
 
@@ -405,8 +406,7 @@ def write_index_file(target: Path, build_id: str, metric: str, cameras: list[Cam
         f.write(raw)
         f.write(struct.pack("<Q", len(raw)))
         f.write(MAGIC)
-        f.flush()
-        os.fsync(f.fileno())
+        f.flush()  # renamed when complete (atomic_path), as every output; no fsync, as the map's MCAP
 
 
 def read_footer(path: Path) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from logloc.mapdb.index import (
     add_rows,
     add_with_ids,
     faiss_or_none,
+    faiss_threads,
     index_file_name,
     renumber,
     train_ivfpq,
@@ -136,7 +137,12 @@ class IndexBuilder:
             add_with_ids(index, np.asarray(spill[src[a : a + 65536]], np.float32), at_new[a : a + 65536],
                          base.params.spill)
         refine = None
-        if base.refine is not None:  # its codes in row order: the old ones moved to their new rows
+        if base.refine is not None and np.array_equal(at_old, np.arange(old.size)):  # new rows after the old
+            refine = faiss.clone_index(base.refine)
+            for a in range(0, new.size, 65536):
+                with faiss_threads(min(new.size, 65536)):
+                    refine.add(np.asarray(spill[src[a : a + 65536]], np.float32))
+        elif base.refine is not None:  # its codes in row order: the old ones moved to their new rows
             refine = faiss.clone_index(base.refine)
             size = int(refine.sa_code_size())
             codes = np.empty((stamps.size, size), np.uint8)

@@ -156,12 +156,12 @@ class BuildMapStage(Stage[BuildMapConfig]):
         c = self.config
         if c.append_to is not None:
             method = c.method.method_id if isinstance(c.method, DescriptorMethod) else None
-            BaseMap.open(c.append_to).check_new([Path(p) for p in inputs], file_sha256, method)
+            BaseMap.open(c.append_to, with_index=False).check_new([Path(p) for p in inputs], file_sha256, method)
 
     def prepare(self, inputs: Sequence[Path], cache: Path | None = None, resume: bool = False) -> MethodPayload:
         c = self.config
         if c.append_to is not None:  # the map's own fitted method: no refit on the new logs
-            return MethodPayload(BaseMap.open(c.append_to).state)
+            return MethodPayload(BaseMap.open(c.append_to, with_index=False).state)
         return prepare_method(c.method, c.method_options, inputs, c.cameras, c.fit_images, c.poses, cache, resume)
 
     def for_workers(self) -> BuildMapStage:
