@@ -29,6 +29,7 @@ def map_info(path: str | Path) -> dict[str, Any]:
 
     Raises:
         MapError: not a logloc map."""
+    # deferred: the map and log readers, as every command's work (logloc.cli_common)
     from logloc.io.log import open_log
     from logloc.mapdb.append import BaseMap
     from logloc.mapdb.index import map_index_meta, read_footer
@@ -42,7 +43,7 @@ def map_info(path: str | Path) -> dict[str, Any]:
         cond = None
         if Path(src["path"]).is_file():
             try:
-                from logloc.evaluation.ground_truth import log_condition
+                from logloc.evaluation.ground_truth import log_condition  # deferred: polars
 
                 with open_log([Path(src["path"])]) as lg:
                     cond = log_condition(lg)
@@ -111,6 +112,7 @@ def add_to_map(args: argparse.Namespace, map_path: str, command: str) -> int:
     """`map add MAP LOGS` (and `build-map LOGS --append MAP`, its alias): ``args.logs`` added
     to ``map_path``, in place or into ``args.output``, with the map's method and local features
     (any of build-map's other options not in :data:`ADD_FIELDS` is not used)."""
+    # deferred: the map reader and the stages (logloc.cli_common)
     from logloc.mapdb.append import BaseMap
     from logloc.stages import BuildMapConfig, BuildMapStage, Files
 

@@ -322,11 +322,9 @@ def test_the_deferral_check_fails_on_an_undeclared_function_import(tmp_path: Pat
     assert undeclared_deferrals(planted.read_text(encoding="utf-8")) == [13, 17]
 
 
-# Modules whose owners are at work on them (issue 32, big maps) and whose function-level
-# imports move when they are done; a module leaves this list once it is clean, and the test
-# fails if a listed one already is.
-DEFERRALS_PENDING = {"logloc/cli_map.py", "logloc/io/mcap_copy.py", "logloc/localize/search.py",
-                     "logloc/mapdb/append.py", "logloc/mapdb/mapdb.py", "logloc/stages/build_map.py"}
+# Modules whose function-level imports may stay as they are for now (their owners at work on
+# them); a module leaves this list once it is clean, and the test fails if a listed one already is.
+DEFERRALS_PENDING: set[str] = set()
 
 
 def test_function_level_imports_are_deferrals_that_say_so() -> None:

@@ -12,6 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import breakup_chunk, make_reader
+from mcap.records import Chunk, ChunkIndex, Message
+from mcap.stream_reader import ReadDataStream
+
 from logloc.io.mcap_out import McapOut
 
 log = logging.getLogger(__name__)
@@ -70,10 +74,6 @@ def copy_chunks(mo: McapOut, src: Path, skip: Callable[[str], bool]) -> ChunkCop
     Returns None (nothing written) where a raw copy cannot be made: ``src`` without a summary
     or chunk indexes, chunks without message indexes, or an mcap writer of another layout;
     the caller then copies message by message."""
-    from mcap.reader import breakup_chunk, make_reader
-    from mcap.records import Chunk, ChunkIndex, Message
-    from mcap.stream_reader import ReadDataStream
-
     writer = mo._require_writer()
     parts = _writer_parts(writer)
     if parts is None or mo.message_count:

@@ -74,7 +74,7 @@ __all__ = ["BACKENDS", "DEFAULT_TOP_K", "KERNELS", "STORAGES", "NNIndex", "Store
 def faiss_available() -> bool:
     """True when faiss-cpu (the ``search`` extra) can be imported."""
     try:
-        import faiss  # noqa: F401
+        import faiss  # deferred: probes for the optional extra  # noqa: F401
     except ImportError:
         return False
     return True

@@ -13,14 +13,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from numpy.typing import NDArray
 
 from logloc.errors import KIND_MISMATCH, MapError
+from logloc.io.cdr import parse_pose_stamped
 from logloc.io.mcap_copy import copy_chunks
 from logloc.io.mcap_out import McapOut
-from logloc.io.topics import LOGLOC_SEGMENT
+from logloc.io.topics import LOGLOC_SEGMENT, logloc_topic
 from logloc.mapdb.index import MapIndex
-from logloc.mapdb.mapdb import MAP_METADATA, METHOD_ATTACHMENT, open_stored_index, traversal_runs
+from logloc.mapdb.mapdb import (
+    MAP_METADATA,
+    METHOD_ATTACHMENT,
+    load_map,
+    open_stored_index,
+    traversal_runs,
+)
 from logloc.refine.store import (
     LOCAL_FEATURES_LEAF,
     MAP_POINTS_LEAF,
@@ -63,13 +72,7 @@ class BaseMap:
 
         Raises:
             MapError: not a logloc map."""
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
-
-        from logloc.io.cdr import parse_pose_stamped  # the header of the cloud message
-
         path = Path(path)
-        from logloc.mapdb.mapdb import load_map
 
         if not path.is_file():
             raise MapError(f"{path}: no such map to append to", path=path)
@@ -107,8 +110,6 @@ class BaseMap:
         """The map's messages in file order (only ``topics`` where given), its point clouds
         left out (the merge writes each camera's cloud once, old points first, then the new
         traversals')."""
-        from mcap.reader import make_reader
-
         with self.path.open("rb") as f:
             reader = make_reader(f)
             summary = reader.get_summary()
@@ -179,8 +180,6 @@ class StructureAppender:
 
     def finish(self, cloud_datatype: str) -> None:
         """The old clouds of cameras the new traversals gave no points."""
-        from logloc.io.topics import logloc_topic
-
         for ns, (xyz, obs, log_time, stamp, frame) in sorted(self.base.clouds.items()):
             if ns not in self.written:
                 self.write_raw(logloc_topic(ns, MAP_POINTS_LEAF), cloud_datatype,

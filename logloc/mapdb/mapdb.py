@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from numpy.typing import NDArray
 
 from logloc.descriptors import DescriptorMethod, load_method
@@ -161,9 +163,6 @@ def load_map(path: str | Path, *, use_index: bool = True) -> MapDB:
     Raises:
         MapError: the file is not a logloc map, or its channels disagree.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     path = Path(path)
     if path.is_dir():
         raise MapError(f"{path}: a folder (a rosbag2 bag?), not a logloc map; {_CONVERTED}", path=path)

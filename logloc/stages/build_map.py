@@ -26,6 +26,7 @@ from logloc.cameramap import merged_camera
 from logloc.descriptors import DEFAULT_METHOD, DescriptorMethod
 from logloc.errors import KIND_EMPTY, MapError, UsageError
 from logloc.io.atomic import is_stream
+from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
 from logloc.io.log import FrameFilter, PoseSpec, open_log
 from logloc.io.mcap_out import McapOut
 from logloc.io.topics import logloc_topic
@@ -41,6 +42,15 @@ from logloc.mapdb.index import (
 )
 from logloc.mapdb.index_build import IndexBuilder
 from logloc.mapdb.mapdb import MAP_FORMAT_VERSION, traversal_runs, traversals_from_runs
+from logloc.options import (
+    STRICT_HELP,
+    cameras_option,
+    distance,
+    internal,
+    method_options_option,
+    option,
+    positive_int,
+)
 from logloc.refine.camera import CameraModel
 from logloc.refine.mapping import (
     DEFAULT_DEPTH_TOLERANCE_NS,
@@ -67,15 +77,6 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import MethodPayload, hash_json, prepare_method
-from logloc.stages.options import (
-    STRICT_HELP,
-    cameras_option,
-    distance,
-    internal,
-    method_options_option,
-    option,
-    positive_int,
-)
 from logloc.stages.parts import Msg, merged_messages, part_messages, part_metadata, write_raw
 
 log = logging.getLogger(__name__)
@@ -263,8 +264,12 @@ class BuildMapStage(Stage[BuildMapConfig]):
         cameras: dict[str, dict[str, Any]] = {}
         sources: list[Any] = []
         without_pose = 0
+        merged_in: dict[str, list[dict[str, Any]]] = defaultdict(list)  # namespace -> log cameras
         for meta in metas:
             for cam in json.loads(meta.get("cameras", "[]")):
+                for src in cam.get("merged") or [{k: cam[k] for k in ("name", "namespace", "topic")}]:
+                    if src not in merged_in[cam["namespace"]]:  # a log's segments name it once
+                        merged_in[cam["namespace"]].append(src)
                 prev = cameras.get(cam["namespace"])
                 if prev is None:
                     cameras[cam["namespace"]] = dict(cam)
@@ -277,6 +282,9 @@ class BuildMapStage(Stage[BuildMapConfig]):
                 if src not in sources:  # the segments of one log name it once
                     sources.append(src)
             without_pose += int(meta.get("without_pose", "0"))
+        for cam_ns, cam in cameras.items():  # log cameras of several parts in one map camera
+            if len(merged_in[cam_ns]) > 1 or "merged" in cam:
+                cam["merged"] = merged_in[cam_ns]
         frames: dict[str, int] = defaultdict(int)
         for cam in cameras.values():
             if cam.get("frames"):
@@ -368,8 +376,6 @@ class _MapIndexFeed:
         self.builder = builder
 
     def add_message(self, ns: str, topic: str, data: bytes) -> None:
-        from logloc.io.cdr import parse_global_descriptor, parse_pose_stamped
-
         if topic.endswith("/logloc/descriptor"):
             rec = parse_global_descriptor(data)
             self.builder.add_descriptor(ns, rec.stamp_ns, rec.vector)
@@ -435,8 +441,6 @@ def _merged_traversals(parts: Sequence[Path], metas: Sequence[dict[str, str]],
     """Each map image's traversal in the merged map: a part's ids index its own sources,
     re-numbered as indices into the merged sources. ``grown``: the first part is the map
     appended to, whose runs are merged with the new images' (its messages are not read)."""
-    from logloc.io.cdr import parse_global_descriptor
-
     per_ns: dict[str, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
     base_runs: dict[str, list[list[int]]] = {}
     if grown:
