@@ -151,5 +151,5 @@ def test_two_images_of_one_log_within_a_microsecond_are_refused(fleet: dict[str,
                      "--poses", str(out / "poses.txt"), *extra])
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and "pose-file names would collide" in err[0], err
-        assert ("time segments" in err[0]) if extra else (str(log) in err[0] and "one microsecond" in err[0]), err
+        assert str(log) in err[0] and "within one microsecond" in err[0], err
         assert "different logs" not in err[0] and not list(out.iterdir())

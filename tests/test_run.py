@@ -59,13 +59,9 @@ def test_bad_input_is_refused_before_any_output(tmp_path: Path, logs: list[Path]
     assert not (tmp_path / "twice.mcap").exists()
 
 
-# The single-process run reads all its logs as one stream merged by log time; a fleet job reads
-# one log. Where an option keeps state from frame to frame (every_n's count, min_distance_m's
-# last kept position, a sequence's window), the two differ once logs overlap in time or the
-# state reaches over a log's end (docs/architecture.md, "One process and the fleet"). Strict:
-# when the single-process path runs per log, these pass and the marks must go.
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="run_once carries subsampling state across logs; a fleet job does not")
+# Both drivers run one job per log: where an option keeps state from frame to frame (every_n's
+# count, min_distance_m's last kept position), two logs that overlap in time are each
+# subsampled on their own, alike in one process and in a fleet (docs/architecture.md).
 @pytest.mark.parametrize("options", [{"every_n": 2}, {"min_distance_m": 0.3}], ids=["every_n", "min_distance"])
 def test_single_run_and_fleet_subsample_overlapping_logs_alike(tmp_path: Path, options: dict) -> None:
     src = tmp_path / "logs"
@@ -75,3 +71,19 @@ def test_single_run_and_fleet_subsample_overlapping_logs_alike(tmp_path: Path, o
     run(stage, both, tmp_path / "here.mcap")
     run(stage, both, tmp_path / "fleet.mcap", executor="local")
     assert dump_mcap(tmp_path / "fleet.mcap")["messages"] == dump_mcap(tmp_path / "here.mcap")["messages"]
+
+
+def test_single_run_and_fleet_sequences_of_overlapping_logs_alike(tmp_path: Path) -> None:
+    """A --sequence window never spans two query logs, in one process as in a fleet."""
+    src = tmp_path / "logs"
+    mp_log = write_log(src, "ros2-mcap", traversal(1, n=12), name="m")
+    queries = [write_log(src, "ros2-mcap", traversal(1, n=12), name="a"),
+               write_log(src, "ros1-mcap", traversal(1, n=12, shift_s=0.05), name="b")]
+    run(BuildMapStage(BuildMapConfig(method="thumbnail")), [mp_log], tmp_path / "map.mcap")
+    stage = LocalizeStage(LocalizeConfig(map_path=tmp_path / "map.mcap", sequence=3, two_sided=True,
+                                         name_by="log", log_names={str(q): q.stem for q in queries}))
+    here, there = tmp_path / "here", tmp_path / "fleet"
+    run(stage, queries, Files(here.with_suffix(".mcap"), here.with_suffix(".txt")))
+    run(stage, queries, Files(there.with_suffix(".mcap"), there.with_suffix(".txt")), executor="local")
+    assert dump_mcap(there.with_suffix(".mcap"))["messages"] == dump_mcap(here.with_suffix(".mcap"))["messages"]
+    assert there.with_suffix(".txt").read_bytes() == here.with_suffix(".txt").read_bytes()

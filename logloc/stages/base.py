@@ -12,9 +12,11 @@ frozen config dataclass:
   beside the stage's own output format, with room for a whole-output step (build-map
   triangulates the whole map there).
 
-``run_once`` is the single-process pipeline: run once over all the inputs, then merge;
-``logloc.fleet`` plans jobs (one per log or time segment), keeps a manifest and runs them on
-an Executor, then calls the same merge. Per-worker caches live in the ``RunContext``.
+``run_once`` is the single-process pipeline: one run per input log, then the merge;
+``logloc.fleet`` plans the same jobs (one per log, or per time segment of one), keeps a
+manifest and runs them on an Executor, then calls the same merge. So per-log state
+(``--every-n``'s count, ``--min-distance``'s last kept position, a ``--sequence`` window)
+never spans two logs in either. Per-worker caches live in the ``RunContext``.
 """
 
 from __future__ import annotations
@@ -182,7 +184,7 @@ def _plain(v: Any) -> Any:
 
 def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
              progress: ProgressFn | None = no_progress) -> Any:
-    """The single-process pipeline: check, prepare, run once over all inputs, merge.
+    """The single-process pipeline: check, prepare, run each input log, merge.
 
     The part files go to a hidden temporary folder beside the output, removed afterwards
     (on success the parts are moved or merged into the outputs; on failure nothing is left).
@@ -202,9 +204,12 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
     lock = os.open(tmp / ".lock", os.O_CREAT | os.O_RDWR, 0o600)
     fcntl.flock(lock, fcntl.LOCK_EX)  # a live run's folder: never taken for a killed run's
     try:
-        part = stage.part(tmp, "part")
-        info = stage.run(ctx, paths, WHOLE, part)
-        return stage.merge(payload, [(part, info)], outputs, scratch=tmp / "scratch", move=True)
+        parts: list[tuple[Files, Any]] = []
+        for i, path in enumerate(paths):  # one run per log, as a fleet's jobs: state never spans two logs
+            part = stage.part(tmp, f"part{i}")
+            ctx.progress = _running_total(progress or no_progress, parts)
+            parts.append((part, stage.run(ctx, [path], WHOLE, part)))
+        return stage.merge(payload, parts, outputs, scratch=tmp / "scratch", move=True)
     except BaseException as err:
         if isinstance(err, OSError) and err.filename is not None and Path(str(err.filename)).is_relative_to(tmp):
             err.filename = str(out)  # a full disk while writing a part: name the output the user gave
@@ -216,6 +221,18 @@ def run_once(stage: Stage[Any], inputs: Sequence[str | Path], outputs: Files,
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
         os.close(lock)
+
+
+def _running_total(progress: ProgressFn, done_parts: Sequence[tuple[Files, Mapping[str, Any]]]) -> ProgressFn:
+    """``progress`` counted on from the logs already run (their records' ``count``)."""
+    offset = sum(int(info.get("count", 0)) for _, info in done_parts)
+    if not offset:
+        return progress
+
+    def on(done: int, total: int | None = None) -> None:
+        progress(offset + done, None if total is None else offset + total)
+
+    return on
 
 
 def _remove_stale_run_folders(folder: Path, prefix: str) -> None:

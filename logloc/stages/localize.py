@@ -63,7 +63,7 @@ from logloc.stages.common import (
     frame_total,
 )
 from logloc.stages.method import hash_json
-from logloc.stages.parts import lines, merged_messages, write_merged_lines, write_raw
+from logloc.stages.parts import lines, merged_messages, name_clash, write_merged_lines, write_raw
 from logloc.types import CameraInfo, ImageFrame, Pose, QueryKey
 
 log = logging.getLogger(__name__)
@@ -325,7 +325,7 @@ class LocalizeStage(Stage[LocalizeConfig]):
                 log.warning("%d refined poses failed the sanity checks (retrieval poses kept, flagged in "
                             "<camera>/logloc/refinement)", sum(writer.rejected.values()))
         return {"queries": dict(writer.counts), "refined": dict(writer.refined),
-                "rejected": dict(writer.rejected), "count": sum(writer.counts.values()),
+                "rejected": dict(writer.rejected), "count": sum(writer.counts.values()), "logs": [str(p) for p in inputs],
                 "poses": [str(p) for p in written], "retrieval_poses": [str(p) for p in retrieval], "damaged": frames.stats.damaged_by_camera(),
                 "intrinsics": {k: dataclasses.asdict(v) for k, v in intrinsics.items()}}
 
@@ -362,20 +362,19 @@ class LocalizeStage(Stage[LocalizeConfig]):
                      file_of: Callable[[Files], Path | None], intrinsics: Mapping[str, CameraInfo]) -> list[Path]:
         """The parts' pose lines into ``target``, copied verbatim (numbers are exactly the
         runs'); a kapture output is written from the parts' vl lines."""
-        fmt = self.config.pose_format
+        fmt, labels = self.config.pose_format, [" ".join(info.get("logs", ())) for _, info in parts]
         if fmt == "kapture":
             entries: list[PoseFileEntry] = []
-            seen: set[str] = set()
-            for p, _ in parts:
+            seen: dict[str, str] = {}
+            for (p, _), label in zip(parts, labels, strict=True):
                 for e in read_poses(file_of(p) or "", fmt="vl"):
                     if e.name in seen:
-                        raise UsageError(f"{target}: two query images of different logs have the name {e.name} "
-                                         "(same camera name and microsecond); give --name-by log")
-                    seen.add(e.name)
+                        raise name_clash(e.name, seen[e.name], label, target)
+                    seen[e.name] = label
                     entries.append(e)
             return write_poses(target, entries, fmt="kapture", cameras=intrinsics)
         if fmt == "vl":
-            write_merged_lines(target, [lines(file_of(p) or Path()) for p, _ in parts], fmt)
+            write_merged_lines(target, [lines(file_of(p) or Path()) for p, _ in parts], fmt, labels)
             return [target]
         cameras = sorted({cam for _, info in parts for cam in info["queries"]})
         targets = tum_paths(target, cameras)
@@ -383,9 +382,9 @@ class LocalizeStage(Stage[LocalizeConfig]):
             write_merged_lines(target, [], fmt)
             return [target]
         for camera, out in targets.items():
-            streams = [lines(tum_paths(file_of(p) or "", info["queries"])[camera])
-                       for p, info in parts if camera in info["queries"]]
-            write_merged_lines(out, streams, fmt)
+            mine = [(p, info, label) for (p, info), label in zip(parts, labels, strict=True) if camera in info["queries"]]
+            write_merged_lines(out, [lines(tum_paths(file_of(p) or "", info["queries"])[camera]) for p, info, _ in mine],
+                               fmt, [label for _, _, label in mine])
         return list(targets.values())
 
     def _merge_mcap(self, parts: Sequence[Path], out: Path, scratch: Path) -> None:

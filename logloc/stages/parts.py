@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import itertools
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -98,18 +99,34 @@ def lines(path: Path) -> Iterator[str]:
                 yield line.rstrip("\n")
 
 
-def write_merged_lines(target: Path, streams: list[Iterator[str]], fmt: str) -> None:
-    """Merge sorted pose-line streams of several parts; two lines of one name (two query
-    logs with the same camera name and microsecond, in different jobs) are refused, as the
-    single-process localize refuses them, and nothing is left behind."""
+def name_clash(name: str, first: str, second: str, where: Path) -> UsageError:
+    """Two query images with one pose-file name ``name`` (same camera name and microsecond),
+    from the logs ``first`` and ``second`` ("" where a part does not say)."""
+    if first and second and first != second:
+        return UsageError(f"{second}: image {name} has the name of one in {first} (same camera name "
+                          "and microsecond): pose-file names would collide; give --name-by log")
+    if first and first == second:
+        return UsageError(f"{first}: two images within one microsecond have the name {name}: "
+                          "pose-file names would collide")
+    return UsageError(f"{where}: two query images have the name {name} (same camera name and "
+                      "microsecond): pose-file names would collide; give --name-by log")
+
+
+def write_merged_lines(target: Path, streams: Sequence[Iterator[str]], fmt: str,
+                       labels: Sequence[str] = ()) -> None:
+    """Merge sorted pose-line streams of several parts; two lines of one name (the same
+    camera name and microsecond in two parts, whose logs ``labels`` names) are refused, as
+    the single-process localize refuses them, and nothing is left behind."""
+    tagged = [zip(s, itertools.repeat(i)) for i, s in enumerate(streams)]
+
+    def label(i: int) -> str:
+        return labels[i] if i < len(labels) else ""
+
     with atomic_path(target) as tmp, tmp.open("w", encoding="utf-8") as f:
-        last: tuple[str, int] | None = None
-        for line in heapq.merge(*streams, key=lambda s: pose_line_order(fmt, s)):
+        last: tuple[tuple[str, int], int] | None = None
+        for line, i in heapq.merge(*tagged, key=lambda t: pose_line_order(fmt, t[0])):
             key = pose_line_order(fmt, line)
-            if key == last:
-                raise UsageError(
-                    f"{target}: two query images have the name {line.split(maxsplit=1)[0]} (same "
-                    "camera name and microsecond, in two logs or in one log's two time segments): "
-                    "pose-file names would collide; give --name-by log if they are in two logs")
-            last = key
+            if last is not None and key == last[0]:
+                raise name_clash(line.split(maxsplit=1)[0], label(last[1]), label(i), target)
+            last = (key, i)
             f.write(line + "\n")
