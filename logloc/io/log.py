@@ -19,7 +19,7 @@ from logloc.errors import (
     LogReadError,
     UsageError,
 )
-from logloc.io import _msg
+from logloc.io import _msg, images
 from logloc.io._prefetch import DECODED_AHEAD, RAW_AHEAD, Decoded, decoding_ahead, prefetch
 from logloc.io.base import LogBackend, RawMessage, TopicInfo
 from logloc.io.camera_info import camera_info_from_message, fit_to_image
@@ -38,7 +38,7 @@ from logloc.io.frames import (
     FrameStream,
     PoseSpec,
 )
-from logloc.io.images import decode_image, decode_labels, image_size
+from logloc.io.images import decode_labels, image_size
 from logloc.io.open_backends import open_backends
 from logloc.io.pose_pass import PosePasses, _PoseResolver
 from logloc.io.poses import PoseSource
@@ -341,7 +341,7 @@ class Log:
                 try:
                     if isinstance(pre, LogReadError):
                         raise pre
-                    image = pre if pre is not None else decode_image(raw.canonical_type, msg)
+                    image = pre if pre is not None else images.decode_image(raw.canonical_type, msg)  # by module: patchable
                 except LogReadError as err:
                     damaged(cam, raw, index, stamp, err)
                     return None
