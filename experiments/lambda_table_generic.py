@@ -28,7 +28,12 @@ gain over RGB-only and over the control (same head seed) both exceed two standar
 
 Resumable: the bank, the eval sets' label maps, every model, every vector set and every
 score are cached under ``--work``; a rerun skips what is done (a branch training stopped
-half-way starts again). Prints a markdown table.
+half-way starts again). Prints a markdown table. ``--rgb-head`` adds a fresh head on the
+RGB branch alone per seed (what the head stage costs by itself).
+
+docs/hybrid.md's table (issue 28): ``--work /tmp/ha/work --branch-minutes 13 --head-minutes
+1.5 --seeds 5 --bank 120 --held 8 --rgb-head`` after ``experiments/train_seg_nordland.py
+--out-dir /tmp/ha/work/seg --steps 100``; 97 minutes on the shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -249,21 +254,27 @@ def print_table(rows, sets, args) -> None:  # type: ignore[no-untyped-def]
             fmt([r[c] for r in per_seed.values()]) for c in cols) + " |")
     rgb = next(v for k, v in rows.items() if k.startswith("rgb (own"))[0]
     control = rows.get("rgb + control at 0.8", {})
-    print("\npaired gain on val (mean +- standard error over seeds; > 2 SE over both ships)\n")
-    print("| mix | over RGB-only | over the control (same seed) | ships |")
-    print("|---|---|---|---|")
+    fresh = rows.get("rgb, fresh head (lambda1 1)", {})
+    print("\npaired gain on val (mean +- standard error over seeds; > 2 SE over RGB-only and the "
+          "control ships)\n")
+    print("| mix | over RGB-only | over the control (same seed) | over rgb, fresh head (same seed) | ships |")
+    print("|---|---|---|---|---|")
     for label, per_seed in rows.items():
         if not label.startswith("rgb + sem"):
             continue
         g_rgb = [r["val"] - rgb["val"] for r in per_seed.values()]
         g_ctl = [r["val"] - control[s]["val"] for s, r in per_seed.items() if s in control]
+        g_fresh = [r["val"] - fresh[s]["val"] for s, r in per_seed.items() if s in fresh]
 
         def stat(g: list[float]) -> tuple[float, float]:
             return float(np.mean(g)), float(np.std(g, ddof=1) / np.sqrt(len(g))) if len(g) > 1 else float("nan")
 
-        (m1, e1), (m2, e2) = stat(g_rgb), stat(g_ctl) if g_ctl else (float("nan"), float("nan"))
+        nan = (float("nan"), float("nan"))
+        (m1, e1), (m2, e2) = stat(g_rgb), stat(g_ctl) if g_ctl else nan
+        m3, e3 = stat(g_fresh) if g_fresh else nan
         ships = m1 > 2 * e1 and m2 > 2 * e2
-        print(f"| {label} | {m1:+.3f} +- {e1:.3f} | {m2:+.3f} +- {e2:.3f} | {'yes' if ships else 'no'} |")
+        print(f"| {label} | {m1:+.3f} +- {e1:.3f} | {m2:+.3f} +- {e2:.3f} | {m3:+.3f} +- {e3:.3f} | "
+              f"{'yes' if ships else 'no'} |")
     print("\nqueries: " + ", ".join(f"{s.name} {len(s.queries)}" for s in sets))
 
 
