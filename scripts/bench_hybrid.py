@@ -7,7 +7,10 @@ decode, resize, describe, search, write; ``--refine none``), after ``build-map
 the process (all its threads: what a loaded machine's wall clock hides).
 
     python scripts/bench_hybrid.py [--methods hybrid,thumbnail,densevlad] [--frames 200]
-        [--images 64] [--threads 2]
+        [--images 64] [--threads 2] [--segmenters camvid]
+
+``--segmenters``: the shipped segmenters (``logloc segment --checkpoint NAME``) labelling the
+same images, images/s at each size (class ids back at the image's size), one row each.
 
 Prints a table with the load average (the machine is shared: compare rows of one run);
 under each method's wall-clock describe rates, the rates per CPU-second of the process
@@ -37,10 +40,12 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=200, help="frames per 640x480 log")
     ap.add_argument("--images", type=int, default=64, help="images per describe test")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--segmenters", default="camvid", help="comma-separated; '' for none")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
     from logloc.descriptors import create_method
+    from logloc.models.segmentation.segmenter import shipped_segmenter
     from logloc.pipeline import build_map, localize
     from logloc.synth import SynthConfig, generate
 
@@ -80,6 +85,18 @@ def main() -> int:
                   + f"   {n / secs:10.1f} ({n} frames, {secs:.1f} s; {n / cpu:.0f} per CPU-second)"
                   f"  {method.method_id}", flush=True)
             print(f"{'':<12} per CPU-second" + "".join(f" {r:9.1f}" for r in cpu_rates), flush=True)
+    for name in filter(None, args.segmenters.split(",")):
+        seg = shipped_segmenter(name)
+        rates, cpu_rates = [], []
+        for s in SIZES:
+            seg(sets[s][:2])
+            t0, c0 = time.perf_counter(), time.process_time()
+            labels = seg(sets[s])
+            assert labels[0].shape == sets[s][0].shape[:2]
+            rates.append(len(sets[s]) / (time.perf_counter() - t0))
+            cpu_rates.append(len(sets[s]) / max(1e-9, time.process_time() - c0))
+        print(f"{'segment:' + name:<12} label img/s   " + "".join(f" {r:9.1f}" for r in rates), flush=True)
+        print(f"{'':<12} per CPU-second" + "".join(f" {r:9.1f}" for r in cpu_rates), flush=True)
     return 0
 
 
