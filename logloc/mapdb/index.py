@@ -95,14 +95,15 @@ class IndexParams:
     def for_size(n: int, dim: int) -> IndexParams:
         """Defaults by map size, tuned with scripts/bench_query.py on held-apart queries (not
         the ones it reports): at 1M x 1024-D 1,000 cells, 64 bytes a row (128 4-bit codes),
-        150 probes, 4,096 candidates, refined by 256-byte codes to the 64 re-ranked exactly
-        (on those queries 150, 170 and 188 probes all gave top-1 0.992; 128 with 2,048 0.977).
+        250 probes, 4,096 candidates, refined by 256-byte codes to the 64 re-ranked exactly
+        (256 held-apart queries: 150, 170 and 188 probes all top-1 0.992; 512 more: 128 / 150 /
+        188 / 256 probes 0.982 / 0.984 / 0.988 / 0.990).
         64, not 32: a row lies in 2 cells, so the refined list holds each candidate about twice
         (the exact L2 top 8 held the exact L1 top-1 of every query: ~32 distinct rows suffice)."""
         nlist = int(min(1024, max(1, min(n // 39, round(math.sqrt(n))))))
         m = _divisor_at_most(dim, max(1, dim // 8))
         nbits = int(max(1, min(4, math.floor(math.log2(max(2, n // 4))))))  # a tiny map: fewer codes
-        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, max(1, round(nlist * 0.15))), shortlist=4096,
+        return IndexParams(nlist=nlist, m=m, nprobe=min(nlist, max(1, round(nlist * 0.25))), shortlist=4096,
                            nbits=nbits, spill=2, refine_m=_divisor_at_most(dim, max(1, dim // 4)), rerank=64)
 
     @property
