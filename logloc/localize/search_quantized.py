@@ -29,6 +29,11 @@ BATCH_THRESHOLD = {KERNEL_BF16: 8, KERNEL_FLOAT32: 64}
 # codes stay in cache), 20k at 0.47 against 1.5 (issue 32: a batch never slower than alone).
 PRODUCT_MIN_ROWS = {KERNEL_BF16: 0, KERNEL_FLOAT32: 15_000}
 _GROUP = 32  # map columns per group in the shortlist's two-level top-k
+# A batch's SAD scan goes over the codes in blocks of this many rows, every query of the
+# batch against one block while it sits in the core's cache (2 MB of codes at 1024-D), then
+# the blocks' top candidates merged: on the busy AVX2 EPYC a 256-query batch on 10k rows
+# took 0.29 ms a query blocked against 0.41 unblocked (2 OpenCV threads).
+_SCAN_BLOCK_ROWS = 2048
 
 
 @functools.cache
@@ -186,11 +191,27 @@ class QuantizedBackend:
         keep = min(n, max(2 * k, 32))
         qc = self.quant.encode(q)
         if q.shape[0] < self.batch_threshold or n < self.product_min_rows:
-            _, idx = cv2.batchDistance(qc, self.codes, cv2.CV_32S, normType=self._cv_norm, K=keep)
-            cand = idx.astype(np.int64)
+            cand = self._scan(qc, keep)
         else:
             cand = self._shortlist(q, qc, keep)
         return rerank(self.db, q, cand, k, self.metric)
+
+    def _scan(self, qc: NDArray[np.uint8], keep: int) -> NDArray[np.int64]:
+        """The ``keep`` nearest codes of each query code by SAD (L1) or squared L2: one
+        scan for a single query, blocks of rows for a batch (see ``_SCAN_BLOCK_ROWS``)."""
+        n = self.codes.shape[0]
+        if qc.shape[0] == 1 or n <= _SCAN_BLOCK_ROWS:
+            _, idx = cv2.batchDistance(qc, self.codes, cv2.CV_32S, normType=self._cv_norm, K=keep)
+            return idx.astype(np.int64)
+        dists, idxs = [], []
+        for a in range(0, n, _SCAN_BLOCK_ROWS):
+            block = self.codes[a : a + _SCAN_BLOCK_ROWS]
+            d, i = cv2.batchDistance(qc, block, cv2.CV_32S, normType=self._cv_norm, K=min(keep, block.shape[0]))
+            dists.append(d)
+            idxs.append(i.astype(np.int64) + a)
+        dist, idx = np.concatenate(dists, axis=1), np.concatenate(idxs, axis=1)
+        best = np.argpartition(dist, keep - 1, axis=1)[:, :keep]
+        return np.take_along_axis(idx, best, axis=1)
 
     def search_rows(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
         """Top-k as :meth:`search` (exact distances) and every map image's approximate L2

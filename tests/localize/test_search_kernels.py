@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import logloc.localize.search_quantized as sq
 from logloc.localize.search_quantized import PRODUCT_MIN_ROWS, QuantizedBackend
 
 
@@ -39,3 +40,23 @@ def test_small_float32_map_answers_a_batch_by_sad(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(be, "_shortlist", no_product)
     single = np.concatenate([be.search(q[i : i + 1], 3)[1] for i in range(q.shape[0])])
     np.testing.assert_array_equal(be.search(q, 3)[1], single)
+
+
+@pytest.mark.parametrize("metric", ["l1", "l2"])
+def test_blocked_batch_scan_equals_one_query_at_a_time(metric: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A batch's SAD scan in blocks of rows (cache-sized) keeps what the single scans keep."""
+    monkeypatch.setattr(sq, "_SCAN_BLOCK_ROWS", 300)  # 7 blocks, the last one short
+    db, q = _data(1900, 48, 40, seed=3)
+    be = QuantizedBackend(db, metric, kernel="float32")
+    qc = be.quant.encode(q)
+    blocked = be._scan(qc, 32)
+    assert blocked.shape == (40, 32) and blocked.max() >= 1800  # candidates from the last block too
+    for i in range(q.shape[0]):
+        one = be._scan(qc[i : i + 1], 32)[0]
+        codes = be.codes.astype(np.int64)
+        dist = (np.abs(codes - qc[i].astype(np.int64)).sum(1) if metric == "l1"
+                else ((codes - qc[i].astype(np.int64)) ** 2).sum(1))
+        # the same distances kept (ties at the last place may pick other rows of equal distance)
+        assert np.array_equal(np.sort(dist[blocked[i]]), np.sort(dist[one]))
+    _, idx = be.search(q, 3)
+    assert np.array_equal(idx, np.concatenate([be.search(q[i : i + 1], 3)[1] for i in range(q.shape[0])]))
