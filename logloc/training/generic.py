@@ -103,6 +103,20 @@ def info_nce(a: Tensor, b: Tensor, blocked: Tensor, temperature: float) -> Tenso
     return 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.t(), target))
 
 
+def pair_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, desc: Tensor, branch: Tensor,
+              blocked: Tensor, n: int, cfg: GenericConfig) -> float:
+    """One optimizer step on ``n`` view pairs (rows i and n + i): InfoNCE on the descriptor,
+    plus ``cfg.branch_loss`` times InfoNCE on the branch vector; returns the loss."""
+    loss = info_nce(desc[:n], desc[n:], blocked, cfg.temperature)
+    if cfg.branch_loss > 0:
+        loss = loss + cfg.branch_loss * info_nce(branch[:n], branch[n:], blocked, cfg.temperature)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+    optimizer.step()
+    return float(loss.detach())
+
+
 def negative_block(groups: NDArray[np.int64], positions: NDArray[np.float64], span: float) -> Tensor:
     """(B, B) True for pairs of one group closer than ``span`` (the diagonal excluded)."""
     same = groups[:, None] == groups[None, :]
@@ -273,15 +287,7 @@ def train_generic(
         rgb = rgb_tensor(views, ow, oh)
         desc, v_rgb, _ = model.forward_branches(rgb, None)
         block = negative_block(groups, positions, source.neg_span)
-        n = cfg.pairs
-        loss = info_nce(desc[:n], desc[n:], block, cfg.temperature)
-        if cfg.branch_loss > 0:
-            loss = loss + cfg.branch_loss * info_nce(v_rgb[:n], v_rgb[n:], block, cfg.temperature)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-        optimizer.step()
-        losses.append(float(loss.detach()))
+        losses.append(pair_step(model, optimizer, desc, v_rgb, block, cfg.pairs, cfg))
         step += 1
         trained_s += time.perf_counter() - t0
         if step % 50 == 0:

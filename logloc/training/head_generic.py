@@ -37,7 +37,7 @@ from logloc.models.head import HybridHead
 from logloc.models.hybrid import HybridNet
 from logloc.models.preprocess import input_size, label_tensor, rgb_tensor
 
-from .generic import GenericConfig, _views, info_nce, init_centroids, negative_block
+from .generic import GenericConfig, _views, info_nce, init_centroids, negative_block, pair_step
 from .sources import Image, Source
 
 logger = logging.getLogger(__name__)
@@ -189,15 +189,7 @@ def train_branch(model: HybridNet, bank: Sequence[ViewBatch], *, labels: str | N
         rgb, lab = _inputs(model, batch, labels)
         desc, v_rgb, v_sem = model.forward_branches(rgb, lab)
         branch = v_rgb if labels is None else v_sem
-        n, block = batch.pairs, batch.block()
-        loss = info_nce(desc[:n], desc[n:], block, cfg.temperature)
-        if cfg.branch_loss > 0:
-            loss = loss + cfg.branch_loss * info_nce(branch[:n], branch[n:], block, cfg.temperature)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-        optimizer.step()
-        losses.append(float(loss.detach()))
+        losses.append(pair_step(model, optimizer, desc, branch, batch.block(), batch.pairs, cfg))
         steps += 1
         trained_s += time.perf_counter() - t0
         if steps % 50 == 0:
