@@ -11,17 +11,21 @@ Data (see logloc/training/seg_real.py for the loss and the loop):
   evenly), aligned by ``alignment_correspondences`` at 128x96, for L_corr. The held-out
   part (images-14310 ..) is for experiments/eval_seg_camvid.py only.
 
-The shipped recipe is two phases of one schedule: CE + L_corr (omega 1) for the first half
-of the budget, then CE only (omega 0) from that state for the second half: CamVid val chose
-it over CE + L_corr throughout (docs/segmentation.md). ``--omega-after 1`` trains the
-CE + L_corr-throughout model instead (give it its own ``--out`` and ``--resume``).
+The shipped recipe is CE only (omega 0 throughout) for 800 s of training wall time, about
+1,300 steps on this 2-core machine at load ~2 (on a busier machine the same wall time buys
+fewer steps: give a longer ``--budget-s``): CamVid val chose it (0.481) over CE + L_corr for
+the first half then CE only (0.478) and CE + L_corr throughout (0.476), and it holds the
+classes across seasons best (docs/segmentation.md). ``--omega 1 --omega-after 1`` trains the
+CE + L_corr-throughout model, ``--omega 1`` the half-and-half one (give each its own
+``--out`` and ``--resume``); the Nordland pairs are read only when omega is above 0 in a
+phase.
 
 Running it again with the same ``--resume`` file continues where it stopped (the budget is
 training wall time, kept in the resume files: RESUME.phase1.pt for the first phase,
 RESUME for the second); ``--branch-from`` starts a single phase from a copy of another
 run's resume file.
 
-    python scripts/train_default_seg_camvid.py [--budget-s 5100] [--out logloc/data/seg_camvid.pt]
+    python scripts/train_default_seg_camvid.py [--budget-s 800] [--out logloc/data/seg_camvid.pt]
 """
 
 from __future__ import annotations
@@ -118,9 +122,9 @@ def main() -> int:
     ap.add_argument("--synth-frames", type=int, default=60)
     ap.add_argument("--no-synth", action="store_true")
     ap.add_argument("--pairs", type=int, default=600, help="Nordland training-part places for L_corr")
-    ap.add_argument("--budget-s", type=float, default=5100.0)
-    ap.add_argument("--val-every", type=float, default=300.0)
-    ap.add_argument("--omega", type=float, default=1.0, help="L_corr weight until --switch-at")
+    ap.add_argument("--budget-s", type=float, default=800.0)
+    ap.add_argument("--val-every", type=float, default=200.0)
+    ap.add_argument("--omega", type=float, default=0.0, help="L_corr weight until --switch-at")
     ap.add_argument("--omega-after", type=float, default=0.0, help="L_corr weight after --switch-at")
     ap.add_argument("--switch-at", type=float, default=0.5, help="share of the budget at which omega switches")
     ap.add_argument("--threads", type=int, default=1)
