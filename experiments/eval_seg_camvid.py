@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +26,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # scripts/_nordland.py
 
 import _nordland
+from eval_segmentation import throughput  # experiments/: the segmenter's images/s
 
-from logloc.models.segmentation import Segmenter, load_segmenter, shipped_checkpoint_path
+from logloc.models.segmentation import load_segmenter, shipped_checkpoint_path
 from logloc.models.segmentation.camvid import CAMVID_CLASSES
 from logloc.training.seg_real import (
     confusion11,
@@ -100,20 +100,6 @@ def via_logloc_segment(folder: Path, checkpoint: str | None = None) -> tuple[flo
     return float(np.nanmean(iou)), iou, json.loads(meta["logloc.segment"]["classes"])
 
 
-def speed(seg: Segmenter, threads: int, n: int = 32) -> float:
-    prev = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        rng = np.random.default_rng(0)
-        imgs = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(n)]
-        seg(imgs[:16])
-        t0 = time.perf_counter()
-        seg(imgs)
-        return n / (time.perf_counter() - t0)
-    finally:
-        torch.set_num_threads(prev)
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--with", dest="with_corr", default=str(shipped_checkpoint_path("camvid")),
@@ -161,7 +147,7 @@ def main() -> int:
     print("| torch threads | images/s |")
     print("|---|---|")
     for t in (1, 2):
-        print(f"| {t} | {speed(seg, t):.1f} |", flush=True)
+        print(f"| {t} | {throughput(seg, (640, 480), t, n=32):.1f} |", flush=True)
     return 0
 
 

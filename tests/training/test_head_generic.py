@@ -25,11 +25,7 @@ from logloc.training.head_generic import (
     train_branch,
 )
 from logloc.training.sources import ViewSource
-
-
-def _place(i: int, h: int = 36, w: int = 48) -> np.ndarray:
-    rng = np.random.default_rng(1000 + i)
-    return np.repeat(np.repeat(rng.integers(0, 255, (h // 6, w // 6, 3), dtype=np.uint8), 6, 0), 6, 1)
+from tests.training.test_generic import _place
 
 
 def _tiny(lambda1: float) -> HybridConfig:
